@@ -1,0 +1,35 @@
+# The project's environment lives in .venv; every target creates it if needed.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: setup derive test test-all paper bench lint clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[dev]'
+	touch $(STAMP)
+
+derive: setup
+	$(PY) -m derive
+
+test: setup
+	$(PY) -m pytest -q
+
+test-all: setup
+	$(PY) -m pytest -q -m 'slow or not slow'
+
+paper: setup
+	$(VENV)/bin/fivebar analyze --preset paper --out results/paper
+
+bench: setup
+	$(PY) -m bench
+
+lint: setup
+	$(VENV)/bin/ruff check derive uncertainty tests bench
+
+clean:
+	rm -rf $(VENV) results .pytest_cache

@@ -1,0 +1,266 @@
+"""The five-bar robot as CasADi functions: kinematics, dynamics, closed loop, integrators.
+
+Every function takes the physical parameters as one vector ``p`` in the order
+of ``PARAMETERS``; ``PAPER`` holds their values in the paper preset.  The
+contract names are ``PARAMETERS``, ``PAPER``, ``forward_kinematics``,
+``inverse_kinematics`` and ``reduced_dynamics``; all functions are
+``casadi.Function`` objects, callable with numpy arrays (results convert with
+``numpy.asarray``) and with CasADi symbols.
+
+Closed-loop state x = (qa1, qa2, dqa1, dqa2, ie1, ie2), ie the integral of the
+joint error e = qd - qa.  Reference r = (qd1, qd2, dqd1, dqd2, ddqd1, ddqd2).
+Settings s = (k_p, k_d, k_i, feedforward, eps).
+"""
+
+from types import MappingProxyType
+
+import casadi as ca
+
+from generated import expressions as ex
+
+TABLE_I = None  # filled in by derive.codegen
+
+PARAMETERS = tuple(row[0] for row in TABLE_I)
+PAPER = MappingProxyType({row[0]: row[1] for row in TABLE_I})
+UNITS = MappingProxyType({row[0]: row[2] for row in TABLE_I})
+DESCRIPTIONS = MappingProxyType({row[0]: row[3] for row in TABLE_I})
+N_PARAMETERS = len(PARAMETERS)
+STATE = ("qa1", "qa2", "dqa1", "dqa2", "ie1", "ie2")
+REFERENCE = ("qd1", "qd2", "dqd1", "dqd2", "ddqd1", "ddqd2")
+SETTINGS = ("k_p", "k_d", "k_i", "feedforward", "coulomb_smoothing")
+OUTPUTS = ("e1", "e2", "xp", "yp", "tau1", "tau2")
+
+
+def solve2(a, b):
+    """Solve the 2x2 system a x = b (b with one or more columns) by Cramer's rule."""
+    det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+    return ca.vertcat(a[1, 1] * b[0, :] - a[0, 1] * b[1, :],
+                      a[0, 0] * b[1, :] - a[1, 0] * b[0, :]) / det
+
+
+def passive_state(qa, dqa, p):
+    """Joint angles, rates, J and dJ/dt of the closed chain at (qa, dqa).
+
+    Returns
+    -------
+    tuple
+        cos(q) (4), sin(q) (4), dq (4), J (2x2), dJ/dt (2x2) and P (2), as
+        CasADi expressions, q = (qa1, qa2, qp1, qp2).
+    """
+    cqa, sqa = ca.cos(qa), ca.sin(qa)
+    cqp, sqp, xy = ex.forward_kinematics_trig(cqa, sqa, p)
+    cq, sq = ca.vertcat(cqa, cqp), ca.vertcat(sqa, sqp)
+    hp, ha = ex.constraint_jacobians(cq, sq, p)
+    jac = solve2(hp, -ha)
+    dq = ca.vertcat(dqa, ca.mtimes(jac, dqa))
+    dhp, dha = ex.constraint_jacobian_rates(cq, sq, dq, p)
+    jac_rate = solve2(hp, -(ca.mtimes(dhp, jac) + dha))
+    return cq, sq, dq, jac, jac_rate, xy
+
+
+def reduced_matrices(qa, dqa, p):
+    """M_t and C_t (Eq. 14) as expressions."""
+    cq, sq, dq, jac, jac_rate, _ = passive_state(qa, dqa, p)
+    return ex.reduced_dynamics(cq, sq, dq, ca.vec(jac.T), ca.vec(jac_rate.T), p)
+
+
+def reduced_terms(qa, dqa, p):
+    """M_t and C_t theta_a' (Eq. 14) by the cheaper route of the integrators.
+
+    C_t theta_a' is formed as Psi^T (M [0; gamma] + C theta') with
+    gamma = (dJ/dt) theta_a' from one 2x2 solve, never forming dJ/dt itself.
+    """
+    cqa, sqa = ca.cos(qa), ca.sin(qa)
+    cqp, sqp, _ = ex.forward_kinematics_trig(cqa, sqa, p)
+    cq, sq = ca.vertcat(cqa, cqp), ca.vertcat(sqa, sqp)
+    hp, ha = ex.constraint_jacobians(cq, sq, p)
+    jac = solve2(hp, -ha)
+    dq = ca.vertcat(dqa, ca.mtimes(jac, dqa))
+    gamma = solve2(hp, -ex.constraint_bias(cq, sq, dq, p))
+    jac_rows = ca.vec(jac.T)
+    return (ex.reduced_mass(cq, sq, jac_rows, p),
+            ex.reduced_velocity_terms(cq, sq, dq, jac_rows, gamma, p))
+
+
+def accelerations(qa, dqa, tau, p, eps):
+    """theta_a'' = M_t^-1 (tau_a - C_t theta_a' - f_a) as an expression."""
+    mass_t, velocity_terms = reduced_terms(qa, dqa, p)
+    return solve2(mass_t, tau - velocity_terms - ex.active_friction(dqa, p, eps))
+
+
+def control_torque(x, r, p_model, s):
+    """Computed torque + PID (Eqs. 15-17) with the model parameters."""
+    qa, dqa, ie = x[0:2], x[2:4], x[4:6]
+    mass_t, velocity_terms = reduced_terms(qa, dqa, p_model)
+    friction = ex.active_friction(dqa, p_model, s[4]) + velocity_terms
+    e, de = r[0:2] - qa, r[2:4] - dqa
+    # C_t theta_a' enters Eq. 15 through the friction slot with C_t_hat = 0.
+    return ex.control_torque(ca.vec(mass_t.T), ca.DM.zeros(4), friction,
+                             e, de, ie, r[4:6], dqa, s[0:4])
+
+
+def closed_loop_derivative(x, r, p_plant, p_model, s):
+    """dx/dt of the closed loop: the plant (p_plant) under the controller (p_model)."""
+    qa, dqa = x[0:2], x[2:4]
+    tau = control_torque(x, r, p_model, s)
+    ddqa = accelerations(qa, dqa, tau, p_plant, s[4])
+    return ca.vertcat(dqa, ddqa, r[0:2] - qa)
+
+
+_qa, _dqa, _ddqa, _tau = (ca.SX.sym(n, 2) for n in ("qa", "dqa", "ddqa", "tau"))
+_q, _dq = ca.SX.sym("q", 4), ca.SX.sym("dq", 4)
+_xy = ca.SX.sym("xy", 2)
+_p, _p_model = ca.SX.sym("p", N_PARAMETERS), ca.SX.sym("p_model", N_PARAMETERS)
+_eps = ca.SX.sym("eps")
+_x, _r, _s = ca.SX.sym("x", 6), ca.SX.sym("r", 6), ca.SX.sym("s", 5)
+_dt = ca.SX.sym("dt")
+_cse = {"cse": True}
+
+_qp, _xy_fk = ex.forward_kinematics(_qa, _p)
+forward_kinematics = ca.Function("forward_kinematics", [_qa, _p], [_qp, _xy_fk],
+                                 ["qa", "p"], ["qp", "xy"], _cse)
+_qa_ik, _cos_ik = ex.inverse_kinematics(_xy, _p)
+inverse_kinematics = ca.Function("inverse_kinematics", [_xy, _p], [_qa_ik],
+                                 ["xy", "p"], ["qa"], _cse)
+inverse_kinematics_cosines = ca.Function("inverse_kinematics_cosines", [_xy, _p], [_cos_ik],
+                                         ["xy", "p"], ["cosines"], _cse)
+loop_closure = ca.Function("loop_closure", [_q, _p], [ex.loop_closure(_q, _p)],
+                           ["q", "p"], ["h"], _cse)
+_hp, _ha = ex.constraint_jacobians(ca.cos(_q), ca.sin(_q), _p)
+constraint_jacobians = ca.Function("constraint_jacobians", [_q, _p], [_hp, _ha],
+                                   ["q", "p"], ["dh_dqp", "dh_dqa"], _cse)
+coupled_dynamics = ca.Function("coupled_dynamics", [_q, _dq, _p], list(ex.coupled_dynamics(ca.cos(_q), ca.sin(_q), _dq, _p)),
+                               ["q", "dq", "p"], ["M", "C"], _cse)
+
+_state = passive_state(_qa, _dqa, _p)
+passive_jacobian = ca.Function("passive_jacobian", [_qa, _p], [_state[3]], ["qa", "p"], ["J"], _cse)
+psi = ca.Function("psi", [_qa, _p], [ca.vertcat(ca.SX.eye(2), _state[3])], ["qa", "p"], ["Psi"], _cse)
+psi_rate = ca.Function("psi_rate", [_qa, _dqa, _p], [ca.vertcat(ca.SX.zeros(2, 2), _state[4])],
+                       ["qa", "dqa", "p"], ["dPsi"], _cse)
+joint_state = ca.Function("joint_state", [_qa, _dqa, _p], [ca.vertcat(_qa, _qp), _state[2]],
+                          ["qa", "dqa", "p"], ["q", "dq"], _cse)
+singularity_measures = ca.Function("singularity_measures", [_qa, _p],
+                                   [ex.singularity_measures(_state[0], _state[1])], ["qa", "p"], ["measures"], _cse)
+
+_mass_t, _coriolis_t = reduced_matrices(_qa, _dqa, _p)
+reduced_dynamics = ca.Function("reduced_dynamics", [_qa, _dqa, _p], [_mass_t, _coriolis_t],
+                               ["qa", "dqa", "p"], ["Mt", "Ct"], _cse)
+active_friction = ca.Function("active_friction", [_dqa, _p, _eps], [ex.active_friction(_dqa, _p, _eps)],
+                              ["dqa", "p", "eps"], ["f"], _cse)
+forward_dynamics = ca.Function("forward_dynamics", [_qa, _dqa, _tau, _p, _eps],
+                               [accelerations(_qa, _dqa, _tau, _p, _eps)],
+                               ["qa", "dqa", "tau", "p", "eps"], ["ddqa"], _cse)
+inverse_dynamics = ca.Function(
+    "inverse_dynamics", [_qa, _dqa, _ddqa, _p, _eps],
+    [ca.mtimes(_mass_t, _ddqa) + ca.mtimes(_coriolis_t, _dqa) + ex.active_friction(_dqa, _p, _eps)],
+    ["qa", "dqa", "ddqa", "p", "eps"], ["tau"], _cse)
+
+_omega, _xi = ca.SX.sym("omega_r"), ca.SX.sym("xi")
+pid_gains = ca.Function("pid_gains", [_omega, _xi], [ex.pid_gains(_omega, _xi)],
+                        ["omega_r", "xi"], ["k_p_k_d_k_i"])
+
+closed_loop = ca.Function("closed_loop", [_x, _r, _p, _p_model, _s],
+                          [closed_loop_derivative(_x, _r, _p, _p_model, _s)],
+                          ["x", "r", "p_plant", "p_model", "s"], ["dx"], _cse)
+_tau_ctl = control_torque(_x, _r, _p_model, _s)
+closed_loop_outputs = ca.Function(
+    "closed_loop_outputs", [_x, _r, _p, _p_model, _s],
+    [ca.vertcat(_r[0:2] - _x[0:2], passive_state(_x[0:2], _x[2:4], _p)[5], _tau_ctl)],
+    ["x", "r", "p_plant", "p_model", "s"], ["y"], _cse)
+
+
+def _rk4(x, r_start, r_mid, r_end, p_plant, p_model, s, dt):
+    k1 = closed_loop_derivative(x, r_start, p_plant, p_model, s)
+    k2 = closed_loop_derivative(x + dt / 2 * k1, r_mid, p_plant, p_model, s)
+    k3 = closed_loop_derivative(x + dt / 2 * k2, r_mid, p_plant, p_model, s)
+    k4 = closed_loop_derivative(x + dt * k3, r_end, p_plant, p_model, s)
+    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+_r3 = ca.SX.sym("r3", 18)
+rk4_step = ca.Function("rk4_step", [_x, _r3, _p, _p_model, _s, _dt],
+                       [_rk4(_x, _r3[0:6], _r3[6:12], _r3[12:18], _p, _p_model, _s, _dt)],
+                       ["x", "r3", "p_plant", "p_model", "s", "dt"], ["x_next"], _cse)
+
+
+def rk4_rollout(n_steps):
+    """Fixed-step RK4 roll-out of the closed loop over ``n_steps`` steps.
+
+    Parameters
+    ----------
+    n_steps : int
+        Number of RK4 steps; the roll-out reports ``n_steps + 1`` instants.
+
+    Returns
+    -------
+    casadi.Function
+        ``(x0[6], r[6 x (2 n + 1)], p_plant, p_model, s, dt) -> (x[6 x (n + 1)], y[6 x (n + 1)])``
+        with r the reference at t_0, t_0 + dt/2, t_1, ..., t_n (the RK4 stage
+        times) and y = (e1, e2, xp, yp, tau1, tau2) at every instant.
+    """
+    if int(n_steps) != n_steps or n_steps < 1:
+        raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
+    n_steps = int(n_steps)
+    x0, p_plant = ca.MX.sym("x0", 6), ca.MX.sym("p_plant", N_PARAMETERS)
+    p_model, s, dt = ca.MX.sym("p_model", N_PARAMETERS), ca.MX.sym("s", 5), ca.MX.sym("dt")
+    r = ca.MX.sym("r", 6, 2 * n_steps + 1)
+    stages = ca.vertcat(r[:, 0:2 * n_steps:2], r[:, 1:2 * n_steps:2], r[:, 2:2 * n_steps + 1:2])
+    steps = rk4_step.mapaccum("rk4_steps", n_steps)
+    x_next = steps(x0, stages, p_plant, p_model, s, dt)
+    x_all = ca.horzcat(x0, x_next)
+    outputs = closed_loop_outputs.map(n_steps + 1)
+    y_all = outputs(x_all, r[:, 0:2 * n_steps + 1:2], p_plant, p_model, s)
+    return ca.Function(f"rk4_rollout_{n_steps}", [x0, r, p_plant, p_model, s, dt], [x_all, y_all],
+                       ["x0", "r", "p_plant", "p_model", "s", "dt"], ["x", "y"])
+
+
+def batched_rollout(rollout, n_batch, parallelization="serial", n_threads=1):
+    """Map a roll-out over ``n_batch`` plant parameter vectors (one per column).
+
+    The initial state, reference, model parameters, settings and step are
+    shared; ``p_plant`` is ``n_parameters x n_batch`` and the outputs are the
+    per-vector results stacked horizontally.
+    """
+    if parallelization == "serial":
+        return rollout.map(f"{rollout.name()}_x{n_batch}", "serial", n_batch, [0, 1, 3, 4, 5], [])
+    return rollout.map(f"{rollout.name()}_x{n_batch}", parallelization, n_batch, [0, 1, 3, 4, 5], [],
+                       {"max_num_threads": n_threads} if parallelization == "thread" else {})
+
+
+def cvodes_integrator(t_grid, abstol=1e-12, reltol=1e-10):
+    """Adaptive CVODES integrator of the closed loop, for verification.
+
+    The reference enters through a time-dependent parameter: the caller's
+    reference function is sampled as the integrator's input ``r``.  Here the
+    reference is itself an expression of t, passed as a ``casadi.Function``.
+
+    Parameters
+    ----------
+    t_grid : sequence of float
+        Output times (the first is the start time).
+    abstol, reltol : float
+        CVODES tolerances.
+
+    Returns
+    -------
+    callable
+        ``make(reference) -> casadi.Function`` where ``reference`` maps t to the
+        6-vector r(t); the result maps (x0, p_plant, p_model, s) to x on t_grid.
+    """
+    t_grid = [float(t) for t in t_grid]
+
+    def make(reference):
+        x, t = ca.MX.sym("x", 6), ca.MX.sym("t")
+        p_plant, p_model, s = (ca.MX.sym(n, k) for n, k in
+                               (("p_plant", N_PARAMETERS), ("p_model", N_PARAMETERS), ("s", 5)))
+        params = ca.vertcat(p_plant, p_model, s)
+        dae = {"x": x, "t": t, "p": params,
+               "ode": closed_loop(x, reference(t), p_plant, p_model, s)}
+        opts = {"abstol": abstol, "reltol": reltol, "max_num_steps": 200000}
+        integrator = ca.integrator("closed_loop_cvodes", "cvodes", dae, t_grid[0], t_grid[1:], opts)
+        x0 = ca.MX.sym("x0", 6)
+        out = integrator(x0=x0, p=params)["xf"]
+        return ca.Function("closed_loop_cvodes_run", [x0, p_plant, p_model, s],
+                           [ca.horzcat(x0, out)], ["x0", "p_plant", "p_model", "s"], ["x"])
+
+    return make

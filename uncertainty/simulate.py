@@ -1,0 +1,270 @@
+"""Closed-loop simulation: the plant under computed torque + PID, single and batched.
+
+``Simulator`` fixes what all runs of a study share (trajectory, model
+parameters, controller, time grid) and runs the compiled RK4 roll-out of
+``generated.fivebar`` for one plant parameter vector or a batch of them.
+"""
+
+import math
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from generated import fivebar
+from uncertainty.compiled import compile_function
+from uncertainty.parameters import PARAMETERS, as_parameter_vector
+from uncertainty.trajectory import sample_reference
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """Computed torque + PID (Eqs. 15-17).
+
+    Parameters
+    ----------
+    omega_r : float
+        Closed-loop pole (rad/s).
+    xi : float
+        Damping of the second-order factor.
+    acceleration_feedforward : bool
+        Add theta_a^d'' to w_c (False: Eq. 17 as printed, the paper preset).
+    """
+
+    omega_r: float = 70.0
+    xi: float = 1.0
+    acceleration_feedforward: bool = False
+
+    def __post_init__(self):
+        for name in ("omega_r", "xi"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                    or value <= 0:
+                raise ValueError(f"controller {name} must be a positive number, got {value!r}")
+        if not isinstance(self.acceleration_feedforward, bool):
+            raise TypeError(f"controller acceleration_feedforward must be true or false, "
+                            f"got {self.acceleration_feedforward!r}")
+
+    def gains(self):
+        """(k_P, k_D, k_I) from omega_r and xi."""
+        return tuple(float(g) for g in np.asarray(fivebar.pid_gains(self.omega_r, self.xi)).ravel())
+
+
+@dataclass(frozen=True)
+class SimulationSettings:
+    """Time grid and numerical choices.
+
+    Parameters
+    ----------
+    duration : float
+        Simulated time (s); a whole multiple of ``dt``.
+    dt : float
+        RK4 step (s); outputs are reported at every step.
+    coulomb_smoothing : float
+        eps of sign(v) ~ tanh(v / eps) (rad/s); 0 for the exact sign.
+    singularity_margin : float
+        Least admissible singularity measure along the reference (a sine).
+    """
+
+    duration: float = 2.0
+    dt: float = 1e-3
+    coulomb_smoothing: float = 0.01
+    singularity_margin: float = 0.1
+
+    def __post_init__(self):
+        for name in ("duration", "dt"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                    or value <= 0:
+                raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
+        n = round(self.duration / self.dt)
+        if abs(n * self.dt - self.duration) > 1e-9 * self.duration:
+            raise ValueError(f"duration {self.duration!r} s is not a whole multiple of dt {self.dt!r} s")
+        if not (isinstance(self.coulomb_smoothing, (int, float)) and math.isfinite(self.coulomb_smoothing)
+                and self.coulomb_smoothing >= 0):
+            raise ValueError(f"coulomb_smoothing must be >= 0, got {self.coulomb_smoothing!r}")
+        if not (isinstance(self.singularity_margin, (int, float)) and 0 <= self.singularity_margin < 1):
+            raise ValueError(f"singularity_margin must be in [0, 1), got {self.singularity_margin!r}")
+
+    @property
+    def n_steps(self):
+        """Number of RK4 steps."""
+        return round(self.duration / self.dt)
+
+    @property
+    def times(self):
+        """The output instants t_k = k dt, k = 0..n_steps."""
+        return np.arange(self.n_steps + 1) * self.dt
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """One closed-loop run; arrays have one row per instant.
+
+    Attributes
+    ----------
+    t : (n,) time (s); qa, dqa : (n, 2) active joints (rad, rad/s);
+    qd, dqd : (n, 2) their references; e : (n, 2) e = qd - qa (rad);
+    tau : (n, 2) active torques (N m); xy : (n, 2) end effector P of the plant (m);
+    xy_reference : (n, 2) the reference path; plant : (n_parameters,) the plant vector.
+    """
+
+    t: np.ndarray
+    qa: np.ndarray
+    dqa: np.ndarray
+    qd: np.ndarray
+    dqd: np.ndarray
+    e: np.ndarray
+    tau: np.ndarray
+    xy: np.ndarray
+    xy_reference: np.ndarray
+    plant: np.ndarray
+
+    CSV_COLUMNS = ("t", "qa1", "qa2", "dqa1", "dqa2", "qd1", "qd2", "e1", "e2", "xp", "yp", "tau1", "tau2")
+
+    def table(self):
+        """The columns of ``CSV_COLUMNS`` as an (n, 13) array."""
+        return np.column_stack([self.t, self.qa, self.dqa, self.qd, self.e, self.xy, self.tau])
+
+    def to_csv(self, path):
+        """Write ``simulation.csv``-style text: a header of ``CSV_COLUMNS``, one row per instant."""
+        np.savetxt(path, self.table(), delimiter=",", header=",".join(self.CSV_COLUMNS), comments="", fmt="%.17g")
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """Many runs sharing one time grid; arrays have shape (n_samples, n_instants, 2)."""
+
+    t: np.ndarray
+    qa: np.ndarray
+    dqa: np.ndarray
+    e: np.ndarray
+    tau: np.ndarray
+    xy: np.ndarray
+    qd: np.ndarray
+    dqd: np.ndarray
+    xy_reference: np.ndarray
+    plants: np.ndarray
+
+    def __len__(self):
+        return self.plants.shape[0]
+
+    def __getitem__(self, i):
+        return SimulationResult(self.t, self.qa[i], self.dqa[i], self.qd, self.dqd, self.e[i], self.tau[i],
+                                self.xy[i], self.xy_reference, self.plants[i])
+
+
+@lru_cache(maxsize=8)
+def _compiled_rollout(n_steps):
+    return compile_function(fivebar.rk4_rollout(n_steps))
+
+
+class Simulator:
+    """The closed loop of one study: trajectory, model (controller) parameters, grid.
+
+    Parameters
+    ----------
+    trajectory : uncertainty.trajectory.Trajectory
+        Reference path of P.
+    model_parameters : array_like (n_parameters,)
+        Parameters of the controller's model (the nominal robot); they also
+        give the joint references through the inverse kinematics.
+    controller : ControllerSettings
+    settings : SimulationSettings
+    n_threads : int, optional
+        Threads for batches (default: the number of CPUs, at most 8).
+
+    Raises
+    ------
+    uncertainty.trajectory.TrajectoryError
+        When any point of the reference is unreachable, leaves the working
+        mode or comes within the margin of a singularity.
+    """
+
+    def __init__(self, trajectory, model_parameters, controller=None, settings=None, n_threads=None):
+        self.trajectory = trajectory
+        self.model_parameters = as_parameter_vector(model_parameters, "model parameters")
+        self.controller = controller or ControllerSettings()
+        self.settings = settings or SimulationSettings()
+        self.n_threads = n_threads or min(os.cpu_count() or 1, 8)
+        n = self.settings.n_steps
+        stage_times = np.arange(2 * n + 1) * (self.settings.dt / 2)
+        self.reference, self.xy_reference_stages = sample_reference(
+            trajectory, self.model_parameters, stage_times, self.settings.singularity_margin)
+        self.times = self.settings.times
+        k_p, k_d, k_i = self.controller.gains()
+        self.control_vector = np.array([k_p, k_d, k_i, float(self.controller.acceleration_feedforward),
+                                        self.settings.coulomb_smoothing])
+        self.initial_state = np.concatenate([self.reference[0:4, 0], np.zeros(2)])
+        self._rollouts = None
+
+    def describe(self):
+        """Settings of the closed loop as a plain dict."""
+        return {"trajectory": self.trajectory.describe(), "controller": asdict(self.controller),
+                "simulation": asdict(self.settings),
+                "model_parameters": dict(zip(PARAMETERS, self.model_parameters.tolist())),
+                "gains": dict(zip(("k_p", "k_d", "k_i"), self.control_vector[:3].tolist()))}
+
+    def _rollout_functions(self):
+        if self._rollouts is None:
+            compiled = _compiled_rollout(self.settings.n_steps)
+            # One function object per thread: each keeps its own work memory.
+            self._rollouts = [compiled] + [ca.Function(compiled) for _ in range(self.n_threads - 1)]
+        return self._rollouts
+
+    def _raw(self, plant, which=0):
+        x, y = self._rollout_functions()[which](self.initial_state, self.reference, plant,
+                                                self.model_parameters, self.control_vector, self.settings.dt)
+        return np.asarray(x).T, np.asarray(y).T
+
+    def run(self, plant=None):
+        """One run; ``plant`` defaults to the model parameters."""
+        plant = self.model_parameters if plant is None else as_parameter_vector(plant, "plant parameters")
+        x, y = self._raw(plant)
+        return self._result(plant, x, y)
+
+    def outputs(self, plants):
+        """Raw outputs of a batch: array (n_samples, n_instants, 6) of (e1, e2, xp, yp, tau1, tau2).
+
+        Also returns the states (n_samples, n_instants, 6).  Runs are spread
+        over threads; each run is independent, so the numbers do not depend
+        on the number of threads.
+        """
+        plants = np.atleast_2d(np.asarray(plants, dtype=float))
+        if plants.ndim != 2 or plants.shape[1] != len(PARAMETERS):
+            raise ValueError(f"plants must have shape (n_samples, {len(PARAMETERS)}), got {plants.shape}")
+        if not np.all(np.isfinite(plants)):
+            raise ValueError("plants has non-finite entries")
+        n_samples = plants.shape[0]
+        n_instants = self.settings.n_steps + 1
+        states = np.empty((n_samples, n_instants, 6))
+        outputs = np.empty((n_samples, n_instants, 6))
+        functions = self._rollout_functions()
+        n_workers = min(len(functions), n_samples)
+
+        def work(worker):
+            for i in range(worker, n_samples, n_workers):
+                states[i], outputs[i] = self._raw(plants[i], worker)
+
+        if n_workers <= 1:
+            work(0)
+        else:
+            with ThreadPoolExecutor(n_workers) as pool:
+                list(pool.map(work, range(n_workers)))
+        return states, outputs
+
+    def run_batch(self, plants):
+        """Runs for every row of ``plants`` (n_samples x n_parameters)."""
+        plants = np.atleast_2d(np.asarray(plants, dtype=float))
+        states, outputs = self.outputs(plants)
+        return BatchResult(self.times, states[:, :, 0:2], states[:, :, 2:4], outputs[:, :, 0:2],
+                           outputs[:, :, 4:6], outputs[:, :, 2:4], self.reference[0:2, ::2].T,
+                           self.reference[2:4, ::2].T, self.xy_reference_stages[:, ::2].T, plants.copy())
+
+    def _result(self, plant, x, y):
+        return SimulationResult(self.times, x[:, 0:2], x[:, 2:4], self.reference[0:2, ::2].T,
+                                self.reference[2:4, ::2].T, y[:, 0:2], y[:, 4:6], y[:, 2:4],
+                                self.xy_reference_stages[:, ::2].T, plant.copy())
