@@ -15,9 +15,10 @@ import casadi as ca
 import numpy as np
 
 from generated import fivebar
+from uncertainty import workspace
 
 
-class TrajectoryError(ValueError):
+class TrajectoryError(workspace.WorkspaceError):
     """A trajectory point that is unreachable, leaves the working mode or nears a singularity."""
 
 
@@ -102,11 +103,6 @@ def check_reachable(times, xy, model_parameters, singularity_margin):
     singularity_margin : float
         Least admissible value of every singularity measure (dimensionless sines).
 
-    Returns
-    -------
-    numpy.ndarray (n, 2)
-        The active angles of every point.
-
     Raises
     ------
     TrajectoryError
@@ -118,23 +114,15 @@ def check_reachable(times, xy, model_parameters, singularity_margin):
     qa = np.asarray(fivebar.inverse_kinematics.map(n)(xy.T, p)).T
     measures = np.asarray(fivebar.singularity_measures.map(n)(qa.T, p)).T
     xy_back = np.asarray(fivebar.forward_kinematics.map(n)(qa.T, p)[1]).T
-    names = ("parallel (distal links aligned)", "serial, chain 1 (stretched or folded)",
-             "serial, chain 2 (stretched or folded)")
-    for k in range(n):
-        where = f"at t = {times[k]:.6g} s, P = ({xy[k, 0]:.6g}, {xy[k, 1]:.6g}) m"
-        bad = [i + 1 for i in range(2) if not abs(cosines[k, i]) <= 1.0]
-        if bad:
-            raise TrajectoryError(f"unreachable point {where}: out of reach of chain {bad[0]}")
-        for i, name in enumerate(names):
-            if measures[k, i] <= 0:
-                raise TrajectoryError(f"the trajectory leaves the working mode {where}: "
-                                      f"{name} measure {measures[k, i]:.3g} <= 0")
-            if measures[k, i] < singularity_margin:
-                raise TrajectoryError(f"too close to a {name} singularity {where}: measure "
-                                      f"{measures[k, i]:.3g} < margin {singularity_margin:g}")
-        if not np.allclose(xy_back[k], xy[k], atol=1e-9, rtol=0):
-            raise TrajectoryError(f"the trajectory leaves the assembly mode {where}")
-    return qa
+    ok = (np.all(np.abs(cosines) <= 1.0, axis=1) & np.all(measures >= singularity_margin, axis=1)
+          & np.all(measures > 0, axis=1) & np.all(np.abs(xy_back - xy) <= 1e-9, axis=1))
+    if not np.all(ok):
+        k = int(np.argmin(ok))
+        try:
+            workspace.inverse_kinematics(xy[k], model_parameters, singularity_margin, f"at t = {times[k]:.6g} s")
+        except workspace.WorkspaceError as error:
+            raise TrajectoryError(f"trajectory refused: {error}") from None
+        raise TrajectoryError(f"trajectory refused at t = {times[k]:.6g} s")  # pragma: no cover
 
 
 def sample_reference(trajectory, model_parameters, stage_times, singularity_margin):
