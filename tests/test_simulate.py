@@ -60,12 +60,16 @@ def test_batch_of_corners_equals_single_runs(simulator, paper):
             np.testing.assert_allclose(getattr(batch[i], name), getattr(single, name), rtol=0, atol=1e-14)
 
 
-def test_batch_results_do_not_depend_on_threads(paper):
+def test_a_run_does_not_depend_on_its_batch(simulator, paper):
     rng = np.random.default_rng(1)
-    plants = np.array([friction_scaled(paper, rng.uniform(0.95, 1.05, 4)) for _ in range(6)])
-    serial = Simulator(Circle(), paper, n_threads=1).run_batch(plants)
-    threaded = Simulator(Circle(), paper, n_threads=3).run_batch(plants)
-    np.testing.assert_array_equal(serial.e, threaded.e)
+    plants = np.array([friction_scaled(paper, rng.uniform(0.95, 1.05, 4)) for _ in range(40)])
+    together = simulator.run_batch(plants)
+    order = rng.permutation(len(plants))
+    shuffled = simulator.run_batch(plants[order[:7]])
+    for j, i in enumerate(order[:7]):
+        np.testing.assert_array_equal(shuffled.e[j], together.e[i])
+    serial = Simulator(Circle(), paper, n_threads=1).run_batch(plants[:5])
+    np.testing.assert_array_equal(serial.e, together.e[:5])
 
 
 def test_reference_is_on_the_circle_with_exact_derivatives(simulator, paper):

@@ -10,7 +10,8 @@ import json
 import pathlib
 import sys
 
-from uncertainty import plots, scenario as scenario_module
+from uncertainty import analysis_cli, plots
+from uncertainty import scenario as scenario_module
 from uncertainty.parameters import parse_assignments, with_values
 from uncertainty.workspace import WorkspaceError
 
@@ -55,12 +56,7 @@ def build_parser():
     sim.add_argument("--out", required=True, help="output directory")
     sim.add_argument("--plant", help="plant values by name, e.g. v1=105,d2=47.5")
     sim.set_defaults(run=simulate)
-    try:
-        from uncertainty import analysis_cli
-    except ImportError:  # the analysis is optional while it is being built
-        analysis_cli = None
-    if analysis_cli is not None:
-        analysis_cli.add_parser(commands)
+    analysis_cli.add_parser(commands)
     return parser
 
 

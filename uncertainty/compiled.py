@@ -7,6 +7,7 @@ keyed by a hash of that code and the flags, and loads it with
 ``casadi.external``.  A second process finds the library already built.
 """
 
+import ctypes
 import hashlib
 import os
 import pathlib
@@ -16,6 +17,7 @@ import tempfile
 import warnings
 
 import casadi as ca
+import numpy as np
 
 CFLAGS = ("-O2", "-fPIC", "-shared")
 
@@ -36,27 +38,26 @@ def compiler():
     return None
 
 
-def compile_function(function, name=None):
-    """Return a natively compiled equivalent of a CasADi function.
+def build_library(function, name=None):
+    """Write a CasADi function's C code and build it into the cache.
 
     Parameters
     ----------
     function : casadi.Function
-        The function to compile.
     name : str, optional
         Name of the compiled function (default: the function's own name).
 
     Returns
     -------
-    casadi.Function
-        The compiled function, or ``function`` itself (with a warning) when no
-        C compiler is available or compilation fails.
+    pathlib.Path or None
+        The shared library, or None (with a warning) when no C compiler is
+        available or compilation fails.
     """
     name = name or function.name()
     cc = compiler()
     if cc is None:
-        warnings.warn("no C compiler found; running CasADi's virtual machine (slower)", stacklevel=2)
-        return function
+        warnings.warn("no C compiler found; running CasADi's virtual machine (slower)", stacklevel=3)
+        return None
     with tempfile.TemporaryDirectory() as tmp:
         source = pathlib.Path(tmp) / f"{name}.c"
         generator = ca.CodeGenerator(source.name, {"with_header": False})
@@ -73,7 +74,80 @@ def compile_function(function, name=None):
                                     capture_output=True, text=True)
             if result.returncode != 0:
                 warnings.warn(f"compiling {name} failed; running CasADi's virtual machine:\n{result.stderr[-2000:]}",
-                              stacklevel=2)
-                return function
+                              stacklevel=3)
+                return None
             os.replace(partial, library)
+    return library
+
+
+def compile_function(function, name=None):
+    """Return a natively compiled equivalent of a CasADi function (``casadi.external``).
+
+    Falls back to ``function`` itself, with a warning, when it cannot be compiled.
+    """
+    name = name or function.name()
+    library = build_library(function, name)
+    if library is None:
+        return function
     return ca.external(name, str(library))
+
+
+_INT = ctypes.c_longlong
+_REAL_P = ctypes.POINTER(ctypes.c_double)
+
+
+class NativeFunction:
+    """A compiled CasADi function called through ctypes on numpy arrays, without copies.
+
+    ctypes releases Python's global interpreter lock during the call, so
+    several threads can run one ``NativeFunction`` at once; each call has its
+    own work arrays.  Inputs and outputs must be dense.
+
+    Parameters
+    ----------
+    function : casadi.Function
+        The function (its C code is built with ``build_library``).
+    """
+
+    def __init__(self, function):
+        self.function = function
+        self.name = function.name()
+        library = build_library(function, self.name)
+        if library is None:
+            raise RuntimeError(f"cannot compile {self.name}")
+        self._library = ctypes.CDLL(str(library))
+        self._entry = getattr(self._library, self.name)
+        self._entry.restype = ctypes.c_int
+        self._entry.argtypes = [ctypes.POINTER(_REAL_P), ctypes.POINTER(_REAL_P), ctypes.POINTER(_INT),
+                                ctypes.POINTER(ctypes.c_double), ctypes.c_int]
+        sizes = [_INT() for _ in range(4)]
+        getattr(self._library, f"{self.name}_work")(*[ctypes.byref(v) for v in sizes])
+        self._sizes = [v.value for v in sizes]
+        for i in range(function.n_in()):
+            if function.nnz_in(i) != function.numel_in(i):
+                raise ValueError(f"{self.name}: input {i} is not dense")
+        self.input_shapes = [function.size_in(i) for i in range(function.n_in())]
+        self.output_shapes = [function.size_out(i) for i in range(function.n_out())]
+
+    def __call__(self, *inputs, outputs=None):
+        """Evaluate; inputs are array-likes of the function's input shapes (column-major).
+
+        Returns the outputs as Fortran-ordered arrays (or fills ``outputs``).
+        """
+        n_arg, n_res, n_iw, n_w = self._sizes
+        arrays = []
+        for value, shape in zip(inputs, self.input_shapes):
+            array = np.asarray(value, dtype=float)
+            if array.shape != shape or not array.flags.f_contiguous:
+                array = np.asfortranarray(array.reshape(shape, order="F"))
+            arrays.append(array)
+        if outputs is None:
+            outputs = [np.empty(shape, order="F") for shape in self.output_shapes]
+        arg = (_REAL_P * max(n_arg, len(arrays)))(*[a.ctypes.data_as(_REAL_P) for a in arrays])
+        res = (_REAL_P * max(n_res, len(outputs)))(*[o.ctypes.data_as(_REAL_P) for o in outputs])
+        iw = (_INT * max(n_iw, 1))()
+        w = np.empty(max(n_w, 1))
+        status = self._entry(arg, res, iw, w.ctypes.data_as(_REAL_P), 0)
+        if status != 0:
+            raise RuntimeError(f"{self.name} returned {status}")
+        return outputs

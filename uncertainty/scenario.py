@@ -64,9 +64,9 @@ class Scenario:
     dispersion: dict = field(default_factory=lambda: {"v1": 5.0, "v2": 5.0, "d1": 5.0, "d2": 5.0})
     analysis: AnalysisSettings = field(default_factory=AnalysisSettings)
 
-    def simulator(self, n_threads=None):
+    def simulator(self):
         """The closed loop of this scenario (the trajectory is checked here)."""
-        return Simulator(self.trajectory, self.robot, self.controller, self.simulation, n_threads)
+        return Simulator(self.trajectory, self.robot, self.controller, self.simulation)
 
     @property
     def uncertain(self):

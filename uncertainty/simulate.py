@@ -11,11 +11,10 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from functools import lru_cache
 
-import casadi as ca
 import numpy as np
 
 from generated import fivebar
-from uncertainty.compiled import compile_function
+from uncertainty.compiled import NativeFunction
 from uncertainty.parameters import PARAMETERS, as_parameter_vector
 from uncertainty.trajectory import sample_reference
 
@@ -158,8 +157,16 @@ class BatchResult:
 
 
 @lru_cache(maxsize=8)
-def _compiled_rollout(n_steps):
-    return compile_function(fivebar.rk4_rollout(n_steps))
+def _native_rollout(n_steps):
+    return NativeFunction(fivebar.rk4_rollout(n_steps))
+
+
+def default_threads():
+    """Threads for batches: the CPUs this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
 
 
 class Simulator:
@@ -175,7 +182,9 @@ class Simulator:
     controller : ControllerSettings
     settings : SimulationSettings
     n_threads : int, optional
-        Threads for batches (default: the number of CPUs, at most 8).
+        Threads for batches (default: the usable CPUs).  The compiled roll-out
+        runs outside Python's interpreter lock; each run is independent, so the
+        numbers do not depend on the number of threads.
 
     Raises
     ------
@@ -185,11 +194,14 @@ class Simulator:
     """
 
     def __init__(self, trajectory, model_parameters, controller=None, settings=None, n_threads=None):
+        if n_threads is not None and (isinstance(n_threads, bool) or not isinstance(n_threads, int)
+                                      or n_threads < 1):
+            raise ValueError(f"n_threads must be a positive integer, got {n_threads!r}")
+        self.n_threads = n_threads or default_threads()
         self.trajectory = trajectory
         self.model_parameters = as_parameter_vector(model_parameters, "model parameters")
         self.controller = controller or ControllerSettings()
         self.settings = settings or SimulationSettings()
-        self.n_threads = n_threads or min(os.cpu_count() or 1, 8)
         n = self.settings.n_steps
         stage_times = np.arange(2 * n + 1) * (self.settings.dt / 2)
         self.reference, self.xy_reference_stages = sample_reference(
@@ -199,7 +211,10 @@ class Simulator:
         self.control_vector = np.array([k_p, k_d, k_i, float(self.controller.acceleration_feedforward),
                                         self.settings.coulomb_smoothing])
         self.initial_state = np.concatenate([self.reference[0:4, 0], np.zeros(2)])
-        self._rollouts = None
+        # Inputs shared by every run, laid out once as the compiled code reads them.
+        self._shared = [np.asfortranarray(a, dtype=float) for a in
+                        (self.initial_state, self.reference, self.model_parameters, self.control_vector,
+                         np.array([[self.settings.dt]]))]
 
     def describe(self):
         """Settings of the closed loop as a plain dict."""
@@ -208,52 +223,50 @@ class Simulator:
                 "model_parameters": dict(zip(PARAMETERS, self.model_parameters.tolist())),
                 "gains": dict(zip(("k_p", "k_d", "k_i"), self.control_vector[:3].tolist()))}
 
-    def _rollout_functions(self):
-        if self._rollouts is None:
-            compiled = _compiled_rollout(self.settings.n_steps)
-            # One function object per thread: each keeps its own work memory.
-            self._rollouts = [compiled] + [ca.Function(compiled) for _ in range(self.n_threads - 1)]
-        return self._rollouts
-
-    def _raw(self, plant, which=0):
-        x, y = self._rollout_functions()[which](self.initial_state, self.reference, plant,
-                                                self.model_parameters, self.control_vector, self.settings.dt)
-        return np.asarray(x).T, np.asarray(y).T
+    def _rollout(self, plant):
+        x0, r, p_model, s, dt = self._shared
+        return _native_rollout(self.settings.n_steps)(x0, r, plant, p_model, s, dt)
 
     def run(self, plant=None):
         """One run; ``plant`` defaults to the model parameters."""
         plant = self.model_parameters if plant is None else as_parameter_vector(plant, "plant parameters")
-        x, y = self._raw(plant)
-        return self._result(plant, x, y)
+        x, y = self._rollout(plant)
+        return self._result(plant, x.T, y.T)
 
     def outputs(self, plants):
-        """Raw outputs of a batch: array (n_samples, n_instants, 6) of (e1, e2, xp, yp, tau1, tau2).
+        """Raw states and outputs of a batch of runs.
 
-        Also returns the states (n_samples, n_instants, 6).  Runs are spread
-        over threads; each run is independent, so the numbers do not depend
-        on the number of threads.
+        Parameters
+        ----------
+        plants : array_like (n_samples, n_parameters)
+
+        Returns
+        -------
+        (numpy.ndarray, numpy.ndarray)
+            States (n_samples, n_instants, 6) of ``generated.fivebar.STATE`` and
+            outputs (n_samples, n_instants, 6) of ``generated.fivebar.OUTPUTS``.
+            Each run is independent of the others in its batch.
         """
         plants = np.atleast_2d(np.asarray(plants, dtype=float))
         if plants.ndim != 2 or plants.shape[1] != len(PARAMETERS):
             raise ValueError(f"plants must have shape (n_samples, {len(PARAMETERS)}), got {plants.shape}")
         if not np.all(np.isfinite(plants)):
             raise ValueError("plants has non-finite entries")
-        n_samples = plants.shape[0]
-        n_instants = self.settings.n_steps + 1
+        n_samples, n_instants = plants.shape[0], self.settings.n_steps + 1
         states = np.empty((n_samples, n_instants, 6))
         outputs = np.empty((n_samples, n_instants, 6))
-        functions = self._rollout_functions()
-        n_workers = min(len(functions), n_samples)
 
-        def work(worker):
-            for i in range(worker, n_samples, n_workers):
-                states[i], outputs[i] = self._raw(plants[i], worker)
+        def work(i):
+            x, y = self._rollout(np.ascontiguousarray(plants[i]))
+            states[i], outputs[i] = x.T, y.T
 
+        n_workers = min(self.n_threads, n_samples)
         if n_workers <= 1:
-            work(0)
+            for i in range(n_samples):
+                work(i)
         else:
             with ThreadPoolExecutor(n_workers) as pool:
-                list(pool.map(work, range(n_workers)))
+                list(pool.map(work, range(n_samples)))
         return states, outputs
 
     def run_batch(self, plants):

@@ -1,0 +1,89 @@
+"""Running min/max envelopes of simulated outputs over nested alpha-cut boxes.
+
+Every simulated trajectory updates the bounds at every instant of every
+alpha-level whose box contains its parameter vector; boxes are nested, so a
+point of an inner box also informs every outer one and the bounds are nested
+by construction.
+"""
+
+import numpy as np
+
+OUTPUT_NAMES = ("e1", "e2", "e_sum", "xp", "yp")
+
+
+def output_values(raw, names):
+    """Outputs of Eq. 22 from raw roll-out outputs.
+
+    Parameters
+    ----------
+    raw : ndarray (..., n_instants, 6)
+        (e1, e2, xp, yp, tau1, tau2) per instant.
+    names : sequence of str
+        Outputs among ``OUTPUT_NAMES``.
+
+    Returns
+    -------
+    numpy.ndarray (..., len(names), n_instants)
+    """
+    columns = {"e1": raw[..., 0], "e2": raw[..., 1], "e_sum": np.abs(raw[..., 0]) + np.abs(raw[..., 1]),
+               "xp": raw[..., 2], "yp": raw[..., 3]}
+    return np.stack([columns[name] for name in names], axis=-2)
+
+
+class Envelope:
+    """Lower and upper bounds per alpha-level, output and instant, with their arguments.
+
+    Parameters
+    ----------
+    boxes : ndarray (n_alpha, n_vars, 2)
+        Nested boxes, one per alpha-level.
+    n_outputs, n_instants : int
+    """
+
+    def __init__(self, boxes, n_outputs, n_instants):
+        self.boxes = np.asarray(boxes, dtype=float)
+        n_alpha, n_vars = self.boxes.shape[0], self.boxes.shape[1]
+        self.bounds = np.empty((n_outputs, n_alpha, n_instants, 2))
+        self.bounds[..., 0] = np.inf
+        self.bounds[..., 1] = -np.inf
+        self.arguments = np.full((n_outputs, n_alpha, n_instants, 2, n_vars), np.nan)
+        self.n_points = 0
+
+    def inside(self, points):
+        """Boolean (n_points, n_alpha): which boxes contain each point."""
+        points = np.atleast_2d(points)
+        lower, upper = self.boxes[None, :, :, 0], self.boxes[None, :, :, 1]
+        p = points[:, None, :]
+        return np.all((p >= lower) & (p <= upper), axis=2)
+
+    def update(self, points, values):
+        """Take simulated points (n, n_vars) and their outputs (n, n_outputs, n_instants)."""
+        points = np.atleast_2d(points)
+        membership = self.inside(points)
+        self.n_points += len(points)
+        for a in range(self.boxes.shape[0]):
+            chosen = np.flatnonzero(membership[:, a])
+            if chosen.size == 0:
+                continue
+            v = values[chosen]
+            low_index, high_index = np.argmin(v, axis=0), np.argmax(v, axis=0)
+            low = np.take_along_axis(v, low_index[None], axis=0)[0]
+            high = np.take_along_axis(v, high_index[None], axis=0)[0]
+            better_low = low < self.bounds[:, a, :, 0]
+            better_high = high > self.bounds[:, a, :, 1]
+            self.bounds[:, a, :, 0] = np.where(better_low, low, self.bounds[:, a, :, 0])
+            self.bounds[:, a, :, 1] = np.where(better_high, high, self.bounds[:, a, :, 1])
+            self.arguments[:, a, :, 0] = np.where(better_low[..., None], points[chosen][low_index],
+                                                  self.arguments[:, a, :, 0])
+            self.arguments[:, a, :, 1] = np.where(better_high[..., None], points[chosen][high_index],
+                                                  self.arguments[:, a, :, 1])
+
+    def improvement(self, values, reference_bounds, scale):
+        """Sum over outputs, instants and both bounds of how far values pass ``reference_bounds``.
+
+        values : (n, n_outputs, n_instants); reference_bounds : (n_outputs, n_instants, 2);
+        scale : (n_outputs,) normalisation.  Returns (n,).
+        """
+        below = np.maximum(reference_bounds[None, :, :, 0] - values, 0.0)
+        above = np.maximum(values - reference_bounds[None, :, :, 1], 0.0)
+        return ((below + above).sum(axis=2) / scale[None, :]).sum(axis=1)

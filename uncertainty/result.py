@@ -1,0 +1,146 @@
+"""The fuzzy response: bounds per output, alpha-level and instant, saved as plain files.
+
+Files (no pickles): ``envelope.csv`` (the contract: ``output,alpha,t,lower,upper``),
+``meta.json`` (settings, counts, versions, seed, wall time) and ``arrays.npz``
+(bounds, the parameter vectors attaining them, boxes, reference).
+"""
+
+import json
+import pathlib
+import platform
+from dataclasses import dataclass, field
+from importlib import metadata
+
+import numpy as np
+
+from uncertainty import plots
+
+ARRAYS = ("t", "bounds", "arguments", "boxes", "nominal", "xy_reference", "qd", "robot")
+
+
+def versions():
+    """Versions of the packages the numbers depend on."""
+    out = {"python": platform.python_version()}
+    for package in ("fivebar-fuzzy", "casadi", "sympy", "numpy", "scipy"):
+        try:
+            out[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            out[package] = None
+    return out
+
+
+@dataclass(frozen=True)
+class FuzzyResult:
+    """Result of ``uncertainty.analyze``.
+
+    Attributes
+    ----------
+    t : (n_instants,) time (s).
+    outputs : names of the outputs (first axis of ``bounds``).
+    alpha_levels : the alpha-levels (second axis).
+    bounds : (n_outputs, n_alpha, n_instants, 2) lower and upper bounds.
+    arguments : (n_outputs, n_alpha, n_instants, 2, n_uncertain) parameter vectors attaining them.
+    uncertain : names of the uncertain parameters (last axis of ``arguments``).
+    boxes : (n_alpha, n_uncertain, 2) alpha-cut boxes.
+    nominal : (n_outputs, n_instants) outputs of the nominal simulation.
+    xy_reference, qd : (n_instants, 2) reference path and joint references.
+    robot : nominal parameter vector.
+    n_simulations : trajectories simulated.
+    counts : bounds certified, polished, improved by the polish, ...
+    settings : the scenario as plain settings.
+    seed : the seed of the global search.
+    wall_s : wall time of the analysis (s).
+    """
+
+    t: np.ndarray
+    outputs: tuple
+    alpha_levels: tuple
+    bounds: np.ndarray
+    arguments: np.ndarray
+    uncertain: tuple
+    boxes: np.ndarray
+    nominal: np.ndarray
+    xy_reference: np.ndarray
+    qd: np.ndarray
+    robot: np.ndarray
+    n_simulations: int
+    counts: dict
+    settings: dict
+    seed: int
+    wall_s: float
+    versions: dict = field(default_factory=versions)
+
+    def bound(self, output, alpha_level):
+        """(n_instants, 2) bounds of one output at one alpha-level."""
+        if output not in self.outputs:
+            raise KeyError(f"output {output!r} not in this result; available: {', '.join(self.outputs)}")
+        matches = [i for i, a in enumerate(self.alpha_levels) if abs(a - alpha_level) < 1e-12]
+        if not matches:
+            raise KeyError(f"alpha-level {alpha_level!r} not in this result; available: {self.alpha_levels}")
+        return self.bounds[self.outputs.index(output), matches[0]]
+
+    def peak_envelope(self):
+        """{output: {alpha: max over t of (upper - lower)}}."""
+        return {o: {a: float(np.max(self.bounds[i, k, :, 1] - self.bounds[i, k, :, 0]))
+                    for k, a in enumerate(self.alpha_levels)} for i, o in enumerate(self.outputs)}
+
+    def meta(self):
+        """The content of ``meta.json``."""
+        return {"wall_s": self.wall_s, "n_simulations": self.n_simulations, "settings": self.settings,
+                "versions": self.versions, "seed": self.seed, "counts": self.counts,
+                "outputs": list(self.outputs), "alpha_levels": list(self.alpha_levels),
+                "uncertain": list(self.uncertain), "peak_envelope": self.peak_envelope()}
+
+    def envelope_rows(self):
+        """Rows (output, alpha, t, lower, upper) of ``envelope.csv``."""
+        for i, output in enumerate(self.outputs):
+            for k, alpha_level in enumerate(self.alpha_levels):
+                for n, t in enumerate(self.t):
+                    yield output, alpha_level, t, self.bounds[i, k, n, 0], self.bounds[i, k, n, 1]
+
+    def to_csv(self, path):
+        """Write ``envelope.csv``: header ``output,alpha,t,lower,upper``, one row per output, level, instant."""
+        with open(path, "w") as handle:
+            handle.write("output,alpha,t,lower,upper\n")
+            for output, alpha_level, t, lower, upper in self.envelope_rows():
+                handle.write(f"{output},{alpha_level:.17g},{t:.17g},{lower:.17g},{upper:.17g}\n")
+
+    def save(self, directory):
+        """Write envelope.csv, meta.json and arrays.npz into ``directory``."""
+        directory = pathlib.Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        self.to_csv(directory / "envelope.csv")
+        np.savez_compressed(directory / "arrays.npz", **{name: getattr(self, name) for name in ARRAYS})
+        (directory / "meta.json").write_text(json.dumps(self.meta(), indent=2) + "\n")
+
+    @classmethod
+    def load(cls, directory):
+        """Read a result written by ``save``."""
+        directory = pathlib.Path(directory)
+        meta = json.loads((directory / "meta.json").read_text())
+        with np.load(directory / "arrays.npz") as arrays:
+            data = {name: arrays[name] for name in ARRAYS}
+        return cls(outputs=tuple(meta["outputs"]), alpha_levels=tuple(meta["alpha_levels"]),
+                   uncertain=tuple(meta["uncertain"]), n_simulations=meta["n_simulations"], counts=meta["counts"],
+                   settings=meta["settings"], seed=meta["seed"], wall_s=meta["wall_s"], versions=meta["versions"],
+                   **data)
+
+    def _bounds_of(self, output):
+        return self.bounds[self.outputs.index(output)]
+
+    def plot_workspace(self, ax=None):
+        """Fig. 6."""
+        return plots.workspace(self.xy_reference, self.robot, self.qd[0], ax=ax)
+
+    def plot_joint_reference(self, ax=None):
+        """Fig. 7."""
+        return plots.joint_reference(self.t, self.qd, ax=ax)
+
+    def plot_joint_error(self, axes=None):
+        """Fig. 8 (needs outputs e1 and e2)."""
+        return plots.joint_error(self.t, {o: self._bounds_of(o) for o in ("e1", "e2")}, self.alpha_levels, axes)
+
+    def plot_end_effector(self, ax=None):
+        """Fig. 9 (needs outputs xp and yp)."""
+        return plots.end_effector(self.xy_reference, self._bounds_of("xp"), self._bounds_of("yp"),
+                                  self.alpha_levels, ax=ax)
