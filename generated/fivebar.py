@@ -131,6 +131,28 @@ def closed_loop_derivative(x, r, p_plant, p_model, s):
     return ca.vertcat(dqa, ddqa, r[0:2] - qa)
 
 
+FRICTION = ("v1", "v2", "d1", "d2")
+FRICTION_INDICES = tuple(PARAMETERS.index(name) for name in FRICTION)
+if FRICTION_INDICES != tuple(range(N_PARAMETERS - len(FRICTION), N_PARAMETERS)):
+    raise RuntimeError("friction_only_derivative expects v1 v2 d1 d2 last in PARAMETERS")
+
+
+def friction_only_derivative(x, r, p_plant, p_model, s):
+    """dx/dt when the plant differs from the model in friction only (v1 v2 d1 d2).
+
+    With M_t and C_t of the model equal to the plant's, Eq. 15 cancels them
+    exactly: theta_a'' = w_c + M_t^-1 (f_a_hat - f_a), half the work of
+    ``closed_loop_derivative``.  Only the friction entries of ``p_plant`` are read.
+    """
+    qa, dqa, ie = x[0:2], x[2:4], x[4:6]
+    mass_t, _ = reduced_terms(qa, dqa, p_model)
+    p_friction = ca.vertcat(p_model[:FRICTION_INDICES[0]], p_plant[FRICTION_INDICES[0]:])
+    mismatch = ex.active_friction(dqa, p_model, s[4]) - ex.active_friction(dqa, p_friction, s[4])
+    e, de = r[0:2] - qa, r[2:4] - dqa
+    w = s[0] * e + s[1] * de + s[2] * ie + s[3] * r[4:6]
+    return ca.vertcat(dqa, w + solve2(mass_t, mismatch), e)
+
+
 _qa, _dqa, _ddqa, _tau = (ca.SX.sym(n, 2) for n in ("qa", "dqa", "ddqa", "tau"))
 _q, _dq = ca.SX.sym("q", 4), ca.SX.sym("dq", 4)
 _xy = ca.SX.sym("xy", 2)
@@ -193,27 +215,34 @@ closed_loop_outputs = ca.Function(
     ["x", "r", "p_plant", "p_model", "s"], ["y"], _cse)
 
 
-def _rk4(x, r_start, r_mid, r_end, p_plant, p_model, s, dt):
-    k1 = closed_loop_derivative(x, r_start, p_plant, p_model, s)
-    k2 = closed_loop_derivative(x + dt / 2 * k1, r_mid, p_plant, p_model, s)
-    k3 = closed_loop_derivative(x + dt / 2 * k2, r_mid, p_plant, p_model, s)
-    k4 = closed_loop_derivative(x + dt * k3, r_end, p_plant, p_model, s)
+def _rk4(derivative, x, r_start, r_mid, r_end, p_plant, p_model, s, dt):
+    k1 = derivative(x, r_start, p_plant, p_model, s)
+    k2 = derivative(x + dt / 2 * k1, r_mid, p_plant, p_model, s)
+    k3 = derivative(x + dt / 2 * k2, r_mid, p_plant, p_model, s)
+    k4 = derivative(x + dt * k3, r_end, p_plant, p_model, s)
     return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 _r3 = ca.SX.sym("r3", 18)
 rk4_step = ca.Function("rk4_step", [_x, _r3, _p, _p_model, _s, _dt],
-                       [_rk4(_x, _r3[0:6], _r3[6:12], _r3[12:18], _p, _p_model, _s, _dt)],
+                       [_rk4(closed_loop_derivative, _x, _r3[0:6], _r3[6:12], _r3[12:18], _p, _p_model, _s, _dt)],
                        ["x", "r3", "p_plant", "p_model", "s", "dt"], ["x_next"], _cse)
+rk4_step_friction_only = ca.Function(
+    "rk4_step_friction_only", [_x, _r3, _p, _p_model, _s, _dt],
+    [_rk4(friction_only_derivative, _x, _r3[0:6], _r3[6:12], _r3[12:18], _p, _p_model, _s, _dt)],
+    ["x", "r3", "p_plant", "p_model", "s", "dt"], ["x_next"], _cse)
 
 
-def rk4_rollout(n_steps):
+def rk4_rollout(n_steps, friction_only=False):
     """Fixed-step RK4 roll-out of the closed loop over ``n_steps`` steps.
 
     Parameters
     ----------
     n_steps : int
         Number of RK4 steps; the roll-out reports ``n_steps + 1`` instants.
+    friction_only : bool
+        Use ``friction_only_derivative``: valid only when the plant equals the
+        model but for v1 v2 d1 d2 (the other plant entries are not read).
 
     Returns
     -------
@@ -229,12 +258,13 @@ def rk4_rollout(n_steps):
     p_model, s, dt = ca.MX.sym("p_model", N_PARAMETERS), ca.MX.sym("s", 5), ca.MX.sym("dt")
     r = ca.MX.sym("r", 6, 2 * n_steps + 1)
     stages = ca.vertcat(r[:, 0:2 * n_steps:2], r[:, 1:2 * n_steps:2], r[:, 2:2 * n_steps + 1:2])
-    steps = rk4_step.mapaccum("rk4_steps", n_steps)
+    steps = (rk4_step_friction_only if friction_only else rk4_step).mapaccum("rk4_steps", n_steps)
     x_next = steps(x0, stages, p_plant, p_model, s, dt)
     x_all = ca.horzcat(x0, x_next)
     outputs = closed_loop_outputs.map(n_steps + 1)
     y_all = outputs(x_all, r[:, 0:2 * n_steps + 1:2], p_plant, p_model, s)
-    return ca.Function(f"rk4_rollout_{n_steps}", [x0, r, p_plant, p_model, s, dt], [x_all, y_all],
+    name = f"rk4_rollout_{'friction_' if friction_only else ''}{n_steps}"
+    return ca.Function(name, [x0, r, p_plant, p_model, s, dt], [x_all, y_all],
                        ["x0", "r", "p_plant", "p_model", "s", "dt"], ["x", "y"])
 
 

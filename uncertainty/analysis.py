@@ -29,13 +29,17 @@ from uncertainty.envelope import Envelope, output_values
 from uncertainty.fuzzy import FuzzyNumber, alpha_cut_box
 from uncertainty.parameters import INDEX
 from uncertainty.polish import BoundPolisher
+from uncertainty.refine import refine, refine_zero_errors
 from uncertainty.result import FuzzyResult
 from uncertainty.sensitivity import output_sensitivities
 
 #: A bound is certified when the first-order gain its incumbent could still make
-#: over the box is below this fraction of the output's envelope peak.
+#: over the box is at most this fraction of the output's envelope peak.
 CERTIFY_TOLERANCE = 1e-4
 MAX_CORNER_VARIABLES = 10
+#: Edge lattices are simulated for up to this many uncertain parameters.
+MAX_EDGE_VARIABLES = 6
+POINTS_PER_EDGE = 17
 
 
 class Progress:
@@ -66,6 +70,26 @@ def fuzzy_parameters(scenario):
     """Triangular fuzzy numbers (Eq. 23) of the scenario's uncertain parameters."""
     return [FuzzyNumber.from_dispersion(scenario.robot[INDEX[name]], scenario.dispersion[name])
             for name in scenario.uncertain]
+
+
+def edge_lattice(box, points_per_edge):
+    """Points on every edge of a box (n 2^(n-1) edges), ``points_per_edge`` per edge, corners included.
+
+    The extremes of these responses mostly sit on corners; where they do not,
+    one coordinate is usually interior: an edge.
+    """
+    n = box.shape[0]
+    fractions = np.linspace(0.0, 1.0, points_per_edge)
+    codes = (np.arange(2 ** (n - 1))[:, None] >> np.arange(n - 1)[None, :]) & 1
+    points = []
+    for free in range(n):
+        others = [j for j in range(n) if j != free]
+        unit = np.zeros((len(codes), len(fractions), n))
+        unit[:, :, others] = codes[:, None, :]
+        unit[:, :, free] = fractions[None, :]
+        points.append(unit.reshape(-1, n))
+    unit = np.vstack(points)
+    return np.unique(box[:, 0] + unit * (box[:, 1] - box[:, 0]), axis=0)
 
 
 def corners(box):
@@ -129,81 +153,168 @@ def _global_search(study, boxes, alpha_levels, settings, rng, progress):
     return n_runs
 
 
-def _output_gradient(name, row, y, dy, instant):
-    """Value and gradient (n_vars,) of one output at one instant from sensitivities."""
-    if name == "e_sum":
-        signs = np.where(y[instant, 0:2] >= 0, 1.0, -1.0)
-        return None, signs @ dy[instant, 0:2, :]
-    return None, dy[instant, row, :]
-
-
 RAW_ROWS = {"e1": 0, "e2": 1, "xp": 2, "yp": 3}
 
 
-def first_order_gain(point, gradient, box, direction):
-    """The gain a first-order step inside the box could still make for ``direction * f``."""
-    g = direction * gradient
+def first_order_gains(points, gradients, box, direction):
+    """Gain a first-order move inside the box could still make, for many bounds at once.
+
+    Parameters
+    ----------
+    points, gradients : ndarray (n, n_vars)
+        Incumbents and the gradients of their objectives there.
+    box : ndarray (n_vars, 2)
+    direction : float or ndarray (n,)
+        1 for a maximum, -1 for a minimum.
+
+    Returns
+    -------
+    numpy.ndarray (n,)
+        sum_i max(g_i, 0) (room up) + max(-g_i, 0) (room down), g = direction * gradient:
+        zero exactly where the first-order (KKT) conditions of the box problem hold.
+    """
+    g = np.asarray(direction)[..., None] * gradients
     width = box[:, 1] - box[:, 0]
     tol = 1e-12 * np.maximum(np.abs(box).max(axis=1), 1.0)
-    room_up = np.where(width > 0, box[:, 1] - point, 0.0)
-    room_down = np.where(width > 0, point - box[:, 0], 0.0)
+    room_up = np.where(width > 0, box[:, 1] - points, 0.0)
+    room_down = np.where(width > 0, points - box[:, 0], 0.0)
     room_up = np.where(room_up > tol, room_up, 0.0)
     room_down = np.where(room_down > tol, room_down, 0.0)
-    return float(np.sum(np.maximum(g, 0.0) * room_up + np.maximum(-g, 0.0) * room_down))
+    return np.sum(np.maximum(g, 0.0) * room_up + np.maximum(-g, 0.0) * room_down, axis=-1)
+
+
+class BoundCertifier:
+    """First-order optimality of every bound's incumbent, from exact sensitivities.
+
+    ``gains[o, a, side, k]`` is the first-order gain still available to the
+    bound (output o, level a, lower/upper side, instant k), relative to the
+    output's envelope peak; a bound is certified when it is at most
+    ``CERTIFY_TOLERANCE``.  A minimum of e_sum whose incumbent has e_i = 0
+    sits on a kink; it is never certified by this test (the polish decides).
+    """
+
+    rows = {"e1": 0, "e2": 1, "xp": 2, "yp": 3}
+
+    def __init__(self, study, boxes, levels):
+        self.study = study
+        self.boxes = boxes
+        self.levels = levels
+        self.cache = {}
+        envelope = study.envelope
+        scale = np.max(envelope.bounds[..., 1] - envelope.bounds[..., 0], axis=(1, 2))
+        self.scale = np.where(scale > 0, scale, 1.0)
+        n_out, _, n_t, _ = envelope.bounds.shape
+        self.gains = np.zeros((n_out, len(boxes), 2, n_t))
+
+    def sensitivities(self, points):
+        """Cache y, dy/dx for the points not seen yet."""
+        new = [p for p in np.unique(np.atleast_2d(points), axis=0) if p.tobytes() not in self.cache]
+        if new:
+            y, dy = output_sensitivities(self.study.simulator, self.study.plants(np.array(new)), self.study.indices)
+            for i, point in enumerate(new):
+                self.cache[point.tobytes()] = (y[i], dy[i])
+
+    def refresh(self, mask=None):
+        """Recompute the gains of the bounds in ``mask`` (o, a, side, k), or of all."""
+        envelope = self.study.envelope
+        arguments = envelope.arguments.transpose(0, 1, 3, 2, 4)  # (o, a, side, k, n_vars)
+        if mask is None:
+            mask = np.zeros(self.gains.shape, dtype=bool)
+            mask[:, self.levels] = True
+        if "e_sum" in self.study.outputs:
+            # A minimum of |e1| + |e2| at most the tolerance is certified by its value alone.
+            o = self.study.outputs.index("e_sum")
+            value = envelope.bounds[o, :, :, 0] / self.scale[o]
+            settled = mask[o, :, 0] & (value <= CERTIFY_TOLERANCE)
+            self.gains[o, :, 0][settled] = value[settled]
+            mask = mask.copy()
+            mask[o, :, 0] &= ~settled
+        selected = np.argwhere(mask)
+        if selected.size == 0:
+            return
+        points = arguments[tuple(selected.T)]
+        self.sensitivities(points)
+        keys = [p.tobytes() for p in points]
+        for key in set(keys):
+            rows = selected[[i for i, k in enumerate(keys) if k == key]]
+            y, dy = self.cache[key]
+            point = np.frombuffer(key)
+            for o in np.unique(rows[:, 0]):
+                name = self.study.outputs[o]
+                part = rows[rows[:, 0] == o]
+                k = part[:, 3]
+                direction = np.where(part[:, 2] == 1, 1.0, -1.0)
+                if name == "e_sum":
+                    e = y[k, 0:2]
+                    signs = np.where(e >= 0, 1.0, -1.0)
+                    gradient = np.einsum("ni,niv->nv", signs, dy[k, 0:2, :])
+                    kink = (direction < 0) & np.any(np.abs(e) < 1e-14, axis=1) & \
+                        np.any(np.abs(dy[k, 0:2, :]).sum(axis=2) > 0, axis=1)
+                else:
+                    gradient = dy[k, RAW_ROWS[name], :]
+                    kink = np.zeros(len(k), dtype=bool)
+                for a in np.unique(part[:, 1]):
+                    here = part[:, 1] == a
+                    gains = first_order_gains(np.broadcast_to(point, (here.sum(), len(point))),
+                                              gradient[here], self.boxes[a], direction[here]) / self.scale[o]
+                    if name == "e_sum":
+                        # |e1| + |e2| >= 0: a minimum cannot fall by more than its value.
+                        value = np.abs(y[k[here], 0:2]).sum(axis=1) / self.scale[o]
+                        gains = np.where(direction[here] < 0, np.minimum(gains, value), gains)
+                    gains = np.where(kink[here], np.inf, gains)
+                    self.gains[o, a, part[here, 2], part[here, 3]] = gains
 
 
 def _certify_and_polish(study, boxes, alpha_levels, budget, progress):
-    """Check every bound's incumbent; polish the worst by IPOPT. Returns counts."""
+    """Certify every bound's incumbent; polish the worst by IPOPT, greedily. Returns counts.
+
+    Each polished point is simulated, and its trajectory updates every bound it
+    betters; those bounds are certified again at their new incumbent, so one
+    polish usually settles its neighbouring instants too.
+    """
     envelope = study.envelope
-    names = study.outputs
-    scale = np.max(envelope.bounds[:, :, :, 1] - envelope.bounds[:, :, :, 0], axis=(1, 2))
-    scale = np.where(scale > 0, scale, 1.0)
-    candidates = []
-    n_certified = 0
-    n_bounds = 0
-    sensitivities = {}
     levels = [a for a in range(len(alpha_levels)) if np.any(boxes[a][:, 1] > boxes[a][:, 0])]
-    incumbents = np.unique(envelope.arguments[:, levels].reshape(-1, len(study.indices)), axis=0)
-    for j, point in enumerate(incumbents):
-        sensitivities[point.tobytes()] = output_sensitivities(study.simulator, study.plants(point[None])[0],
-                                                              study.indices)
-        progress("sensitivities", j + 1, len(incumbents))
-    n_instants = envelope.bounds.shape[2]
-    for o, name in enumerate(names):
-        for a in levels:
-            for side, direction in ((0, -1.0), (1, 1.0)):
-                for k in range(n_instants):
-                    n_bounds += 1
-                    point = envelope.arguments[o, a, k, side]
-                    y, dy = sensitivities[point.tobytes()]
-                    if name == "e_sum":
-                        e = y[k, 0:2]
-                        if direction < 0 and np.any(np.abs(e) < 1e-14) and np.any(dy[k, 0:2] != 0):
-                            candidates.append((np.inf, o, a, side, k, point.copy(), e.copy()))
-                            continue
-                        gradient = np.where(e >= 0, 1.0, -1.0) @ dy[k, 0:2, :]
-                    else:
-                        gradient = dy[k, RAW_ROWS[name], :]
-                    gain = first_order_gain(point, gradient, boxes[a], direction)
-                    if gain <= CERTIFY_TOLERANCE * scale[o]:
-                        n_certified += 1
-                    else:
-                        candidates.append((gain / scale[o], o, a, side, k, point.copy(), y[k, 0:2].copy()))
-    candidates.sort(key=lambda c: -c[0])
-    chosen = candidates[:budget]
-    n_improved = 0
-    polisher = BoundPolisher(study.simulator, study.scenario.robot, study.indices) if chosen else None
-    for j, (_, o, a, side, k, start, e_start) in enumerate(chosen):
-        name = names[o]
-        before = envelope.bounds[o, a, k, side]
-        x, _status = polisher.polish(name, 1 if side == 1 else -1, k, boxes[a], start, e_start)
+    certifier = BoundCertifier(study, boxes, levels)
+    certifier.refresh()
+    progress("certification", 1, 1)
+    n_bounds = len(study.outputs) * len(levels) * 2 * envelope.bounds.shape[2]
+    uncertified_at_start = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
+    before = envelope.bounds.copy()
+    zero_errors = refine_zero_errors(study, certifier, boxes, levels, progress=progress)
+    certifier.refresh((envelope.bounds != before).transpose(0, 1, 3, 2))
+    refinement = refine(study, certifier, boxes, CERTIFY_TOLERANCE, progress=progress)
+    uncertified_after_refinement = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
+    tried = np.zeros(certifier.gains.shape, dtype=bool)
+    polisher = None
+    n_polished = n_improved = 0
+    while n_polished < budget:
+        open_gains = np.where(tried, -np.inf, certifier.gains)
+        o, a, side, k = np.unravel_index(int(np.argmax(open_gains)), open_gains.shape)
+        if not open_gains[o, a, side, k] > CERTIFY_TOLERANCE:
+            break
+        if polisher is None:
+            polisher = BoundPolisher(study.simulator, study.scenario.robot, study.indices)
+        tried[o, a, side, k] = True
+        start = envelope.arguments[o, a, k, side].copy()
+        y, _ = certifier.cache[start.tobytes()]
+        before_bounds = envelope.bounds.copy()
+        before = before_bounds[o, a, k, side]
+        x, _status = polisher.polish(study.outputs[o], 1 if side == 1 else -1, k, boxes[a], start, y[k, 0:2])
         study.simulate(x[None])
+        n_polished += 1
         after = envelope.bounds[o, a, k, side]
         if (side == 1 and after > before) or (side == 0 and after < before):
             n_improved += 1
-        progress("IPOPT polish", j + 1, len(chosen))
-    return {"bounds": n_bounds, "certified": n_certified, "polished": len(chosen), "improved_by_polish": n_improved,
-            "uncertified_unpolished": len(candidates) - len(chosen)}
+        changed = (envelope.bounds != before_bounds).transpose(0, 1, 3, 2)
+        certifier.refresh(changed)
+        progress("IPOPT polish", n_polished, budget)
+    remaining = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
+    return {"bounds": n_bounds, "certified": n_bounds - remaining, "uncertified_after_search": uncertified_at_start,
+            "zero_error_simulations": zero_errors["simulations"],
+            "refinement_rounds": refinement["rounds"], "refinement_simulations": refinement["simulations"],
+            "uncertified_after_refinement": uncertified_after_refinement,
+            "polished": n_polished, "improved_by_polish": n_improved, "uncertified_left": remaining,
+            "certify_tolerance": CERTIFY_TOLERANCE}
 
 
 def analyze(scenario, progress=None, polish_budget=40):
@@ -237,13 +348,17 @@ def analyze(scenario, progress=None, polish_budget=40):
 
     nominal = np.array([number.nominal for number in numbers])
     seeds = [nominal[None]]
-    if len(indices) <= MAX_CORNER_VARIABLES:
+    if len(indices) <= MAX_EDGE_VARIABLES:
+        seeds += [edge_lattice(box, POINTS_PER_EDGE) for box in boxes if np.any(box[:, 1] > box[:, 0])]
+    elif len(indices) <= MAX_CORNER_VARIABLES:
         seeds += [corners(box) for box in boxes]
-    study.simulate(np.unique(np.vstack(seeds), axis=0))
-    report("seeds (nominal, corners)", 1, 1)
+    seeds = np.unique(np.vstack(seeds), axis=0)
+    for start in range(0, len(seeds), 256):
+        study.simulate(seeds[start:start + 256])
+    report("seeds (nominal, box edges)", 1, 1)
 
     n_de_runs = _global_search(study, boxes, alpha_levels, scenario.analysis, rng, report)
-    counts = {"bounds": 0, "certified": 0, "polished": 0, "improved_by_polish": 0, "uncertified_unpolished": 0}
+    counts = {"bounds": 0, "certified": 0, "polished": 0, "improved_by_polish": 0, "uncertified_left": None}
     if scenario.analysis.polish:
         counts = _certify_and_polish(study, boxes, alpha_levels, polish_budget, report)
     counts["de_runs"] = n_de_runs

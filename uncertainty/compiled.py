@@ -38,7 +38,7 @@ def compiler():
     return None
 
 
-def build_library(function, name=None):
+def build_library(function, name=None, with_jacobian=False):
     """Write a CasADi function's C code and build it into the cache.
 
     Parameters
@@ -46,6 +46,9 @@ def build_library(function, name=None):
     function : casadi.Function
     name : str, optional
         Name of the compiled function (default: the function's own name).
+    with_jacobian : bool
+        Also compile its Jacobian as ``jac_<name>``, which ``casadi.external``
+        then uses for derivatives.
 
     Returns
     -------
@@ -61,7 +64,12 @@ def build_library(function, name=None):
     with tempfile.TemporaryDirectory() as tmp:
         source = pathlib.Path(tmp) / f"{name}.c"
         generator = ca.CodeGenerator(source.name, {"with_header": False})
-        generator.add(function.rename(name) if name != function.name() else function)
+        if name != function.name():
+            inputs = function.mx_in()
+            function = ca.Function(name, inputs, function(inputs), function.name_in(), function.name_out())
+        generator.add(function)
+        if with_jacobian:
+            generator.add(function.jacobian())  # named jac_<name>: casadi.external finds it
         generator.generate(tmp + os.sep)
         code = source.read_bytes()
         key = hashlib.sha256(code + " ".join((cc,) + CFLAGS).encode() + ca.__version__.encode()).hexdigest()[:20]
@@ -80,13 +88,13 @@ def build_library(function, name=None):
     return library
 
 
-def compile_function(function, name=None):
+def compile_function(function, name=None, with_jacobian=False):
     """Return a natively compiled equivalent of a CasADi function (``casadi.external``).
 
     Falls back to ``function`` itself, with a warning, when it cannot be compiled.
     """
     name = name or function.name()
-    library = build_library(function, name)
+    library = build_library(function, name, with_jacobian)
     if library is None:
         return function
     return ca.external(name, str(library))

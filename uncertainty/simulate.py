@@ -157,8 +157,8 @@ class BatchResult:
 
 
 @lru_cache(maxsize=8)
-def _native_rollout(n_steps):
-    return NativeFunction(fivebar.rk4_rollout(n_steps))
+def _native_rollout(n_steps, friction_only):
+    return NativeFunction(fivebar.rk4_rollout(n_steps, friction_only))
 
 
 def default_threads():
@@ -223,14 +223,21 @@ class Simulator:
                 "model_parameters": dict(zip(PARAMETERS, self.model_parameters.tolist())),
                 "gains": dict(zip(("k_p", "k_d", "k_i"), self.control_vector[:3].tolist()))}
 
-    def _rollout(self, plant):
+    def friction_only(self, plants):
+        """True when every plant equals the model but for friction (the faster, exact roll-out applies)."""
+        plants = np.atleast_2d(plants)
+        others = np.ones(len(PARAMETERS), dtype=bool)
+        others[list(fivebar.FRICTION_INDICES)] = False
+        return bool(np.all(plants[:, others] == self.model_parameters[others]))
+
+    def _rollout(self, plant, friction_only):
         x0, r, p_model, s, dt = self._shared
-        return _native_rollout(self.settings.n_steps)(x0, r, plant, p_model, s, dt)
+        return _native_rollout(self.settings.n_steps, friction_only)(x0, r, plant, p_model, s, dt)
 
     def run(self, plant=None):
         """One run; ``plant`` defaults to the model parameters."""
         plant = self.model_parameters if plant is None else as_parameter_vector(plant, "plant parameters")
-        x, y = self._rollout(plant)
+        x, y = self._rollout(plant, self.friction_only(plant))
         return self._result(plant, x.T, y.T)
 
     def outputs(self, plants):
@@ -255,9 +262,10 @@ class Simulator:
         n_samples, n_instants = plants.shape[0], self.settings.n_steps + 1
         states = np.empty((n_samples, n_instants, 6))
         outputs = np.empty((n_samples, n_instants, 6))
+        friction_only = [self.friction_only(plant) for plant in plants]
 
         def work(i):
-            x, y = self._rollout(np.ascontiguousarray(plants[i]))
+            x, y = self._rollout(np.ascontiguousarray(plants[i]), friction_only[i])
             states[i], outputs[i] = x.T, y.T
 
         n_workers = min(self.n_threads, n_samples)

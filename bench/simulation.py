@@ -1,0 +1,433 @@
+"""Benchmark of the closed-loop simulation (paper preset: circle, 2 s, RK4 with dt = 1 ms).
+
+Compares, on the same plant vectors (friction v1 v2 d1 d2 within +-5 %):
+
+- ours: ``Simulator.outputs`` (native RK4 roll-out called through ctypes, which
+  releases the GIL, on a thread pool), with the default threads and with 1;
+  it picks the friction-only roll-out, exact here since the plants differ from
+  the model in friction only;
+- the same batch through the general roll-out (plant and model may differ in
+  any parameter), called the way ``Simulator._rollout`` does on a 2-thread pool;
+- a Python loop of ``Simulator.run``;
+- the compiled friction-only roll-out loaded by ``casadi.external`` and called
+  through CasADi's own ``Function`` call with numpy inputs, per plant (the cost
+  of CasADi's DM conversions);
+- the generated friction-only roll-out in CasADi's virtual machine (no native code);
+- the obvious Python approach: ``scipy.integrate.solve_ivp`` on a closed loop
+  written here in numpy, independently of derive/ and generated/ (circle
+  intersection, Eq. 7 M and C, constraint Jacobian and bias).  Being adaptive
+  and tight it is also a check of ours: its tracking error must agree.
+
+The slow methods run on a sample and are extrapolated linearly (marked ``*``).
+"""
+
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from bench import Table, best_of
+from generated import fivebar
+from uncertainty.compiled import compile_function
+from uncertainty.parameters import INDEX, paper_vector
+from uncertainty.simulate import Simulator, _native_rollout
+from uncertainty.trajectory import Circle, reference_function
+
+N_TRAJECTORIES = 64
+N_SAMPLE = 4
+REPEATS = 3
+SEED = 20261213
+DISPERSION = 0.05
+FRICTION = ("v1", "v2", "d1", "d2")
+TARGET_MS = 1.0
+COULOMB_SMOOTHING = 0.01
+OMEGA_R, XI = 70.0, 1.0
+GENERAL_THREADS = 2
+IVP_OPTIONS = {"method": "RK45", "rtol": 1e-8, "atol": 1e-10, "dense_output": False}
+
+
+def plant_vectors(n, seed=SEED, dispersion=DISPERSION):
+    """Paper parameter vectors whose friction is drawn uniformly within +-``dispersion``.
+
+    Parameters
+    ----------
+    n : int
+        Number of vectors.
+    seed : int
+        Seed of ``numpy.random.default_rng``.
+    dispersion : float
+        Relative half-width of the uniform draw (0.05 for +-5 %).
+
+    Returns
+    -------
+    numpy.ndarray, shape (n, n_parameters)
+    """
+    rng = np.random.default_rng(seed)
+    plants = np.tile(paper_vector(), (n, 1))
+    columns = [INDEX[name] for name in FRICTION]
+    plants[:, columns] *= rng.uniform(1 - dispersion, 1 + dispersion, (n, len(columns)))
+    return plants
+
+
+def pid_gains(omega_r=OMEGA_R, xi=XI):
+    """k_P, k_D, k_I of Eq. 17 (poles of (s + w)(s^2 + 2 xi w s + w^2)).
+
+    Parameters
+    ----------
+    omega_r, xi : float
+        Closed-loop pole (rad/s) and damping.
+
+    Returns
+    -------
+    tuple of float
+        (14700, 210, 343000) for the paper preset.
+    """
+    return (1 + 2 * xi) * omega_r ** 2, (1 + 2 * xi) * omega_r, omega_r ** 3
+
+
+class NumpyFiveBar:
+    """Reduced dynamics of the five-bar in plain numpy, written from the paper (Eqs. 6-14).
+
+    Joint order q = (qa1, qa2, qp1, qp2), passive angles absolute; P lies below
+    the line B1B2 (the preset's working mode).
+
+    Parameters
+    ----------
+    p : array_like, shape (n_parameters,)
+        Parameter vector in the order of ``generated.fivebar.PARAMETERS``.
+    """
+
+    def __init__(self, p):
+        value = {name: float(p[i]) for name, i in INDEX.items()}
+        chains = (1, 2)
+        self.proximal = np.array([value[f"l1_{c}"] for c in chains])
+        self.distal = np.array([value[f"l2_{c}"] for c in chains])
+        self.base = np.array([[value[f"xa_{c}"], 0.0] for c in chains])
+        mass_a, mass_b = (np.array([value[f"{k}_{c}"] for c in chains]) for k in ("m1", "m2"))
+        com_a, com_b = (np.array([value[f"{k}_{c}"] for c in chains]) for k in ("r1", "r2"))
+        self.inertia_a = np.array([value[f"I1_{c}"] for c in chains]) + mass_a * com_a ** 2 \
+            + mass_b * self.proximal ** 2
+        self.inertia_b = np.array([value[f"I2_{c}"] for c in chains]) + mass_b * com_b ** 2
+        self.coupling = mass_b * self.proximal * com_b
+        self.viscous = np.array([value["v1"], value["v2"]])
+        self.coulomb = np.array([value["d1"], value["d2"]])
+        self.lengths = np.concatenate([self.proximal, self.distal])
+        self.signs = np.array([1.0, -1.0, 1.0, -1.0])
+
+    def passive_angles(self, qa):
+        """Absolute passive angles from the intersection of the distal circles about B1 and B2.
+
+        Parameters
+        ----------
+        qa : numpy.ndarray, shape (2,)
+
+        Returns
+        -------
+        numpy.ndarray, shape (2,)
+        """
+        elbows = self.base + self.proximal[:, None] * np.column_stack([np.cos(qa), np.sin(qa)])
+        chord = elbows[1] - elbows[0]
+        distance = np.hypot(*chord)
+        unit = chord / distance
+        along = (self.distal[0] ** 2 - self.distal[1] ** 2 + distance ** 2) / (2 * distance)
+        height = np.sqrt(self.distal[0] ** 2 - along ** 2)
+        point = elbows[0] + along * unit + height * np.array([unit[1], -unit[0]])
+        to_point = point - elbows
+        return np.arctan2(to_point[:, 1], to_point[:, 0])
+
+    def mass_matrix(self, q):
+        """M of Eq. 7 (4x4)."""
+        m = np.diag(np.concatenate([self.inertia_a, self.inertia_b]))
+        m[[0, 1], [2, 3]] = m[[2, 3], [0, 1]] = self.coupling * np.cos(q[0:2] - q[2:4])
+        return m
+
+    def coriolis_matrix(self, q, dq):
+        """C of Eq. 7 (4x4)."""
+        c = np.zeros((4, 4))
+        s = self.coupling * np.sin(q[0:2] - q[2:4])
+        c[[0, 1], [2, 3]] = s * dq[2:4]
+        c[[2, 3], [0, 1]] = -s * dq[0:2]
+        return c
+
+    def constraint_jacobian(self, q):
+        """dh/dq (2x4) of the loop closure h = B1 + l21 u(qp1) - B2 - l22 u(qp2)."""
+        return np.vstack([-self.signs * self.lengths * np.sin(q), self.signs * self.lengths * np.cos(q)])
+
+    def constraint_bias(self, q, dq):
+        """(d/dt dh/dq) q' (2,)."""
+        weighted = self.signs * self.lengths * dq ** 2
+        return -np.array([weighted @ np.cos(q), weighted @ np.sin(q)])
+
+    def reduced_terms(self, qa, dqa):
+        """M_t = Psi^T M Psi and C_t qa' = Psi^T (M [0; gamma] + C q') of Eq. 14.
+
+        Parameters
+        ----------
+        qa, dqa : numpy.ndarray, shape (2,)
+            Active angles and rates.
+
+        Returns
+        -------
+        (numpy.ndarray, numpy.ndarray)
+            M_t (2x2) and C_t qa' (2,).
+        """
+        q = np.concatenate([qa, self.passive_angles(qa)])
+        jacobian = self.constraint_jacobian(q)
+        passive, active = jacobian[:, 2:4], jacobian[:, 0:2]
+        j = -np.linalg.solve(passive, active)
+        dq = np.concatenate([dqa, j @ dqa])
+        gamma = -np.linalg.solve(passive, self.constraint_bias(q, dq))
+        psi = np.vstack([np.eye(2), j])
+        m = self.mass_matrix(q)
+        velocity_terms = psi.T @ (m @ np.concatenate([np.zeros(2), gamma]) + self.coriolis_matrix(q, dq) @ dq)
+        return psi.T @ m @ psi, velocity_terms
+
+    def friction(self, dqa, eps=COULOMB_SMOOTHING):
+        """f_a = v qa' + d tanh(qa' / eps) (2,)."""
+        return self.viscous * dqa + self.coulomb * np.tanh(dqa / eps)
+
+
+class NumpyClosedLoop:
+    """Right-hand side of the closed loop for ``solve_ivp``: plant under computed torque + PID.
+
+    State x = (qa, qa', z) with z the integral of e = qd - qa; no acceleration
+    feed-forward (Eq. 17 as printed).
+
+    Parameters
+    ----------
+    plant, model : array_like, shape (n_parameters,)
+        Parameters of the simulated robot and of the controller's model.
+    trajectory : uncertainty.trajectory.Trajectory
+        Path of P; the joint reference comes from its CasADi reference function,
+        called once per evaluation.
+    """
+
+    def __init__(self, plant, model, trajectory):
+        self.plant, self.model = NumpyFiveBar(plant), NumpyFiveBar(model)
+        self.reference = reference_function(trajectory, np.asarray(model, dtype=float))
+        self.gains = pid_gains()
+
+    def joint_reference(self, t):
+        """(qd, qd') at time t (each of shape (2,))."""
+        r = np.asarray(self.reference(t)[0]).ravel()
+        return r[0:2], r[2:4]
+
+    def __call__(self, t, x):
+        qa, dqa, integral = x[0:2], x[2:4], x[4:6]
+        qd, dqd = self.joint_reference(t)
+        e, de = qd - qa, dqd - dqa
+        k_p, k_d, k_i = self.gains
+        mass_model, velocity_model = self.model.reduced_terms(qa, dqa)
+        tau = mass_model @ (k_p * e + k_d * de + k_i * integral) + velocity_model + self.model.friction(dqa)
+        mass_plant, velocity_plant = self.plant.reduced_terms(qa, dqa)
+        ddqa = np.linalg.solve(mass_plant, tau - velocity_plant - self.plant.friction(dqa))
+        return np.concatenate([dqa, ddqa, e])
+
+    def tracking_error(self, x, times):
+        """e = qd - qa at every column of ``x`` (states at ``times``), shape (n, 2)."""
+        return np.array([self.joint_reference(t)[0] - state[0:2] for t, state in zip(times, x.T, strict=True)])
+
+
+def solve_ivp_errors(simulator, plant):
+    """Tracking error of one plant by ``solve_ivp`` on `NumpyClosedLoop`, at the simulator's instants.
+
+    Parameters
+    ----------
+    simulator : uncertainty.simulate.Simulator
+        Gives the trajectory, the model parameters, the initial state and the instants.
+    plant : numpy.ndarray, shape (n_parameters,)
+
+    Returns
+    -------
+    (numpy.ndarray, int)
+        e of shape (n_instants, 2) and the number of right-hand-side evaluations.
+    """
+    loop = NumpyClosedLoop(plant, simulator.model_parameters, simulator.trajectory)
+    times = simulator.times
+    solution = solve_ivp(loop, (times[0], times[-1]), simulator.initial_state, t_eval=times, **IVP_OPTIONS)
+    if not solution.success:
+        raise RuntimeError(f"solve_ivp failed: {solution.message}")
+    return loop.tracking_error(solution.y, solution.t), solution.nfev
+
+
+def worst_instant(errors, reference_errors, times):
+    """The instant (s) of the largest |difference| between two error histories of shape (n, n_instants, 2)."""
+    difference = np.abs(errors - reference_errors).max(axis=(0, 2))
+    return float(times[int(np.argmax(difference))])
+
+
+def _rollout_arguments(simulator, plant):
+    """Numpy inputs of a CasADi roll-out call for one plant vector (CasADi converts them to DM)."""
+    return (simulator.initial_state, simulator.reference, plant, simulator.model_parameters,
+            simulator.control_vector, simulator.settings.dt)
+
+
+def time_outputs(simulator, plants):
+    """Warm up once, then the best of `REPEATS` calls of ``simulator.outputs(plants)``.
+
+    Returns
+    -------
+    (float, float, numpy.ndarray)
+        Warm-up time (s), best time (s) and e of shape (n, n_instants, 2).
+    """
+    start = time.perf_counter()
+    simulator.outputs(plants[:1])
+    warm_up = time.perf_counter() - start
+    seconds, (_, outputs) = best_of(lambda: simulator.outputs(plants), REPEATS)
+    return warm_up, seconds, outputs[:, :, 0:2]
+
+
+def time_run_loop(simulator, plants):
+    """Best of `REPEATS` Python loops of ``simulator.run(plant)``; returns (seconds, e)."""
+    seconds, results = best_of(lambda: [simulator.run(plant) for plant in plants], REPEATS)
+    return seconds, np.stack([result.e for result in results])
+
+
+def general_outputs(simulator, plants, n_threads=GENERAL_THREADS):
+    """Outputs of a batch through the general roll-out, forced (``Simulator`` would pick friction-only).
+
+    Calls ``_native_rollout(n_steps, False)`` on the simulator's shared inputs
+    per plant on a thread pool, as ``Simulator._rollout`` and ``Simulator.outputs`` do.
+
+    Returns
+    -------
+    numpy.ndarray
+        Outputs of shape (n, n_instants, 6).
+    """
+    rollout = _native_rollout(simulator.settings.n_steps, False)
+    x0, r, p_model, s, dt = simulator._shared
+    n_instants = simulator.settings.n_steps + 1
+    states = np.empty((len(plants), n_instants, 6))
+    outputs = np.empty((len(plants), n_instants, 6))
+
+    def work(i):
+        x, y = rollout(x0, r, np.ascontiguousarray(plants[i]), p_model, s, dt)
+        states[i], outputs[i] = x.T, y.T
+
+    with ThreadPoolExecutor(n_threads) as pool:
+        list(pool.map(work, range(len(plants))))
+    return outputs
+
+
+def time_general(simulator, plants, n_threads=GENERAL_THREADS):
+    """Warm up once, then the best of `REPEATS` calls of `general_outputs`; returns (warm-up s, s, e)."""
+    start = time.perf_counter()
+    general_outputs(simulator, plants[:1], 1)
+    warm_up = time.perf_counter() - start
+    seconds, outputs = best_of(lambda: general_outputs(simulator, plants, n_threads), REPEATS)
+    return warm_up, seconds, outputs[:, :, 0:2]
+
+
+def time_casadi_external(simulator, plants):
+    """The compiled friction-only roll-out called through CasADi (``casadi.external``), once per plant.
+
+    Inputs are numpy arrays, so each call converts them to DM and the outputs
+    back.  Warm-up call first, then the best of `REPEATS`; returns (seconds, e).
+    """
+    rollout = compile_function(fivebar.rk4_rollout(simulator.settings.n_steps, True))
+
+    def batch():
+        return [np.asarray(rollout(*_rollout_arguments(simulator, plant))[1]).T[:, 0:2]
+                for plant in plants]
+
+    rollout(*_rollout_arguments(simulator, plants[0]))
+    seconds, errors = best_of(batch, REPEATS)
+    return seconds, np.stack(errors)
+
+
+def time_casadi_vm(simulator, plants):
+    """The generated friction-only roll-out in CasADi's virtual machine, once per plant; returns (seconds, e)."""
+    rollout = fivebar.rk4_rollout(simulator.settings.n_steps, True)
+    start = time.perf_counter()
+    errors = [np.asarray(rollout(*_rollout_arguments(simulator, plant))[1]).T[:, 0:2] for plant in plants]
+    return time.perf_counter() - start, np.stack(errors)
+
+
+def time_solve_ivp(simulator, plants):
+    """``solve_ivp`` on the numpy closed loop, once per plant; returns (seconds, e, mean evaluations)."""
+    start = time.perf_counter()
+    runs = [solve_ivp_errors(simulator, plant) for plant in plants]
+    seconds = time.perf_counter() - start
+    return seconds, np.stack([e for e, _ in runs]), float(np.mean([n for _, n in runs]))
+
+
+class _Rows:
+    """Collects the measured rows and formats them against the baseline (ours batched)."""
+
+    def __init__(self, table, reference_errors, n_total):
+        self.table, self.reference_errors, self.n_total = table, reference_errors, n_total
+        self.baseline_ms = None
+
+    def add(self, method, seconds, n_measured, errors, indices):
+        """Append one row; the first row added is the baseline.  Returns ms per trajectory."""
+        ms = 1e3 * seconds / n_measured
+        is_baseline = self.baseline_ms is None
+        if is_baseline:
+            self.baseline_ms = ms
+        mark = "*" if n_measured != self.n_total else ""
+        trajectories = f"{n_measured} -> {self.n_total}{mark}" if mark else f"{n_measured}"
+        difference = np.abs(errors - self.reference_errors[indices]).max()
+        self.table.add_row(method, trajectories, f"{ms * self.n_total / 1e3:.3f}{mark}", f"{ms:.3f}",
+                           f"{ms / self.baseline_ms:.2f}", "(reference)" if is_baseline else f"{difference:.1e}")
+        return ms
+
+
+def run():
+    """Measure every method in this process and return the table.
+
+    Returns
+    -------
+    bench.Table
+    """
+    started = time.perf_counter()
+    plants = plant_vectors(N_TRAJECTORIES)
+    sample = np.arange(N_SAMPLE)
+    all_rows = np.arange(N_TRAJECTORIES)
+    simulator = Simulator(Circle(), paper_vector())
+    single = Simulator(Circle(), paper_vector(), n_threads=1)
+    if not simulator.friction_only(plants):
+        raise RuntimeError("the benchmark plants should differ from the model in friction only")
+
+    warm_up, batched_s, reference_errors = time_outputs(simulator, plants)
+    _, single_thread_s, single_thread_errors = time_outputs(single, plants)
+    general_warm_up, general_s, general_errors = time_general(simulator, plants)
+    loop_s, loop_errors = time_run_loop(simulator, plants)
+    external_s, external_errors = time_casadi_external(simulator, plants)
+    vm_s, vm_errors = time_casadi_vm(simulator, plants[sample])
+    ivp_s, ivp_errors, ivp_evaluations = time_solve_ivp(simulator, plants[sample])
+
+    table = Table(f"closed-loop simulation: {N_TRAJECTORIES} plants (friction +-{100 * DISPERSION:g} %, seed {SEED}), "
+                  f"2-s circle, RK4 dt = {1e3 * simulator.settings.dt:g} ms, {simulator.settings.n_steps + 1} instants",
+                  ("method", "trajectories", "wall s", "ms / trajectory", "ratio to ours batched",
+                   "max |e| diff vs ours (rad)"))
+    rows = _Rows(table, reference_errors, N_TRAJECTORIES)
+    ours_ms = rows.add(f"ours batched: Simulator.outputs, {simulator.n_threads} threads (friction-only)", batched_s,
+                       N_TRAJECTORIES, reference_errors, all_rows)
+    rows.add("ours batched: Simulator.outputs, 1 thread (friction-only)", single_thread_s, N_TRAJECTORIES,
+             single_thread_errors, all_rows)
+    rows.add(f"ours batched: general roll-out forced, {GENERAL_THREADS} threads", general_s, N_TRAJECTORIES,
+             general_errors, all_rows)
+    rows.add("ours unbatched: loop of Simulator.run", loop_s, N_TRAJECTORIES, loop_errors, all_rows)
+    rows.add("casadi.external roll-out, CasADi call, numpy in", external_s, N_TRAJECTORIES, external_errors, all_rows)
+    rows.add("CasADi VM: generated rk4_rollout, not compiled", vm_s, N_SAMPLE, vm_errors, sample)
+    rows.add("scipy solve_ivp RK45 (rtol 1e-8) + numpy RHS", ivp_s, N_SAMPLE, ivp_errors, sample)
+
+    table.notes.extend([
+        f"* measured on {N_SAMPLE} plants and extrapolated linearly to {N_TRAJECTORIES}.",
+        f"ours (all four rows) and casadi.external: warm-up call first, then best of {REPEATS}; "
+        f"the VM and solve_ivp: one pass over the sample.",
+        "friction-only rows: Simulator picks rk4_rollout(n, friction_only=True) itself (every plant equals the "
+        "model but for v1 v2 d1 d2); casadi.external and the VM run that roll-out too.",
+        f"first call (load or compile native code): friction-only {warm_up:.2f} s, general "
+        f"{general_warm_up:.2f} s, not in the table.",
+        f"target (issue): ours batched <= {TARGET_MS:g} ms per trajectory: {ours_ms:.3f} ms, "
+        f"{'met' if ours_ms <= TARGET_MS else 'NOT met'}.",
+        f"thread speed-up of Simulator.outputs, 1 -> {simulator.n_threads} threads: "
+        f"{single_thread_s / batched_s:.2f}x.",
+        f"solve_ivp: {ivp_evaluations:.0f} right-hand-side evaluations per trajectory on average; largest |e| "
+        f"difference at t = {worst_instant(ivp_errors, reference_errors[sample], simulator.times):.3f} s "
+        f"(peak |e| of ours on the sample: {np.abs(reference_errors[sample]).max():.2e} rad).",
+        f"whole benchmark: {time.perf_counter() - started:.1f} s.",
+    ])
+    return table
