@@ -124,7 +124,7 @@ def blocks():
          [("qa", qa), ("p", params)], [qp_fk, xy_fk]),
         ("forward_kinematics_trig", "cos and sin of the passive angles, and P, from cos and sin of the active ones.",
          [("cqa", cq[:2]), ("sqa", sq[:2]), ("p", params)], [cos_p, sin_p, xy_trig]),
-        ("inverse_kinematics", "Active angles of P (working mode of PRESET.md) and the cosines c_i of their arc-cosines.",
+        ("inverse_kinematics", "Active angles of P (working mode of PRESET.md), cosines c_i of their arc-cosines.",
          [("xy", xy), ("p", params)], [qa_ik, cos_ik]),
         ("loop_closure", "Loop-closure residual h(theta) of Eq. 10.",
          [("q", q), ("p", params)], [kin.loop_closure()]),

@@ -69,7 +69,7 @@ def forward_kinematics_trig(cqa, sqa, p):
 
 
 def inverse_kinematics(xy, p):
-    """Active angles of P (working mode of PRESET.md) and the cosines c_i of their arc-cosines."""
+    """Active angles of P (working mode of PRESET.md), cosines c_i of their arc-cosines."""
     xp = xy[0]
     yp = xy[1]
     l1_1 = p[0]

@@ -175,7 +175,8 @@ loop_closure = ca.Function("loop_closure", [_q, _p], [ex.loop_closure(_q, _p)],
 _hp, _ha = ex.constraint_jacobians(ca.cos(_q), ca.sin(_q), _p)
 constraint_jacobians = ca.Function("constraint_jacobians", [_q, _p], [_hp, _ha],
                                    ["q", "p"], ["dh_dqp", "dh_dqa"], _cse)
-coupled_dynamics = ca.Function("coupled_dynamics", [_q, _dq, _p], list(ex.coupled_dynamics(ca.cos(_q), ca.sin(_q), _dq, _p)),
+coupled_dynamics = ca.Function("coupled_dynamics", [_q, _dq, _p],
+                               list(ex.coupled_dynamics(ca.cos(_q), ca.sin(_q), _dq, _p)),
                                ["q", "dq", "p"], ["M", "C"], _cse)
 
 _state = passive_state(_qa, _dqa, _p)

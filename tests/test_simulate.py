@@ -4,7 +4,6 @@ import itertools
 import subprocess
 import sys
 
-import casadi as ca
 import numpy as np
 import pytest
 

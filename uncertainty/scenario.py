@@ -7,10 +7,10 @@ value raises ``ScenarioError`` naming the key.
 """
 
 import math
-import tomllib
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import tomllib
 
 from uncertainty.parameters import INDEX, PARAMETERS, paper_vector
 from uncertainty.simulate import ControllerSettings, SimulationSettings, Simulator
