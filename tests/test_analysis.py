@@ -99,14 +99,17 @@ def test_plots_take_axes_and_return_figures(result):
 
     fig, ax = plt.subplots()
     assert result.plot_workspace(ax=ax) is fig
-    assert result.plot_end_effector(ax=ax) is fig
+    fig2, axes = plt.subplots(1, 3)
+    assert result.plot_end_effector(axes=axes) is fig2
+    assert axes[1].get_ylabel() == "$x_P - x_{ref}$ (mm)"
     figure = result.plot_joint_error()
     assert len(figure.axes) == 2 and figure.axes[0].get_ylabel().endswith("(mrad)")
     plt.close("all")
 
 
 def test_same_seed_same_numbers(scenario):
-    short = dataclasses.replace(scenario, analysis=dataclasses.replace(scenario.analysis, generations=2, seed=7))
+    short = dataclasses.replace(scenario, analysis=dataclasses.replace(scenario.analysis, generations=2, seed=7,
+                                                                       polish=False))
     first = uncertainty.analyze(short, progress=False, polish_budget=0)
     second = uncertainty.analyze(short, progress=False, polish_budget=0)
     np.testing.assert_array_equal(first.bounds, second.bounds)

@@ -23,13 +23,14 @@ def _axes(ax, figsize=(6.4, 4.8)):
     return ax.figure, ax
 
 
-def draw_robot(ax, qa, p, **style):
+def draw_robot(ax, qa, p, label=None):
     """Draw the two chains at active angles ``qa`` (base A_i, elbow B_i, end effector P)."""
     qp, xy = (np.asarray(a).ravel() for a in fivebar.forward_kinematics(qa, p))
     for chain in (0, 1):
         a = np.array([p[INDEX[f"xa_{chain + 1}"]], 0.0])
         b = a + p[INDEX[f"l1_{chain + 1}"]] * np.array([np.cos(qa[chain]), np.sin(qa[chain])])
-        ax.plot(*np.column_stack([a, b, xy]), "-o", color="0.45", markersize=4, **style)
+        ax.plot(*np.column_stack([a, b, xy]), "-o", color="0.45", markersize=4,
+                label=label if chain == 0 else None)
     return xy
 
 
@@ -110,53 +111,71 @@ def joint_error(t, envelopes, alpha_levels, axes=None):
     return fig
 
 
-def end_effector(xy_reference, x_bounds, y_bounds, alpha_levels, ax=None):
-    """Fig. 9: the end-effector envelope in the xy-plane.
+def end_effector(t, xy_reference, x_bounds, y_bounds, alpha_levels, axes=None, magnification=None):
+    """Fig. 9: the end-effector envelope, in the xy-plane and as deviations in time.
 
-    The envelope at each alpha-level is drawn as the rectangles
-    [x_lower, x_upper] x [y_lower, y_upper] at every instant, filled.
+    The envelope is millimetres wide about a circle of centimetres, so the left
+    panel draws P_ref + M (P - P_ref) with a stated magnification M, and the
+    right panel the deviations x_P - x_ref, y_P - y_ref (mm) against time.
 
     Parameters
     ----------
+    t : ndarray (n,)
     xy_reference : ndarray (n, 2)
     x_bounds, y_bounds : ndarray (n_alpha, n, 2)
     alpha_levels : sequence of float
+    axes : sequence of two Axes, optional
+    magnification : float, optional
+        M of the left panel (default: the envelope's widest point drawn at a
+        tenth of the path's size).
     """
-    fig, ax = _axes(ax, figsize=(6.4, 6.0))
-    ax.plot(xy_reference[:, 0], xy_reference[:, 1], "--", color="tab:red", lw=1, label="reference")
+    if axes is None:
+        fig = plt.figure(figsize=(12.0, 5.8), layout="constrained")
+        grid = fig.add_gridspec(2, 2, width_ratios=[1.0, 1.2])
+        plane = fig.add_subplot(grid[:, 0])
+        x_axis = fig.add_subplot(grid[0, 1])
+        axes = (plane, x_axis, fig.add_subplot(grid[1, 1], sharex=x_axis))
+    fig = axes[0].figure
+    plane, deviations = axes[0], axes[1:]
+    reference_x, reference_y = xy_reference[:, 0], xy_reference[:, 1]
+    if magnification is None:
+        widest = max(np.max(np.abs(x_bounds[..., k] - reference_x[None])) for k in (0, 1))
+        widest = max(widest, max(np.max(np.abs(y_bounds[..., k] - reference_y[None])) for k in (0, 1)))
+        size = np.ptp(xy_reference, axis=0).max()
+        magnification = max(1.0, round(0.1 * size / widest)) if widest > 0 else 1.0
+    plane.plot(reference_x, reference_y, "--", color="tab:red", lw=1, label="reference")
     for k in np.argsort(alpha_levels):
         alpha_level = alpha_levels[k]
         color, shade = _alpha_style(alpha_level)
-        xl, xu = x_bounds[k, :, 0], x_bounds[k, :, 1]
-        yl, yu = y_bounds[k, :, 0], y_bounds[k, :, 1]
-        if np.allclose(xl, xu) and np.allclose(yl, yu):
-            ax.plot(xl, yl, color=color, lw=1, label=f"alpha = {alpha_level:g} (nominal)")
-            continue
-        for i in range(0, len(xl), max(1, len(xl) // 400)):
-            ax.add_patch(plt.Rectangle((xl[i], yl[i]), xu[i] - xl[i], yu[i] - yl[i], color=color,
-                                       alpha=shade, lw=0))
-        ax.plot([], [], "s", color=color, alpha=shade, label=f"alpha = {alpha_level:g}")
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_title("End-effector position with fuzzy friction")
-    ax.legend(loc="upper right", fontsize="small")
-    ax.grid(True, alpha=0.3)
+        xl = reference_x + magnification * (x_bounds[k, :, 0] - reference_x)
+        xu = reference_x + magnification * (x_bounds[k, :, 1] - reference_x)
+        yl = reference_y + magnification * (y_bounds[k, :, 0] - reference_y)
+        yu = reference_y + magnification * (y_bounds[k, :, 1] - reference_y)
+        label = f"alpha = {alpha_level:g}"
+        if np.allclose(x_bounds[k, :, 0], x_bounds[k, :, 1]) and np.allclose(y_bounds[k, :, 0], y_bounds[k, :, 1]):
+            plane.plot(xl, yl, color=color, lw=1, label=label + " (nominal)")
+        else:
+            for i in range(0, len(xl), max(1, len(xl) // 500)):
+                plane.add_patch(plt.Rectangle((xl[i], yl[i]), xu[i] - xl[i], yu[i] - yl[i], color=color,
+                                              alpha=shade, lw=0))
+            plane.plot([], [], "s", color=color, alpha=shade, label=label)
+        for deviation, bounds, centre in zip(deviations, (x_bounds, y_bounds), (reference_x, reference_y)):
+            lower, upper = (bounds[k, :, 0] - centre) * 1e3, (bounds[k, :, 1] - centre) * 1e3
+            if np.allclose(lower, upper):
+                deviation.plot(t, lower, color=color, lw=1, label=label + " (nominal)")
+            else:
+                deviation.fill_between(t, lower, upper, color=color, alpha=shade, lw=0, label=label)
+    plane.set_aspect("equal")
+    plane.set_xlabel("x (m)")
+    plane.set_ylabel("y (m)")
+    plane.set_title(f"End effector in the plane (deviation from the reference x {magnification:g})")
+    plane.legend(loc="upper right", fontsize="small")
+    plane.grid(True, alpha=0.3)
+    for deviation, name in zip(deviations, ("x", "y")):
+        deviation.set_ylabel(f"${name}_P - {name}_{{ref}}$ (mm)")
+        deviation.legend(loc="upper right", fontsize="x-small")
+        deviation.grid(True, alpha=0.3)
+    deviations[0].set_title("Deviation from the reference path")
+    deviations[-1].set_xlabel("t (s)")
+    fig.suptitle("Tracking position of the end effector with fuzzy friction")
     return fig
-
-
-def inset_zoom(fig, ax, xy, width=0.004):
-    """Zoom of ``ax`` around point ``xy`` (a square of side ``width`` m) as an inset."""
-    inset = ax.inset_axes([0.03, 0.03, 0.36, 0.36])
-    for artist in ax.get_children():
-        if isinstance(artist, plt.Rectangle) and artist is not ax.patch:
-            inset.add_patch(plt.Rectangle(artist.get_xy(), artist.get_width(), artist.get_height(),
-                                          color=artist.get_facecolor(), lw=0))
-    for line in ax.get_lines():
-        inset.plot(*line.get_data(), line.get_linestyle(), color=line.get_color(), lw=line.get_linewidth())
-    inset.set_xlim(xy[0] - width / 2, xy[0] + width / 2)
-    inset.set_ylim(xy[1] - width / 2, xy[1] + width / 2)
-    inset.set_xticks([])
-    inset.set_yticks([])
-    ax.indicate_inset_zoom(inset, edgecolor="0.3")
-    return inset

@@ -140,7 +140,7 @@ class FuzzyResult:
         """Fig. 8 (needs outputs e1 and e2)."""
         return plots.joint_error(self.t, {o: self._bounds_of(o) for o in ("e1", "e2")}, self.alpha_levels, axes)
 
-    def plot_end_effector(self, ax=None):
-        """Fig. 9 (needs outputs xp and yp)."""
-        return plots.end_effector(self.xy_reference, self._bounds_of("xp"), self._bounds_of("yp"),
-                                  self.alpha_levels, ax=ax)
+    def plot_end_effector(self, axes=None):
+        """Fig. 9 (needs outputs xp and yp): the plane (magnified deviation) and deviations in time."""
+        return plots.end_effector(self.t, self.xy_reference, self._bounds_of("xp"), self._bounds_of("yp"),
+                                  self.alpha_levels, axes=axes)
