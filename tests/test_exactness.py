@@ -91,3 +91,19 @@ def test_how_many_maxima_are_off_the_corners(analysed):
           f"{int(np.sum(beyond > 1e-3 * peak))} of {len(result.t)}; largest excess {beyond.max() / peak:.3f} "
           f"of the peak")
     assert np.all(beyond >= 0)  # corners are part of the search, so no bound is below them
+
+
+def test_full_preset_is_sound_nested_and_nominal(analysed):
+    scenario, result = analysed
+    rng = np.random.default_rng(24680)  # not the analysis seed
+    box = result.boxes[0]
+    points = box[:, 0] + rng.random((512, len(box))) * (box[:, 1] - box[:, 0])
+    values = np.stack([e_sum_at(scenario.simulator(), scenario.robot, result.uncertain, points,
+                                np.arange(len(result.t)))])[0]
+    bounds = result.bound("e_sum", 0.0)
+    assert np.max(bounds[None, :, 0] - values) <= 1e-9
+    assert np.max(values - bounds[None, :, 1]) <= 1e-9
+    lower, upper = result.bounds[..., 0], result.bounds[..., 1]
+    assert np.all(lower[:, 0] <= lower[:, 1]) and np.all(lower[:, 1] <= lower[:, 2])
+    assert np.all(upper[:, 2] <= upper[:, 1]) and np.all(upper[:, 1] <= upper[:, 0])
+    np.testing.assert_array_equal(lower[:, 2], upper[:, 2])

@@ -147,3 +147,23 @@ def test_simulate_cli_names_a_bad_plant_parameter(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
+
+
+def test_generated_casadi_map_equals_single_runs(simulator, paper):
+    # The generated batch (CasADi map over threads) of a short roll-out, run in CasADi's VM.
+    n_steps = 40
+    rollout = fivebar.rk4_rollout(n_steps, friction_only=True)
+    batch = fivebar.batched_rollout(rollout, 3, "thread", 2)
+    plants = np.array([friction_scaled(paper, f) for f in ([0.95] * 4, [1.05] * 4, [1.0, 0.97, 1.02, 1.04])])
+    r = simulator.reference[:, : 2 * n_steps + 1]
+    x0 = simulator.initial_state
+    _, y_batch = batch(x0, r, plants.T, paper, simulator.control_vector, simulator.settings.dt)
+    y_batch = np.asarray(y_batch)
+    for i, plant in enumerate(plants):
+        _, y = rollout(x0, r, plant, paper, simulator.control_vector, simulator.settings.dt)
+        np.testing.assert_allclose(y_batch[:, i * (n_steps + 1):(i + 1) * (n_steps + 1)], np.asarray(y),
+                                   rtol=0, atol=1e-14)
+        # and the general roll-out agrees with the friction-only one
+        _, y_general = fivebar.rk4_rollout(n_steps)(x0, r, plant, paper, simulator.control_vector,
+                                                      simulator.settings.dt)
+        np.testing.assert_allclose(np.asarray(y_general)[0:4], np.asarray(y)[0:4], rtol=0, atol=1e-13)

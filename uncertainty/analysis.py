@@ -37,6 +37,11 @@ from uncertainty.sensitivity import output_sensitivities
 #: over the box is at most this fraction of the output's envelope peak.
 CERTIFY_TOLERANCE = 1e-4
 MAX_CORNER_VARIABLES = 10
+#: The polish stops after this many polished bounds in a row that it did not improve:
+#: candidates come largest predicted gain first, and after the local refinement the
+#: remaining large "gains" are mostly the steep ridges of the smoothed Coulomb sign
+#: at velocity reversals, where the incumbent is already the top of the ridge.
+MAX_FAILED_POLISHES = 5
 #: Edge lattices are simulated for up to this many uncertain parameters.
 MAX_EDGE_VARIABLES = 6
 POINTS_PER_EDGE = 17
@@ -280,14 +285,14 @@ def _certify_and_polish(study, boxes, alpha_levels, budget, progress):
     n_bounds = len(study.outputs) * len(levels) * 2 * envelope.bounds.shape[2]
     uncertified_at_start = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
     before = envelope.bounds.copy()
-    zero_errors = refine_zero_errors(study, certifier, boxes, levels, progress=progress)
+    zero_errors = refine_zero_errors(study, certifier, boxes, levels, CERTIFY_TOLERANCE, progress=progress)
     certifier.refresh((envelope.bounds != before).transpose(0, 1, 3, 2))
     refinement = refine(study, certifier, boxes, CERTIFY_TOLERANCE, progress=progress)
     uncertified_after_refinement = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
     tried = np.zeros(certifier.gains.shape, dtype=bool)
     polisher = None
-    n_polished = n_improved = 0
-    while n_polished < budget:
+    n_polished = n_improved = failures_in_a_row = 0
+    while n_polished < budget and failures_in_a_row < MAX_FAILED_POLISHES:
         open_gains = np.where(tried, -np.inf, certifier.gains)
         o, a, side, k = np.unravel_index(int(np.argmax(open_gains)), open_gains.shape)
         if not open_gains[o, a, side, k] > CERTIFY_TOLERANCE:
@@ -305,6 +310,9 @@ def _certify_and_polish(study, boxes, alpha_levels, budget, progress):
         after = envelope.bounds[o, a, k, side]
         if (side == 1 and after > before) or (side == 0 and after < before):
             n_improved += 1
+            failures_in_a_row = 0
+        else:
+            failures_in_a_row += 1
         changed = (envelope.bounds != before_bounds).transpose(0, 1, 3, 2)
         certifier.refresh(changed)
         progress("IPOPT polish", n_polished, budget)
@@ -317,7 +325,7 @@ def _certify_and_polish(study, boxes, alpha_levels, budget, progress):
             "certify_tolerance": CERTIFY_TOLERANCE}
 
 
-def analyze(scenario, progress=None, polish_budget=40):
+def analyze(scenario, progress=None, polish_budget=20):
     """Fuzzy response of a scenario: bounds of every output at every alpha-level and instant.
 
     Parameters
@@ -327,7 +335,8 @@ def analyze(scenario, progress=None, polish_budget=40):
         Show a progress line on stderr (default: only when stderr is a terminal).
     polish_budget : int
         At most this many uncertified bounds are polished by IPOPT (largest
-        predicted gain first); the others are reported in ``counts``.
+        predicted gain first, stopping after ``MAX_FAILED_POLISHES`` failures
+        in a row); the others are reported in ``counts``.
 
     Returns
     -------

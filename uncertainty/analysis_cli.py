@@ -14,8 +14,8 @@ def add_parser(commands):
     parser.add_argument("scenario", nargs="?", help="scenario TOML file")
     parser.add_argument("--preset", choices=("paper",))
     parser.add_argument("--out", required=True, help="output directory")
-    parser.add_argument("--polish-budget", type=int, default=40,
-                        help="at most this many uncertified bounds polished by IPOPT (default 40)")
+    parser.add_argument("--polish-budget", type=int, default=20,
+                        help="at most this many uncertified bounds polished by IPOPT (default 20)")
     parser.add_argument("--no-progress", action="store_true", help="no progress line even on a terminal")
     parser.set_defaults(run=run)
 

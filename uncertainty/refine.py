@@ -22,6 +22,8 @@ MIN_RADIUS = 1e-4
 #: Bounds refined per round at most, largest first-order gain first: one
 #: trajectory informs every instant, so neighbours of a refined bound often follow.
 MAX_ACTIVE = 600
+#: Rounds stop once no bound moves by more than this fraction of its output's peak.
+SETTLED = 1e-4
 
 
 def gradient_step(point, gradient, box, direction, radius):
@@ -107,6 +109,7 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None):
         n_simulated += len(points)
         changed = (envelope.bounds != before).transpose(0, 1, 3, 2)
         n_improved += int(changed.sum())
+        largest_move = np.max(np.abs(envelope.bounds - before) / certifier.scale[:, None, None, None])
         stuck = np.zeros(changed.shape, dtype=bool)
         stuck[tuple(active.T)] = True
         stuck &= ~changed
@@ -114,12 +117,12 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None):
         certifier.refresh(changed)
         if progress is not None:
             progress("local refinement", rounds, max_rounds)
-        if not changed.any():
+        if not changed.any() or largest_move < SETTLED:
             break
     return {"rounds": rounds, "simulations": n_simulated, "improved": n_improved}
 
 
-def refine_zero_errors(study, certifier, boxes, levels, iterations=5, progress=None):
+def refine_zero_errors(study, certifier, boxes, levels, tolerance, iterations=4, progress=None):
     """Drive the minimum of e_sum towards e1 = e2 = 0, for every instant at once.
 
     A chord (simplified Newton) iteration per instant: the Jacobian of (e1, e2)
@@ -127,6 +130,9 @@ def refine_zero_errors(study, certifier, boxes, levels, iterations=5, progress=N
     come from fresh simulations of the iterates; the minimum-norm step keeps
     the iterate close, and it is clipped to the box.  Instants whose minimum is
     not zero (no zero-error point in the box) stop where the errors stop falling.
+    Inner boxes go first: their points lie in every outer box, so an outer
+    level only works on the instants its inner levels left above ``tolerance``
+    (a fraction of the envelope's peak).
 
     Returns
     -------
@@ -138,10 +144,10 @@ def refine_zero_errors(study, certifier, boxes, levels, iterations=5, progress=N
     o = study.outputs.index("e_sum")
     envelope = study.envelope
     n_simulated = 0
-    for a in levels:
+    for a in sorted(levels, key=lambda level: np.sum(boxes[level][:, 1] - boxes[level][:, 0])):
         box = boxes[a]
         width = box[:, 1] - box[:, 0]
-        instants = np.flatnonzero(envelope.bounds[o, a, :, 0] > 0)
+        instants = np.flatnonzero(envelope.bounds[o, a, :, 0] > tolerance * certifier.scale[o])
         points = envelope.arguments[o, a, instants, 0].copy()
         certifier.sensitivities(points)
         jacobians, errors = [], []
@@ -168,7 +174,7 @@ def refine_zero_errors(study, certifier, boxes, levels, iterations=5, progress=N
             points[index[better]] = candidates[better]
             errors[index[better]] = new_errors[better]
             live[index[~better]] = False
-            live[index[np.abs(new_errors).sum(axis=1) == 0]] = False
+            live[index[np.abs(new_errors).sum(axis=1) <= tolerance * certifier.scale[o]]] = False
             if progress is not None:
                 progress(f"zero-error search, alpha {a}", _ + 1, iterations)
     return {"simulations": n_simulated}

@@ -8,7 +8,6 @@ differentiation through the RK4 roll-out (no finite differences).
 from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 
-import casadi as ca
 import numpy as np
 
 from generated import fivebar
@@ -17,22 +16,8 @@ from uncertainty.compiled import NativeFunction
 
 @lru_cache(maxsize=8)
 def sensitivity_function(n_steps, n_directions, friction_only=False):
-    """Compiled ``(x0, r, p_plant, p_model, s, dt, directions) -> (y, dy)``.
-
-    ``directions`` is n_parameters x n_directions; ``dy`` is 6 x (n_instants *
-    n_directions), the directional derivatives stacked horizontally.
-    """
-    rollout = fivebar.rk4_rollout(n_steps, friction_only)
-    x0, p_plant = ca.MX.sym("x0", 6), ca.MX.sym("p_plant", fivebar.N_PARAMETERS)
-    p_model, s, dt = ca.MX.sym("p_model", fivebar.N_PARAMETERS), ca.MX.sym("s", 5), ca.MX.sym("dt")
-    r = ca.MX.sym("r", 6, 2 * n_steps + 1)
-    directions = ca.MX.sym("directions", fivebar.N_PARAMETERS, n_directions)
-    _, y = rollout(x0, r, p_plant, p_model, s, dt)
-    dy = ca.jtimes(y, p_plant, directions)
-    name = f"sensitivity_{'friction_' if friction_only else ''}{n_steps}_{n_directions}"
-    function = ca.Function(name, [x0, r, p_plant, p_model, s, dt, directions],
-                           [y, dy])
-    return NativeFunction(function)
+    """The compiled ``generated.fivebar.rk4_sensitivity_rollout``."""
+    return NativeFunction(fivebar.rk4_sensitivity_rollout(n_steps, n_directions, friction_only))
 
 
 def output_sensitivities(simulator, plants, indices):
@@ -68,8 +53,8 @@ def output_sensitivities(simulator, plants, indices):
     def work(i):
         y, dy = function(x0, r, np.ascontiguousarray(plants[i]), p_model, s, dt, directions)
         y_all[i] = y.T
-        # dy is 6 x (n_instants * n_directions), one block of columns per direction.
-        dy_all[i] = dy.reshape(6, n + 1, len(indices), order="F").transpose(1, 0, 2)
+        # Column k of dy is the 6 x n_directions derivative at instant k, stacked column by column.
+        dy_all[i] = dy.reshape(len(indices), 6, n + 1).transpose(2, 1, 0)
 
     with ThreadPoolExecutor(min(simulator.n_threads, len(plants))) as pool:
         list(pool.map(work, range(len(plants))))

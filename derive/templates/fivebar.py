@@ -245,6 +245,62 @@ def rk4_rollout(n_steps, friction_only=False):
                        ["x0", "r", "p_plant", "p_model", "s", "dt"], ["x", "y"])
 
 
+def rk4_sensitivity_rollout(n_steps, n_directions, friction_only=False):
+    """RK4 roll-out with forward sensitivities of its outputs along parameter directions.
+
+    The derivative of the discrete RK4 map itself (not of the ODE): the state's
+    sensitivities S_k are carried through each step by forward-mode automatic
+    differentiation of the step, so the outputs' derivatives are exact for the
+    simulated trajectory.
+
+    Parameters
+    ----------
+    n_steps : int
+    n_directions : int
+        Number of directions (columns of ``directions``), e.g. one per uncertain parameter.
+    friction_only : bool
+        As in ``rk4_rollout``.
+
+    Returns
+    -------
+    casadi.Function
+        ``(x0, r, p_plant, p_model, s, dt, directions[n_parameters x n_directions]) -> (y, dy)``
+        with y 6 x (n + 1) and dy (6 n_directions) x (n + 1): per instant, the
+        6 x n_directions derivative matrix stacked column by column.
+    """
+    if int(n_steps) != n_steps or n_steps < 1:
+        raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
+    n_steps, m = int(n_steps), int(n_directions)
+    derivative = friction_only_derivative if friction_only else closed_loop_derivative
+    x, sens, r3 = ca.SX.sym("x", 6), ca.SX.sym("S", 6, m), ca.SX.sym("r3", 18)
+    p, p_model, s, dt = (ca.SX.sym("p_plant", N_PARAMETERS), ca.SX.sym("p_model", N_PARAMETERS),
+                         ca.SX.sym("s", 5), ca.SX.sym("dt"))
+    directions = ca.SX.sym("directions", N_PARAMETERS, m)
+    x_next = _rk4(derivative, x, r3[0:6], r3[6:12], r3[12:18], p, p_model, s, dt)
+    sens_next = ca.jtimes(x_next, x, sens) + ca.jtimes(x_next, p, directions)
+    step = ca.Function("rk4_sensitivity_step", [x, sens, r3, p, p_model, s, dt, directions], [x_next, sens_next],
+                       _cse)
+    r = ca.SX.sym("r", 6)
+    y = closed_loop_outputs(x, r, p, p_model, s)
+    dy = ca.jtimes(y, x, sens) + ca.jtimes(y, p, directions)
+    output = ca.Function("rk4_sensitivity_output", [x, sens, r, p, p_model, s, directions], [y, ca.vec(dy)], _cse)
+
+    x0, p_plant_mx = ca.MX.sym("x0", 6), ca.MX.sym("p_plant", N_PARAMETERS)
+    p_model_mx, s_mx, dt_mx = ca.MX.sym("p_model", N_PARAMETERS), ca.MX.sym("s", 5), ca.MX.sym("dt")
+    directions_mx = ca.MX.sym("directions", N_PARAMETERS, m)
+    r_all = ca.MX.sym("r", 6, 2 * n_steps + 1)
+    stages = ca.vertcat(r_all[:, 0:2 * n_steps:2], r_all[:, 1:2 * n_steps:2], r_all[:, 2:2 * n_steps + 1:2])
+    x_traj, s_traj = step.mapaccum("rk4_sensitivity_steps", n_steps, 2)(
+        x0, ca.MX.zeros(6, m), stages, p_plant_mx, p_model_mx, s_mx, dt_mx, directions_mx)
+    x_all = ca.horzcat(x0, x_traj)
+    s_all = ca.horzcat(ca.MX.zeros(6, m), s_traj)
+    y_all, dy_all = output.map(n_steps + 1)(x_all, s_all, r_all[:, 0:2 * n_steps + 1:2], p_plant_mx, p_model_mx,
+                                            s_mx, directions_mx)
+    name = f"rk4_sensitivity_{'friction_' if friction_only else ''}{n_steps}_{m}"
+    return ca.Function(name, [x0, r_all, p_plant_mx, p_model_mx, s_mx, dt_mx, directions_mx], [y_all, dy_all],
+                       ["x0", "r", "p_plant", "p_model", "s", "dt", "directions"], ["y", "dy"])
+
+
 def batched_rollout(rollout, n_batch, parallelization="serial", n_threads=1):
     """Map a roll-out over ``n_batch`` plant parameter vectors (one per column).
 
