@@ -14,6 +14,7 @@ import pytest
 from scipy.optimize import minimize
 
 import uncertainty
+import uncertainty.seeds
 from uncertainty.parameters import INDEX
 from uncertainty.scenario import preset
 
@@ -44,7 +45,7 @@ def test_e_sum_bounds_match_an_exhaustive_search(analysed):
     names = result.uncertain
     box = result.boxes[0]
     fixed = [round(t / scenario.simulation.dt) for t in INSTANTS_S]
-    corner_values = e_sum_at(simulator, scenario.robot, names, uncertainty.analysis.corners(box),
+    corner_values = e_sum_at(simulator, scenario.robot, names, uncertainty.seeds.corners(box),
                              np.arange(len(result.t)))
     excess = result.bound("e_sum", 0.0)[:, 1] - corner_values.max(axis=0)
     excess[fixed] = -np.inf
@@ -70,7 +71,7 @@ def test_e_sum_bounds_match_an_exhaustive_search(analysed):
     peak = np.max(bounds[:, 1] - bounds[:, 0])
     error_upper = (true_max - bounds[instants, 1]) / peak
     error_lower = (bounds[instants, 0] - true_min) / peak
-    corner_max = e_sum_at(simulator, scenario.robot, names, uncertainty.analysis.corners(box), instants).max(axis=0)
+    corner_max = e_sum_at(simulator, scenario.robot, names, uncertainty.seeds.corners(box), instants).max(axis=0)
     off_corner = int(np.sum(true_max > corner_max + 1e-3 * peak))
     print(f"\nworst upper error {error_upper.max():.2e}, worst lower error {error_lower.max():.2e} of the peak "
           f"{peak:.4e} rad; instants (of {len(instants)}) with the maximum off the corners: {off_corner}")
@@ -82,7 +83,7 @@ def test_how_many_maxima_are_off_the_corners(analysed):
     scenario, result = analysed
     simulator = scenario.simulator()
     box = result.boxes[0]
-    corner_values = e_sum_at(simulator, scenario.robot, result.uncertain, uncertainty.analysis.corners(box),
+    corner_values = e_sum_at(simulator, scenario.robot, result.uncertain, uncertainty.seeds.corners(box),
                              np.arange(len(result.t)))
     bounds = result.bound("e_sum", 0.0)
     peak = np.max(bounds[:, 1] - bounds[:, 0])

@@ -3,39 +3,41 @@
 For every alpha-level, output and instant the analysis bounds the output over
 the alpha-cut box of the uncertain parameters:
 
-1. seeds: the nominal vector and the corners of every box;
+1. seeds: the nominal vector and a lattice on the edges of every box
+   (``uncertainty.seeds``);
 2. global search: per alpha-level, Differential Evolution (DE/rand/1/bin, the
    paper's settings by default) whose objective is how far a trajectory pushes
    past the seed envelope, summed over outputs, instants and both bounds; every
    trajectory DE simulates updates the bounds at all instants;
-3. certification and polish: each bound's incumbent is checked against the
-   first-order optimality conditions of its box problem with exact forward
-   sensitivities; bounds that fail are polished by IPOPT (largest predicted
-   gain first, within a budget) and the polished point, simulated again,
-   replaces the incumbent only where it is better.
+3. certification: each bound's incumbent is checked against the first-order
+   optimality conditions of its box problem with exact forward sensitivities
+   (``uncertainty.certify``);
+4. refinement: minima of e_sum towards e1 = e2 = 0, other uncertified bounds by
+   batched trust-region steps (``uncertainty.refine``);
+5. polish: the uncertified bounds of largest predicted gain by IPOPT
+   (``uncertainty.polish``); a polished point, simulated again, replaces an
+   incumbent only where it is better.
 
 Bounds are values actually simulated, so none is narrower than an evaluated
 point; they are nested across alpha-levels because every point updates every
 box that contains it.
 """
 
-import sys
 import time
 
 import numpy as np
 
 from uncertainty import de
+from uncertainty.certify import CERTIFY_TOLERANCE, BoundCertifier
 from uncertainty.envelope import Envelope, output_values
 from uncertainty.fuzzy import FuzzyNumber, alpha_cut_box
 from uncertainty.parameters import INDEX
 from uncertainty.polish import BoundPolisher
+from uncertainty.progress import Progress
 from uncertainty.refine import refine, refine_zero_errors
 from uncertainty.result import FuzzyResult
-from uncertainty.sensitivity import output_sensitivities
+from uncertainty.seeds import corners, edge_lattice
 
-#: A bound is certified when the first-order gain its incumbent could still make
-#: over the box is at most this fraction of the output's envelope peak.
-CERTIFY_TOLERANCE = 1e-4
 MAX_CORNER_VARIABLES = 10
 #: The polish stops after this many polished bounds in a row that it did not improve:
 #: candidates come largest predicted gain first, and after the local refinement the
@@ -47,62 +49,10 @@ MAX_EDGE_VARIABLES = 6
 POINTS_PER_EDGE = 17
 
 
-class Progress:
-    """A one-line progress report on stderr, shown only on a terminal (or when forced)."""
-
-    def __init__(self, enabled=None, stream=None):
-        self.stream = stream or sys.stderr
-        self.enabled = self.stream.isatty() if enabled is None else enabled
-        self.start = time.perf_counter()
-        self._last = None
-
-    def __call__(self, stage, done, total):
-        if not self.enabled:
-            return
-        width = 30
-        filled = int(width * done / max(total, 1))
-        if (stage, filled) == self._last and done < total:
-            return
-        self._last = (stage, filled)
-        elapsed = time.perf_counter() - self.start
-        self.stream.write(f"\r{stage:<28} [{'#' * filled}{'.' * (width - filled)}] {done}/{total} {elapsed:6.1f} s")
-        if done >= total:
-            self.stream.write("\n")
-        self.stream.flush()
-
-
 def fuzzy_parameters(scenario):
     """Triangular fuzzy numbers (Eq. 23) of the scenario's uncertain parameters."""
     return [FuzzyNumber.from_dispersion(scenario.robot[INDEX[name]], scenario.dispersion[name])
             for name in scenario.uncertain]
-
-
-def edge_lattice(box, points_per_edge):
-    """Points on every edge of a box (n 2^(n-1) edges), ``points_per_edge`` per edge, corners included.
-
-    The extremes of these responses mostly sit on corners; where they do not,
-    one coordinate is usually interior: an edge.
-    """
-    n = box.shape[0]
-    fractions = np.linspace(0.0, 1.0, points_per_edge)
-    codes = (np.arange(2 ** (n - 1))[:, None] >> np.arange(n - 1)[None, :]) & 1
-    points = []
-    for free in range(n):
-        others = [j for j in range(n) if j != free]
-        unit = np.zeros((len(codes), len(fractions), n))
-        unit[:, :, others] = codes[:, None, :]
-        unit[:, :, free] = fractions[None, :]
-        points.append(unit.reshape(-1, n))
-    unit = np.vstack(points)
-    return np.unique(box[:, 0] + unit * (box[:, 1] - box[:, 0]), axis=0)
-
-
-def corners(box):
-    """All 2^n corners of a box (n_vars, 2), with repeated corners of zero-width sides removed."""
-    n = box.shape[0]
-    codes = (np.arange(2 ** n)[:, None] >> np.arange(n)[None, :]) & 1
-    points = np.where(codes == 1, box[None, :, 1], box[None, :, 0])
-    return np.unique(points, axis=0)
 
 
 class Study:
@@ -156,118 +106,6 @@ def _global_search(study, boxes, alpha_levels, settings, rng, progress):
                                   mutation=settings.mutation, seed=rng, callback=callback)
         n_runs += 1
     return n_runs
-
-
-RAW_ROWS = {"e1": 0, "e2": 1, "xp": 2, "yp": 3}
-
-
-def first_order_gains(points, gradients, box, direction):
-    """Gain a first-order move inside the box could still make, for many bounds at once.
-
-    Parameters
-    ----------
-    points, gradients : ndarray (n, n_vars)
-        Incumbents and the gradients of their objectives there.
-    box : ndarray (n_vars, 2)
-    direction : float or ndarray (n,)
-        1 for a maximum, -1 for a minimum.
-
-    Returns
-    -------
-    numpy.ndarray (n,)
-        sum_i max(g_i, 0) (room up) + max(-g_i, 0) (room down), g = direction * gradient:
-        zero exactly where the first-order (KKT) conditions of the box problem hold.
-    """
-    g = np.asarray(direction)[..., None] * gradients
-    width = box[:, 1] - box[:, 0]
-    tol = 1e-12 * np.maximum(np.abs(box).max(axis=1), 1.0)
-    room_up = np.where(width > 0, box[:, 1] - points, 0.0)
-    room_down = np.where(width > 0, points - box[:, 0], 0.0)
-    room_up = np.where(room_up > tol, room_up, 0.0)
-    room_down = np.where(room_down > tol, room_down, 0.0)
-    return np.sum(np.maximum(g, 0.0) * room_up + np.maximum(-g, 0.0) * room_down, axis=-1)
-
-
-class BoundCertifier:
-    """First-order optimality of every bound's incumbent, from exact sensitivities.
-
-    ``gains[o, a, side, k]`` is the first-order gain still available to the
-    bound (output o, level a, lower/upper side, instant k), relative to the
-    output's envelope peak; a bound is certified when it is at most
-    ``CERTIFY_TOLERANCE``.  A minimum of e_sum whose incumbent has e_i = 0
-    sits on a kink; it is never certified by this test (the polish decides).
-    """
-
-    rows = {"e1": 0, "e2": 1, "xp": 2, "yp": 3}
-
-    def __init__(self, study, boxes, levels):
-        self.study = study
-        self.boxes = boxes
-        self.levels = levels
-        self.cache = {}
-        envelope = study.envelope
-        scale = np.max(envelope.bounds[..., 1] - envelope.bounds[..., 0], axis=(1, 2))
-        self.scale = np.where(scale > 0, scale, 1.0)
-        n_out, _, n_t, _ = envelope.bounds.shape
-        self.gains = np.zeros((n_out, len(boxes), 2, n_t))
-
-    def sensitivities(self, points):
-        """Cache y, dy/dx for the points not seen yet."""
-        new = [p for p in np.unique(np.atleast_2d(points), axis=0) if p.tobytes() not in self.cache]
-        if new:
-            y, dy = output_sensitivities(self.study.simulator, self.study.plants(np.array(new)), self.study.indices)
-            for i, point in enumerate(new):
-                self.cache[point.tobytes()] = (y[i], dy[i])
-
-    def refresh(self, mask=None):
-        """Recompute the gains of the bounds in ``mask`` (o, a, side, k), or of all."""
-        envelope = self.study.envelope
-        arguments = envelope.arguments.transpose(0, 1, 3, 2, 4)  # (o, a, side, k, n_vars)
-        if mask is None:
-            mask = np.zeros(self.gains.shape, dtype=bool)
-            mask[:, self.levels] = True
-        if "e_sum" in self.study.outputs:
-            # A minimum of |e1| + |e2| at most the tolerance is certified by its value alone.
-            o = self.study.outputs.index("e_sum")
-            value = envelope.bounds[o, :, :, 0] / self.scale[o]
-            settled = mask[o, :, 0] & (value <= CERTIFY_TOLERANCE)
-            self.gains[o, :, 0][settled] = value[settled]
-            mask = mask.copy()
-            mask[o, :, 0] &= ~settled
-        selected = np.argwhere(mask)
-        if selected.size == 0:
-            return
-        points = arguments[tuple(selected.T)]
-        self.sensitivities(points)
-        keys = [p.tobytes() for p in points]
-        for key in set(keys):
-            rows = selected[[i for i, k in enumerate(keys) if k == key]]
-            y, dy = self.cache[key]
-            point = np.frombuffer(key)
-            for o in np.unique(rows[:, 0]):
-                name = self.study.outputs[o]
-                part = rows[rows[:, 0] == o]
-                k = part[:, 3]
-                direction = np.where(part[:, 2] == 1, 1.0, -1.0)
-                if name == "e_sum":
-                    e = y[k, 0:2]
-                    signs = np.where(e >= 0, 1.0, -1.0)
-                    gradient = np.einsum("ni,niv->nv", signs, dy[k, 0:2, :])
-                    kink = (direction < 0) & np.any(np.abs(e) < 1e-14, axis=1) & \
-                        np.any(np.abs(dy[k, 0:2, :]).sum(axis=2) > 0, axis=1)
-                else:
-                    gradient = dy[k, RAW_ROWS[name], :]
-                    kink = np.zeros(len(k), dtype=bool)
-                for a in np.unique(part[:, 1]):
-                    here = part[:, 1] == a
-                    gains = first_order_gains(np.broadcast_to(point, (here.sum(), len(point))),
-                                              gradient[here], self.boxes[a], direction[here]) / self.scale[o]
-                    if name == "e_sum":
-                        # |e1| + |e2| >= 0: a minimum cannot fall by more than its value.
-                        value = np.abs(y[k[here], 0:2]).sum(axis=1) / self.scale[o]
-                        gains = np.where(direction[here] < 0, np.minimum(gains, value), gains)
-                    gains = np.where(kink[here], np.inf, gains)
-                    self.gains[o, a, part[here, 2], part[here, 3]] = gains
 
 
 def _certify_and_polish(study, boxes, alpha_levels, budget, progress):

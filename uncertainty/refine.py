@@ -57,7 +57,7 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None):
     Parameters
     ----------
     study : uncertainty.analysis.Study
-    certifier : uncertainty.analysis.BoundCertifier
+    certifier : uncertainty.certify.BoundCertifier
         Holds the gains (first-order test) and the sensitivity cache.
     boxes : ndarray (n_alpha, n_vars, 2)
     tolerance : float
