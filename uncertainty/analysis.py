@@ -123,7 +123,7 @@ def _certify_and_polish(study, boxes, alpha_levels, budget, progress):
     n_bounds = len(study.outputs) * len(levels) * 2 * envelope.bounds.shape[2]
     uncertified_at_start = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
     before = envelope.bounds.copy()
-    zero_errors = refine_zero_errors(study, certifier, boxes, levels, CERTIFY_TOLERANCE, progress=progress)
+    zero_errors = refine_zero_errors(study, certifier, boxes, levels, progress=progress)
     certifier.refresh((envelope.bounds != before).transpose(0, 1, 3, 2))
     refinement = refine(study, certifier, boxes, CERTIFY_TOLERANCE, progress=progress)
     uncertified_after_refinement = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))

@@ -77,10 +77,13 @@ def build_library(function, name=None, with_jacobian=False):
         library = directory / f"{name}_{key}.so"
         if not library.exists():
             directory.mkdir(parents=True, exist_ok=True)
-            partial = directory / f".{library.name}.{os.getpid()}"
-            result = subprocess.run([cc, *CFLAGS, str(source), "-o", str(partial), "-lm"],
+            # A private partial file: other threads or processes may build the same library at once.
+            handle, partial = tempfile.mkstemp(prefix=f".{name}_", suffix=".so", dir=directory)
+            os.close(handle)
+            result = subprocess.run([cc, *CFLAGS, str(source), "-o", partial, "-lm"],
                                     capture_output=True, text=True)
             if result.returncode != 0:
+                os.unlink(partial)
                 warnings.warn(f"compiling {name} failed; running CasADi's virtual machine:\n{result.stderr[-2000:]}",
                               stacklevel=3)
                 return None

@@ -122,7 +122,11 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None):
     return {"rounds": rounds, "simulations": n_simulated, "improved": n_improved}
 
 
-def refine_zero_errors(study, certifier, boxes, levels, tolerance, iterations=4, progress=None):
+#: The zero-error search stops at this |e1| + |e2| (rad): round-off of the simulation.
+ZERO_ERROR = 1e-15
+
+
+def refine_zero_errors(study, certifier, boxes, levels, iterations=6, progress=None):
     """Drive the minimum of e_sum towards e1 = e2 = 0, for every instant at once.
 
     A chord (simplified Newton) iteration per instant: the Jacobian of (e1, e2)
@@ -131,8 +135,7 @@ def refine_zero_errors(study, certifier, boxes, levels, tolerance, iterations=4,
     the iterate close, and it is clipped to the box.  Instants whose minimum is
     not zero (no zero-error point in the box) stop where the errors stop falling.
     Inner boxes go first: their points lie in every outer box, so an outer
-    level only works on the instants its inner levels left above ``tolerance``
-    (a fraction of the envelope's peak).
+    level only works on the instants its inner levels left above ``ZERO_ERROR``.
 
     Returns
     -------
@@ -147,7 +150,7 @@ def refine_zero_errors(study, certifier, boxes, levels, tolerance, iterations=4,
     for a in sorted(levels, key=lambda level: np.sum(boxes[level][:, 1] - boxes[level][:, 0])):
         box = boxes[a]
         width = box[:, 1] - box[:, 0]
-        instants = np.flatnonzero(envelope.bounds[o, a, :, 0] > tolerance * certifier.scale[o])
+        instants = np.flatnonzero(envelope.bounds[o, a, :, 0] > ZERO_ERROR)
         points = envelope.arguments[o, a, instants, 0].copy()
         certifier.sensitivities(points)
         jacobians, errors = [], []
@@ -174,7 +177,7 @@ def refine_zero_errors(study, certifier, boxes, levels, tolerance, iterations=4,
             points[index[better]] = candidates[better]
             errors[index[better]] = new_errors[better]
             live[index[~better]] = False
-            live[index[np.abs(new_errors).sum(axis=1) <= tolerance * certifier.scale[o]]] = False
+            live[index[np.abs(new_errors).sum(axis=1) <= ZERO_ERROR]] = False
             if progress is not None:
                 progress(f"zero-error search, alpha {a}", _ + 1, iterations)
     return {"simulations": n_simulated}

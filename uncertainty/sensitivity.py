@@ -45,7 +45,7 @@ def output_sensitivities(simulator, plants, indices):
         directions[index, j] = 1.0
     friction = set(fivebar.FRICTION_INDICES)
     friction_only = set(indices) <= friction and simulator.friction_only(plants)
-    function = sensitivity_function(n, len(indices), friction_only)
+    function = sensitivity_function(n, len(indices), friction_only)  # built before the threads start
     x0, r, p_model, s, dt = simulator._shared
     y_all = np.empty((len(plants), n + 1, 6))
     dy_all = np.empty((len(plants), n + 1, 6, len(indices)))

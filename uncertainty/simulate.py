@@ -263,6 +263,8 @@ class Simulator:
         states = np.empty((n_samples, n_instants, 6))
         outputs = np.empty((n_samples, n_instants, 6))
         friction_only = [self.friction_only(plant) for plant in plants]
+        for variant in set(friction_only):  # load (or build) before the threads start
+            _native_rollout(self.settings.n_steps, variant)
 
         def work(i):
             x, y = self._rollout(np.ascontiguousarray(plants[i]), friction_only[i])
