@@ -38,6 +38,17 @@ def solve2(a, b):
                       a[0, 0] * b[1, :] - a[1, 0] * b[0, :]) / det
 
 
+def closed_chain(qa, dqa, p):
+    """cos and sin of all joint angles, theta', J, dh/dtheta_p and P at (qa, dqa)."""
+    cqa, sqa = ca.cos(qa), ca.sin(qa)
+    cqp, sqp, xy = ex.forward_kinematics_trig(cqa, sqa, p)
+    cq, sq = ca.vertcat(cqa, cqp), ca.vertcat(sqa, sqp)
+    hp, ha = ex.constraint_jacobians(cq, sq, p)
+    jac = solve2(hp, -ha)
+    dq = ca.vertcat(dqa, ca.mtimes(jac, dqa))
+    return cq, sq, dq, jac, hp, xy
+
+
 def passive_state(qa, dqa, p):
     """Joint angles, rates, J and dJ/dt of the closed chain at (qa, dqa).
 
@@ -47,12 +58,7 @@ def passive_state(qa, dqa, p):
         cos(q) (4), sin(q) (4), dq (4), J (2x2), dJ/dt (2x2) and P (2), as
         CasADi expressions, q = (qa1, qa2, qp1, qp2).
     """
-    cqa, sqa = ca.cos(qa), ca.sin(qa)
-    cqp, sqp, xy = ex.forward_kinematics_trig(cqa, sqa, p)
-    cq, sq = ca.vertcat(cqa, cqp), ca.vertcat(sqa, sqp)
-    hp, ha = ex.constraint_jacobians(cq, sq, p)
-    jac = solve2(hp, -ha)
-    dq = ca.vertcat(dqa, ca.mtimes(jac, dqa))
+    cq, sq, dq, jac, hp, xy = closed_chain(qa, dqa, p)
     dhp, dha = ex.constraint_jacobian_rates(cq, sq, dq, p)
     jac_rate = solve2(hp, -(ca.mtimes(dhp, jac) + dha))
     return cq, sq, dq, jac, jac_rate, xy
@@ -70,12 +76,7 @@ def reduced_terms(qa, dqa, p):
     C_t theta_a' is formed as Psi^T (M [0; gamma] + C theta') with
     gamma = (dJ/dt) theta_a' from one 2x2 solve, never forming dJ/dt itself.
     """
-    cqa, sqa = ca.cos(qa), ca.sin(qa)
-    cqp, sqp, _ = ex.forward_kinematics_trig(cqa, sqa, p)
-    cq, sq = ca.vertcat(cqa, cqp), ca.vertcat(sqa, sqp)
-    hp, ha = ex.constraint_jacobians(cq, sq, p)
-    jac = solve2(hp, -ha)
-    dq = ca.vertcat(dqa, ca.mtimes(jac, dqa))
+    cq, sq, dq, jac, hp, _ = closed_chain(qa, dqa, p)
     gamma = solve2(hp, -ex.constraint_bias(cq, sq, dq, p))
     jac_rows = ca.vec(jac.T)
     return (ex.reduced_mass(cq, sq, jac_rows, p),
