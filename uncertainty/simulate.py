@@ -8,7 +8,7 @@ parameters, controller, time grid) and runs the compiled RK4 roll-out of
 import math
 import os
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -215,13 +215,6 @@ class Simulator:
         self._shared = [np.asfortranarray(a, dtype=float) for a in
                         (self.initial_state, self.reference, self.model_parameters, self.control_vector,
                          np.array([[self.settings.dt]]))]
-
-    def describe(self):
-        """Settings of the closed loop as a plain dict."""
-        return {"trajectory": self.trajectory.describe(), "controller": asdict(self.controller),
-                "simulation": asdict(self.settings),
-                "model_parameters": dict(zip(PARAMETERS, self.model_parameters.tolist())),
-                "gains": dict(zip(("k_p", "k_d", "k_i"), self.control_vector[:3].tolist()))}
 
     def friction_only(self, plants):
         """True when every plant equals the model but for friction (the faster, exact roll-out applies)."""
