@@ -130,7 +130,7 @@ def refine_zero_errors(study, certifier, boxes, levels, iterations=6, progress=N
     """Drive the minimum of e_sum towards e1 = e2 = 0, for every instant at once.
 
     A chord (simplified Newton) iteration per instant: the Jacobian of (e1, e2)
-    at the incumbent, from its exact sensitivities, is kept while the errors
+    at the box's centre, from exact sensitivities, is kept while the errors
     come from fresh simulations of the iterates; the minimum-norm step keeps
     the iterate close, and it is clipped to the box.  Instants whose minimum is
     not zero (no zero-error point in the box) stop where the errors stop falling.
@@ -152,15 +152,18 @@ def refine_zero_errors(study, certifier, boxes, levels, iterations=6, progress=N
         width = box[:, 1] - box[:, 0]
         instants = np.flatnonzero(envelope.bounds[o, a, :, 0] > ZERO_ERROR)
         points = envelope.arguments[o, a, instants, 0].copy()
-        certifier.sensitivities(points)
-        jacobians, errors = [], []
-        for k, point in zip(instants, points):
-            y, dy = certifier.cache[point.tobytes()]
-            jacobians.append(dy[k, 0:2, :] * width[None, :])
-            errors.append(y[k, 0:2])
-        jacobians, errors = np.array(jacobians), np.array(errors)
+        # One Jacobian for every instant, at the box's centre: the chord iteration
+        # needs it only roughly, and one sensitivity run replaces thousands.
+        centre = box.mean(axis=1)
+        certifier.sensitivities(centre[None])
+        _, dy_centre = certifier.cache[centre.tobytes()]
+        jacobians = dy_centre[instants, 0:2, :] * width[None, None, :]
+        unique, inverse = np.unique(points, axis=0, return_inverse=True)
+        _, raw = study.simulate(unique)
+        n_simulated += len(unique)
+        errors = raw[inverse.ravel(), instants, 0:2]
         live = np.ones(len(instants), dtype=bool)
-        for _ in range(iterations):
+        for iteration in range(1, iterations + 1):
             normal = np.einsum("nij,nkj->nik", jacobians[live], jacobians[live])
             solvable = np.abs(np.linalg.det(normal)) > 1e-300
             index = np.flatnonzero(live)[solvable]
@@ -179,5 +182,5 @@ def refine_zero_errors(study, certifier, boxes, levels, iterations=6, progress=N
             live[index[~better]] = False
             live[index[np.abs(new_errors).sum(axis=1) <= ZERO_ERROR]] = False
             if progress is not None:
-                progress(f"zero-error search, alpha {a}", _ + 1, iterations)
+                progress(f"zero-error search, alpha {a}", iteration, iterations)
     return {"simulations": n_simulated}
