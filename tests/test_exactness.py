@@ -108,3 +108,35 @@ def test_full_preset_is_sound_nested_and_nominal(analysed):
     assert np.all(lower[:, 0] <= lower[:, 1]) and np.all(lower[:, 1] <= lower[:, 2])
     assert np.all(upper[:, 2] <= upper[:, 1]) and np.all(upper[:, 1] <= upper[:, 0])
     np.testing.assert_array_equal(lower[:, 2], upper[:, 2])
+
+
+#: Instants where bench/reference_envelope.npz (a denser search: 9^4 grid, 65-point edges,
+#: Nelder-Mead on the most disputed bounds) finds e_sum and e1 maxima that the analysis
+#: misses by more than 1e-3 of the peak: a narrow ridge in (v1, d2) just after the joint-1
+#: velocity reversal.  Known to fail: the open work on exactness (see the README).
+HARD_INSTANTS_S = (0.278, 0.947, 0.948, 0.949)
+
+
+def test_e_sum_maxima_at_the_known_hard_instants(analysed):
+    scenario, result = analysed
+    simulator = scenario.simulator()
+    names = result.uncertain
+    box = result.boxes[0]
+    instants = [round(t / scenario.simulation.dt) for t in HARD_INSTANTS_S]
+    # The point the reference found for t = 0.948 s, re-simulated here.
+    ridge = np.array([95.81, 95.001, 47.500004, 47.515])
+    grid_1d = np.linspace(0.0, 1.0, 9)
+    grid = box[:, 0] + np.array(list(itertools.product(grid_1d, repeat=len(names)))) * (box[:, 1] - box[:, 0])
+    candidates = np.vstack([grid, ridge[None]])
+    values = e_sum_at(simulator, scenario.robot, names, candidates, instants)
+    true_max = values.max(axis=0)
+    for j, k in enumerate(instants):
+        start = candidates[np.argmax(values[:, j])]
+        found = minimize(lambda x, k=k: -e_sum_at(simulator, scenario.robot, names, x[None], [k])[0, 0], start,
+                         method="Nelder-Mead", bounds=box, options={"xatol": 1e-9, "fatol": 1e-13, "maxiter": 400})
+        true_max[j] = max(true_max[j], -found.fun)
+    bounds = result.bound("e_sum", 0.0)
+    peak = np.max(bounds[:, 1] - bounds[:, 0])
+    error = (true_max - bounds[instants, 1]) / peak
+    print(f"\nknown hard instants {HARD_INSTANTS_S}: upper errors {np.array2string(error, precision=2)} of the peak")
+    assert error.max() <= 1e-3
