@@ -76,6 +76,13 @@ class BoundCertifier:
             for i, point in enumerate(new):
                 self.cache[point.tobytes()] = (y[i], dy[i])
 
+    def prune(self):
+        """Forget the sensitivities of points that no longer hold any bound (about 0.5 MB each)."""
+        arguments = self.study.envelope.arguments[:, self.levels].reshape(-1, len(self.study.indices))
+        current = {point.tobytes() for point in np.unique(arguments, axis=0)}
+        for key in [key for key in self.cache if key not in current]:
+            del self.cache[key]
+
     def refresh(self, mask=None):
         """Recompute the gains of the bounds in ``mask`` (o, a, side, k), or of all."""
         envelope = self.study.envelope
@@ -125,3 +132,4 @@ class BoundCertifier:
                         gains = np.where(direction[here] < 0, np.minimum(gains, value), gains)
                     gains = np.where(kink[here], np.inf, gains)
                     self.gains[o, a, part[here, 2], part[here, 3]] = gains
+        self.prune()
