@@ -127,12 +127,6 @@ def singularity_measures():
                       sp.sin(qp[1] - qa[1])])
 
 
-def passive_jacobian_symbolic():
-    """J = -(dh/dtheta_p)^-1 dh/dtheta_a as one symbolic expression (for checks)."""
-    hp, ha = constraint_jacobians()
-    return sp.simplify(-hp.inv() * ha)
-
-
 def psi(jacobian):
     """Psi = d theta / d theta_a = [I; J] (4x2) for a given 2x2 J."""
     return sp.Matrix.vstack(sp.eye(2), jacobian)

@@ -33,6 +33,12 @@ def e_sum_at(simulator, base, names, points, instants):
     return np.abs(raw[:, instants, 0]) + np.abs(raw[:, instants, 1])
 
 
+def box_grid(box, points_per_variable):
+    """The full-factorial grid of a box (n_vars, 2), ``points_per_variable`` per variable."""
+    unit = np.array(list(itertools.product(np.linspace(0.0, 1.0, points_per_variable), repeat=len(box))))
+    return box[:, 0] + unit * (box[:, 1] - box[:, 0])
+
+
 @pytest.fixture(scope="module")
 def analysed():
     scenario = preset("paper")
@@ -50,8 +56,7 @@ def test_e_sum_bounds_match_an_exhaustive_search(analysed):
     excess = result.bound("e_sum", 0.0)[:, 1] - corner_values.max(axis=0)
     excess[fixed] = -np.inf
     instants = np.array(sorted(fixed + list(np.argsort(-excess)[:N_HARDEST])))
-    grid_1d = np.linspace(0.0, 1.0, 9)
-    grid = box[:, 0] + np.array(list(itertools.product(grid_1d, repeat=len(names)))) * (box[:, 1] - box[:, 0])
+    grid = box_grid(box, 9)
     values = np.vstack([e_sum_at(simulator, scenario.robot, names, grid[i:i + 512], instants)
                         for i in range(0, len(grid), 512)])
     true_min, true_max = values.min(axis=0), values.max(axis=0)
@@ -125,8 +130,7 @@ def test_e_sum_maxima_at_the_known_hard_instants(analysed):
     instants = [round(t / scenario.simulation.dt) for t in HARD_INSTANTS_S]
     # The point the reference found for t = 0.948 s, re-simulated here.
     ridge = np.array([95.81, 95.001, 47.500004, 47.515])
-    grid_1d = np.linspace(0.0, 1.0, 9)
-    grid = box[:, 0] + np.array(list(itertools.product(grid_1d, repeat=len(names)))) * (box[:, 1] - box[:, 0])
+    grid = box_grid(box, 9)
     candidates = np.vstack([grid, ridge[None]])
     values = e_sum_at(simulator, scenario.robot, names, candidates, instants)
     true_max = values.max(axis=0)
