@@ -2,12 +2,17 @@
 
 Compares, on the same plant vectors (friction v1 v2 d1 d2 within +-5 %):
 
-- ours: ``Simulator.outputs`` (native RK4 roll-out called through ctypes, which
-  releases the GIL, on a thread pool), with the default threads and with 1;
-  it picks the friction-only roll-out, exact here since the plants differ from
-  the model in friction only;
-- the same batch through the general roll-out (plant and model may differ in
-  any parameter), called the way ``Simulator._rollout`` does on a 2-thread pool;
+- ours: ``Simulator.outputs`` (the lane-vectorised native roll-out of
+  ``uncertainty.lanes``, 8 plants per SIMD instruction, called through ctypes,
+  which releases the GIL, on a thread pool), with the default threads and
+  with 1; it picks the friction-only roll-out, exact here since the plants
+  differ from the model in friction only;
+- the same batch through the general lane roll-out (plant and model may differ
+  in any parameter), forced, on 2 threads and 1;
+- the scalar compiled roll-out that ``Simulator`` ran before the lanes
+  (``_native_rollout``: ``generated.fivebar.rk4_rollout`` through
+  ``uncertainty.compiled.NativeFunction``, one plant per call), friction-only
+  and general, 2 threads and 1;
 - a Python loop of ``Simulator.run``;
 - the compiled friction-only roll-out loaded by ``casadi.external`` and called
   through CasADi's own ``Function`` call with numpy inputs, per plant (the cost
@@ -19,6 +24,8 @@ Compares, on the same plant vectors (friction v1 v2 d1 d2 within +-5 %):
   and tight it is also a check of ours: its tracking error must agree.
 
 The slow methods run on a sample and are extrapolated linearly (marked ``*``).
+The notes add the cost of a forward-sensitivity run (``output_sensitivities``)
+per plant, lanes against the scalar ``sensitivity_function``.
 """
 
 import time
@@ -29,14 +36,16 @@ from scipy.integrate import solve_ivp
 
 from bench import Table, best_of
 from generated import fivebar
+from uncertainty import lanes
 from uncertainty.compiled import compile_function
 from uncertainty.parameters import INDEX, paper_vector
+from uncertainty.sensitivity import output_sensitivities, sensitivity_function
 from uncertainty.simulate import Simulator, _native_rollout
 from uncertainty.trajectory import Circle, reference_function
 
 N_TRAJECTORIES = 64
 N_SAMPLE = 4
-REPEATS = 3
+REPEATS = 10
 SEED = 20261213
 DISPERSION = 0.05
 FRICTION = ("v1", "v2", "d1", "d2")
@@ -44,6 +53,10 @@ TARGET_MS = 1.0
 COULOMB_SMOOTHING = 0.01
 OMEGA_R, XI = 70.0, 1.0
 GENERAL_THREADS = 2
+#: Directions of the sensitivity rows: the paper's friction (friction-only roll-out), and the README's
+#: example (a mass and two frictions: the general roll-out).
+SENSITIVITY_CASES = (("friction-only", ("v1", "v2", "d1", "d2")), ("general", ("m2_1", "v1", "d1")))
+N_SENSITIVITY = 16
 IVP_OPTIONS = {"method": "RK45", "rtol": 1e-8, "atol": 1e-10, "dense_output": False}
 
 
@@ -284,18 +297,19 @@ def time_run_loop(simulator, plants):
     return seconds, np.stack([result.e for result in results])
 
 
-def general_outputs(simulator, plants, n_threads=GENERAL_THREADS):
-    """Outputs of a batch through the general roll-out, forced (``Simulator`` would pick friction-only).
+def scalar_outputs(simulator, plants, friction_only, n_threads=GENERAL_THREADS):
+    """Outputs of a batch through the scalar compiled roll-out (one plant per call), as ``Simulator`` ran it
+    before the lanes.
 
-    Calls ``_native_rollout(n_steps, False)`` on the simulator's shared inputs
-    per plant on a thread pool, as ``Simulator._rollout`` and ``Simulator.outputs`` do.
+    Calls ``_native_rollout(n_steps, friction_only)`` on the simulator's shared inputs per plant on a
+    thread pool.
 
     Returns
     -------
     numpy.ndarray
         Outputs of shape (n, n_instants, 6).
     """
-    rollout = _native_rollout(simulator.settings.n_steps, False)
+    rollout = _native_rollout(simulator.settings.n_steps, friction_only)
     x0, r, p_model, s, dt = simulator._shared
     n_instants = simulator.settings.n_steps + 1
     states = np.empty((len(plants), n_instants, 6))
@@ -310,13 +324,72 @@ def general_outputs(simulator, plants, n_threads=GENERAL_THREADS):
     return outputs
 
 
-def time_general(simulator, plants, n_threads=GENERAL_THREADS):
-    """Warm up once, then the best of `REPEATS` calls of `general_outputs`; returns (warm-up s, s, e)."""
+def lane_outputs(simulator, plants, friction_only, n_threads=GENERAL_THREADS):
+    """Outputs of a batch through one lane roll-out, forced (``Simulator`` picks it per plant).
+
+    Returns
+    -------
+    numpy.ndarray
+        Outputs of shape (n, n_instants, 6).
+    """
+    plants = np.ascontiguousarray(plants)
+    n_instants = simulator.settings.n_steps + 1
+    states = np.empty((len(plants), n_instants, 6))
+    outputs = np.empty((len(plants), n_instants, 6))
+    x0, r, p_model, s, dt = simulator._shared
+    kernel = lanes.rollout_kernel(friction_only)
+    lanes.run_blocks(kernel.blocks(range(len(plants)), x0, r, plants, p_model, s, dt, None, states, outputs),
+                     n_threads)
+    return outputs
+
+
+def time_forced(batch, simulator, plants, friction_only, n_threads=GENERAL_THREADS):
+    """Warm up once, then the best of `REPEATS` calls of ``batch`` (`scalar_outputs` or `lane_outputs`).
+
+    Returns
+    -------
+    (float, float, numpy.ndarray)
+        Warm-up time (s), best time (s) and e of shape (n, n_instants, 2).
+    """
     start = time.perf_counter()
-    general_outputs(simulator, plants[:1], 1)
+    batch(simulator, plants[:1], friction_only, 1)
     warm_up = time.perf_counter() - start
-    seconds, outputs = best_of(lambda: general_outputs(simulator, plants, n_threads), REPEATS)
+    seconds, outputs = best_of(lambda: batch(simulator, plants, friction_only, n_threads), REPEATS)
     return warm_up, seconds, outputs[:, :, 0:2]
+
+
+def time_sensitivities(simulator, plants, names):
+    """ms per plant of a forward-sensitivity run: lanes (``output_sensitivities``) and the scalar function.
+
+    Both on ``simulator.n_threads`` threads, warm-up call first, then the best of `REPEATS`.
+
+    Returns
+    -------
+    (float, float, float)
+        Lanes ms, scalar ms per plant, and the largest |dy| difference relative to the peak |dy|.
+    """
+    indices = [INDEX[name] for name in names]
+    n, m = simulator.settings.n_steps, len(indices)
+    friction_only = simulator.friction_only(plants) and set(names) <= set(FRICTION)
+    directions = np.zeros((fivebar.N_PARAMETERS, m), order="F")
+    directions[indices, range(m)] = 1.0
+    function = sensitivity_function(n, m, friction_only)
+    x0, r, p_model, s, dt = simulator._shared
+    dy_scalar = np.empty((len(plants), n + 1, 6, m))
+
+    def scalar():
+        def work(i):
+            _, dy = function(x0, r, np.ascontiguousarray(plants[i]), p_model, s, dt, directions)
+            dy_scalar[i] = dy.reshape(m, 6, n + 1).transpose(2, 1, 0)
+
+        with ThreadPoolExecutor(simulator.n_threads) as pool:
+            list(pool.map(work, range(len(plants))))
+
+    output_sensitivities(simulator, plants[:1], indices)
+    scalar_s, _ = best_of(scalar, REPEATS)
+    lanes_s, (_, dy_lanes) = best_of(lambda: output_sensitivities(simulator, plants, indices), REPEATS)
+    difference = np.abs(dy_lanes - dy_scalar).max() / np.abs(dy_scalar).max()
+    return 1e3 * lanes_s / len(plants), 1e3 * scalar_s / len(plants), difference
 
 
 def time_casadi_external(simulator, plants):
@@ -391,40 +464,68 @@ def run():
 
     warm_up, batched_s, reference_errors = time_outputs(simulator, plants)
     _, single_thread_s, single_thread_errors = time_outputs(single, plants)
-    general_warm_up, general_s, general_errors = time_general(simulator, plants)
+    general_warm_up, general_s, general_errors = time_forced(lane_outputs, simulator, plants, False)
+    _, general_1_s, general_1_errors = time_forced(lane_outputs, simulator, plants, False, 1)
+    scalar_warm_up, scalar_s, scalar_errors = time_forced(scalar_outputs, simulator, plants, True)
+    _, scalar_1_s, scalar_1_errors = time_forced(scalar_outputs, simulator, plants, True, 1)
+    _, scalar_general_s, scalar_general_errors = time_forced(scalar_outputs, simulator, plants, False)
+    _, scalar_general_1_s, scalar_general_1_errors = time_forced(scalar_outputs, simulator, plants, False, 1)
     loop_s, loop_errors = time_run_loop(simulator, plants)
     external_s, external_errors = time_casadi_external(simulator, plants)
     vm_s, vm_errors = time_casadi_vm(simulator, plants[sample])
     ivp_s, ivp_errors, ivp_evaluations = time_solve_ivp(simulator, plants[sample])
+    sensitivities = [(label, names, time_sensitivities(simulator, plants[:N_SENSITIVITY], names))
+                     for label, names in SENSITIVITY_CASES]
 
     table = Table(f"closed-loop simulation: {N_TRAJECTORIES} plants (friction +-{100 * DISPERSION:g} %, seed {SEED}), "
                   f"2-s circle, RK4 dt = {1e3 * simulator.settings.dt:g} ms, {simulator.settings.n_steps + 1} instants",
                   ("method", "trajectories", "wall s", "ms / trajectory", "ratio to ours batched",
                    "max |e| diff vs ours (rad)"))
     rows = _Rows(table, reference_errors, N_TRAJECTORIES)
-    ours_ms = rows.add(f"ours batched: Simulator.outputs, {simulator.n_threads} threads (friction-only)", batched_s,
+    n_threads = simulator.n_threads
+    ours_ms = rows.add(f"ours batched: Simulator.outputs (lanes), {n_threads} threads (friction-only)", batched_s,
                        N_TRAJECTORIES, reference_errors, all_rows)
-    rows.add("ours batched: Simulator.outputs, 1 thread (friction-only)", single_thread_s, N_TRAJECTORIES,
-             single_thread_errors, all_rows)
-    rows.add(f"ours batched: general roll-out forced, {GENERAL_THREADS} threads", general_s, N_TRAJECTORIES,
-             general_errors, all_rows)
+    ours_1_ms = rows.add("ours batched: Simulator.outputs (lanes), 1 thread (friction-only)", single_thread_s,
+                         N_TRAJECTORIES, single_thread_errors, all_rows)
+    general_ms = rows.add(f"ours batched: general lane roll-out forced, {GENERAL_THREADS} threads", general_s,
+                          N_TRAJECTORIES, general_errors, all_rows)
+    general_1_ms = rows.add("ours batched: general lane roll-out forced, 1 thread", general_1_s, N_TRAJECTORIES,
+                            general_1_errors, all_rows)
+    scalar_ms = rows.add(f"before lanes: scalar roll-out per plant, {GENERAL_THREADS} threads (friction-only)",
+                         scalar_s, N_TRAJECTORIES, scalar_errors, all_rows)
+    scalar_1_ms = rows.add("before lanes: scalar roll-out per plant, 1 thread (friction-only)", scalar_1_s,
+                           N_TRAJECTORIES, scalar_1_errors, all_rows)
+    scalar_general_ms = rows.add(f"before lanes: scalar general roll-out forced, {GENERAL_THREADS} threads",
+                                 scalar_general_s, N_TRAJECTORIES, scalar_general_errors, all_rows)
+    scalar_general_1_ms = rows.add("before lanes: scalar general roll-out forced, 1 thread", scalar_general_1_s,
+                                   N_TRAJECTORIES, scalar_general_1_errors, all_rows)
     rows.add("ours unbatched: loop of Simulator.run", loop_s, N_TRAJECTORIES, loop_errors, all_rows)
     rows.add("casadi.external roll-out, CasADi call, numpy in", external_s, N_TRAJECTORIES, external_errors, all_rows)
     rows.add("CasADi VM: generated rk4_rollout, not compiled", vm_s, N_SAMPLE, vm_errors, sample)
     rows.add("scipy solve_ivp RK45 (rtol 1e-8) + numpy RHS", ivp_s, N_SAMPLE, ivp_errors, sample)
+    kernel = lanes.rollout_kernel(True)
 
     table.notes.extend([
         f"* measured on {N_SAMPLE} plants and extrapolated linearly to {N_TRAJECTORIES}.",
-        f"ours (all four rows) and casadi.external: warm-up call first, then best of {REPEATS}; "
+        f"ours, before lanes and casadi.external: warm-up call first, then best of {REPEATS}; "
         f"the VM and solve_ivp: one pass over the sample.",
         "friction-only rows: Simulator picks rk4_rollout(n, friction_only=True) itself (every plant equals the "
         "model but for v1 v2 d1 d2); casadi.external and the VM run that roll-out too.",
-        f"first call (load or compile native code): friction-only {warm_up:.2f} s, general "
-        f"{general_warm_up:.2f} s, not in the table.",
+        f"lanes: {lanes.WIDTH} plants per block, {'vectorised (libmvec)' if kernel.vectorised else 'PORTABLE scalar'}"
+        f" build {kernel.library.name}.",
+        f"lanes speed-up over the scalar roll-out: friction-only {scalar_1_ms / ours_1_ms:.2f}x on 1 thread, "
+        f"{scalar_ms / ours_ms:.2f}x on {n_threads}; general {scalar_general_1_ms / general_1_ms:.2f}x on 1 thread, "
+        f"{scalar_general_ms / general_ms:.2f}x on {GENERAL_THREADS}.",
+        f"first call (load or compile native code): lanes friction-only {warm_up:.2f} s, lanes general "
+        f"{general_warm_up:.2f} s, scalar friction-only {scalar_warm_up:.2f} s, not in the table.",
         f"target (issue): ours batched <= {TARGET_MS:g} ms per trajectory: {ours_ms:.3f} ms, "
         f"{'met' if ours_ms <= TARGET_MS else 'NOT met'}.",
-        f"thread speed-up of Simulator.outputs, 1 -> {simulator.n_threads} threads: "
+        f"thread speed-up of Simulator.outputs, 1 -> {n_threads} threads: "
         f"{single_thread_s / batched_s:.2f}x.",
+        *(f"sensitivities ({label}, d/d {' '.join(names)}), {N_SENSITIVITY} plants, {n_threads} threads: "
+          f"lanes {lanes_ms:.2f} ms per plant, scalar {scalar_sens_ms:.2f} ms ({scalar_sens_ms / lanes_ms:.2f}x); "
+          f"max |dy| difference {difference:.1e} of the peak."
+          for label, names, (lanes_ms, scalar_sens_ms, difference) in sensitivities),
         f"solve_ivp: {ivp_evaluations:.0f} right-hand-side evaluations per trajectory on average; largest |e| "
         f"difference at t = {worst_instant(ivp_errors, reference_errors[sample], simulator.times):.3f} s "
         f"(peak |e| of ours on the sample: {np.abs(reference_errors[sample]).max():.2e} rad).",

@@ -1,19 +1,22 @@
 """Closed-loop simulation: the plant under computed torque + PID, single and batched.
 
 ``Simulator`` fixes what all runs of a study share (trajectory, model
-parameters, controller, time grid) and runs the compiled RK4 roll-out of
-``generated.fivebar`` for one plant parameter vector or a batch of them.
+parameters, controller, time grid) and runs the RK4 roll-out of
+``generated.fivebar`` for one plant parameter vector or a batch of them, as
+the lane-vectorised native code of ``uncertainty.lanes`` (several plants per
+SIMD instruction).  ``_native_rollout`` keeps the scalar compiled roll-out of
+``generated.fivebar.rk4_rollout`` for comparisons.
 """
 
 import math
 import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
 from generated import fivebar
+from uncertainty import lanes
 from uncertainty.compiled import NativeFunction
 from uncertainty.parameters import PARAMETERS, as_parameter_vector
 from uncertainty.trajectory import sample_reference
@@ -158,6 +161,7 @@ class BatchResult:
 
 @lru_cache(maxsize=8)
 def _native_rollout(n_steps, friction_only):
+    """The scalar compiled ``generated.fivebar.rk4_rollout`` (one plant per call), for comparisons."""
     return NativeFunction(fivebar.rk4_rollout(n_steps, friction_only))
 
 
@@ -183,8 +187,9 @@ class Simulator:
     settings : SimulationSettings
     n_threads : int, optional
         Threads for batches (default: the usable CPUs).  The compiled roll-out
-        runs outside Python's interpreter lock; each run is independent, so the
-        numbers do not depend on the number of threads.
+        runs outside Python's interpreter lock, `uncertainty.lanes.WIDTH` plants
+        per call; each run is independent, so the numbers do not depend on the
+        number of threads, the batch or a plant's place in it.
 
     Raises
     ------
@@ -218,20 +223,25 @@ class Simulator:
 
     def friction_only(self, plants):
         """True when every plant equals the model but for friction (the faster, exact roll-out applies)."""
+        return bool(np.all(self.friction_only_rows(plants)))
+
+    def friction_only_rows(self, plants):
+        """Per plant (row of ``plants``), whether it equals the model but for friction."""
         plants = np.atleast_2d(plants)
         others = np.ones(len(PARAMETERS), dtype=bool)
         others[list(fivebar.FRICTION_INDICES)] = False
-        return bool(np.all(plants[:, others] == self.model_parameters[others]))
-
-    def _rollout(self, plant, friction_only):
-        x0, r, p_model, s, dt = self._shared
-        return _native_rollout(self.settings.n_steps, friction_only)(x0, r, plant, p_model, s, dt)
+        return np.all(plants[:, others] == self.model_parameters[others], axis=1)
 
     def run(self, plant=None):
-        """One run; ``plant`` defaults to the model parameters."""
+        """One run; ``plant`` defaults to the model parameters.
+
+        The same code as a batch's (``outputs``), so the same numbers, bit for
+        bit; it fills a whole block of lanes, costing about as much as
+        `uncertainty.lanes.WIDTH` runs in a batch.
+        """
         plant = self.model_parameters if plant is None else as_parameter_vector(plant, "plant parameters")
-        x, y = self._rollout(plant, self.friction_only(plant))
-        return self._result(plant, x.T, y.T)
+        states, outputs = self.outputs(plant[None])
+        return self._result(plant, states[0], outputs[0])
 
     def outputs(self, plants):
         """Raw states and outputs of a batch of runs.
@@ -245,9 +255,12 @@ class Simulator:
         (numpy.ndarray, numpy.ndarray)
             States (n_samples, n_instants, 6) of ``generated.fivebar.STATE`` and
             outputs (n_samples, n_instants, 6) of ``generated.fivebar.OUTPUTS``.
-            Each run is independent of the others in its batch.
+            Each run is independent of the others in its batch: a plant that
+            differs from the model in friction only runs the friction-only
+            roll-out, any other the general one, in blocks of
+            `uncertainty.lanes.WIDTH` spread over ``n_threads`` threads.
         """
-        plants = np.atleast_2d(np.asarray(plants, dtype=float))
+        plants = np.ascontiguousarray(np.atleast_2d(np.asarray(plants, dtype=float)))
         if plants.ndim != 2 or plants.shape[1] != len(PARAMETERS):
             raise ValueError(f"plants must have shape (n_samples, {len(PARAMETERS)}), got {plants.shape}")
         if not np.all(np.isfinite(plants)):
@@ -255,21 +268,15 @@ class Simulator:
         n_samples, n_instants = plants.shape[0], self.settings.n_steps + 1
         states = np.empty((n_samples, n_instants, 6))
         outputs = np.empty((n_samples, n_instants, 6))
-        friction_only = [self.friction_only(plant) for plant in plants]
-        for variant in set(friction_only):  # load (or build) before the threads start
-            _native_rollout(self.settings.n_steps, variant)
-
-        def work(i):
-            x, y = self._rollout(np.ascontiguousarray(plants[i]), friction_only[i])
-            states[i], outputs[i] = x.T, y.T
-
-        n_workers = min(self.n_threads, n_samples)
-        if n_workers <= 1:
-            for i in range(n_samples):
-                work(i)
-        else:
-            with ThreadPoolExecutor(n_workers) as pool:
-                list(pool.map(work, range(n_samples)))
+        friction_only = self.friction_only_rows(plants)
+        x0, r, p_model, s, dt = self._shared
+        calls = []
+        for variant in (True, False):
+            rows = np.flatnonzero(friction_only == variant)
+            if rows.size:  # the kernel is loaded (or built) before the threads start
+                calls += lanes.rollout_kernel(variant).blocks(rows, x0, r, plants, p_model, s, dt, None,
+                                                              states, outputs)
+        lanes.run_blocks(calls, self.n_threads)
         return states, outputs
 
     def run_batch(self, plants):

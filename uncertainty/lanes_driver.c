@@ -1,0 +1,65 @@
+/* Driver of the lane-vectorised roll-out (appended by uncertainty/lanes.py to the generated kernels).
+ *
+ * Expects, defined above it: W (lanes), NP (parameters), NX (state: x, then any sensitivities),
+ * NX0 (entries of NX taken from x0; the rest start at 0), NY (outputs), NY1 (outputs written to
+ * out_y1; the others go to out_y2), and the kernels
+ *   lanes_step(state, r3, p, p_model, s, dt, directions, state_next)
+ *   lanes_output(state, r, p, p_model, s, directions, y)
+ * which read and write lane-major arrays (entry j of lane l at [j * W + l]) for the lane-varying
+ * state, p and results, and plain arrays for the inputs shared by all lanes.
+ */
+
+#define LANES_ALIGNED __attribute__((aligned(64)))
+
+/* Lanes of the runs of rows[0..n_valid-1]; the other lanes repeat the last row and are not written.
+ *
+ * r is the 6 x (2 n_steps + 1) reference, column-major (RK4 stage columns t_0, t_0 + dt/2, t_1, ...):
+ * step k reads its three stage columns, 18 contiguous numbers from column 2k.  plants is
+ * (n_rows, NP) row-major; out_states (may be NULL), out_y1 and out_y2 (NULL when NY == NY1) are
+ * row-major (n_rows, n_steps + 1, width) with width NX0, NY1 and NY - NY1.
+ * Returns 0, or 1 for invalid arguments.
+ */
+int fivebar_lanes_rollout(long long n_steps, long long n_valid, const long long *rows,
+                          const double *x0, const double *r, const double *plants, const double *p_model,
+                          const double *s, const double *dt, const double *directions,
+                          double *out_states, double *out_y1, double *out_y2)
+{
+    double p[NP * W] LANES_ALIGNED;
+    double state[2][NX * W] LANES_ALIGNED;
+    double y[NY * W] LANES_ALIGNED;
+    long long row[W];
+    const long long n_instants = n_steps + 1;
+
+    if (n_steps < 1 || n_valid < 1 || n_valid > W || (NY > NY1 && !out_y2))
+        return 1;
+    for (int lane = 0; lane < W; ++lane)
+        row[lane] = rows[lane < n_valid ? lane : n_valid - 1];
+    for (int j = 0; j < NP; ++j)
+        for (int lane = 0; lane < W; ++lane)
+            p[j * W + lane] = plants[row[lane] * NP + j];
+    for (int j = 0; j < NX; ++j)
+        for (int lane = 0; lane < W; ++lane)
+            state[0][j * W + lane] = j < NX0 ? x0[j] : 0.0;
+
+    for (long long k = 0;; ++k) {
+        const double *x = state[k & 1];
+        lanes_output(x, r + 12 * k, p, p_model, s, directions, y);
+        for (long long lane = 0; lane < n_valid; ++lane) {
+            const long long at = row[lane] * n_instants + k;
+            if (out_states)
+                for (int j = 0; j < NX0; ++j)
+                    out_states[at * NX0 + j] = x[j * W + lane];
+            for (int j = 0; j < NY1; ++j)
+                out_y1[at * NY1 + j] = y[j * W + lane];
+            for (int j = NY1; j < NY; ++j)
+                out_y2[at * (NY - NY1) + j - NY1] = y[j * W + lane];
+        }
+        if (k == n_steps)
+            break;
+        lanes_step(x, r + 12 * k, p, p_model, s, dt, directions, state[(k + 1) & 1]);
+    }
+    return 0;
+}
+
+/* The lane count, for the caller to check the library it loaded. */
+int fivebar_lanes_width(void) { return W; }
