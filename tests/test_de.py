@@ -458,3 +458,22 @@ def test_infinite_values_are_allowed():
         lambda points: np.where(points[:, 0] > 0.5, np.inf, sphere(points)), GOOD_BOUNDS, generations=20, seed=0
     )
     assert np.isfinite(result.fun)
+
+
+def test_a_callback_returning_true_stops_the_search():
+    objective = RecordingObjective(sphere)
+    seen = []
+
+    def stop_at_three(generation, best_x, best_f):
+        seen.append(generation)
+        return generation == 3
+
+    result = differential_evolution(objective, [(-1.0, 1.0)] * 2, generations=50, population_per_variable=4,
+                                    seed=2, callback=stop_at_three)
+    assert seen == [1, 2, 3]
+    assert result.n_generations == 3
+    assert len(objective.calls) == 3 + 1 and result.n_evaluations == 8 * 4
+    # Any other return value (None, 1, "yes") does not stop it.
+    counted = differential_evolution(sphere, [(-1.0, 1.0)] * 2, generations=5, population_per_variable=4,
+                                     seed=2, callback=lambda *args: 1)
+    assert counted.n_generations == 5

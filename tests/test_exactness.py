@@ -115,10 +115,11 @@ def test_full_preset_is_sound_nested_and_nominal(analysed):
     np.testing.assert_array_equal(lower[:, 2], upper[:, 2])
 
 
-#: Instants where bench/reference_envelope.npz (a denser search: 9^4 grid, 65-point edges,
-#: Nelder-Mead on the most disputed bounds) finds e_sum and e1 maxima that the analysis
-#: misses by more than 1e-3 of the peak: a narrow ridge in (v1, d2) just after the joint-1
-#: velocity reversal.  Known to fail: the open work on exactness (see the README).
+#: Instants where an earlier analysis (lattice seeds, DE and local refinement, without
+#: the segment bisection) missed the e_sum maximum by up to 1.5e-2 of the peak: after
+#: the joint-1 velocity reversal the closed loop switches branch across a surface near
+#: v1 = 95.81 (with v2, d1, d2 low), and the maximum is the value reached as v1 tends to
+#: it from below; a second such switch shapes e2 near 0.278 s.
 HARD_INSTANTS_S = (0.278, 0.947, 0.948, 0.949)
 
 

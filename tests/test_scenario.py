@@ -20,6 +20,7 @@ CASES = [
     ("[friction]\nv = [100]\n", "friction.v: expected a list of two numbers"),
     ("[analysis]\noutputs = [\"e3\"]\n", "analysis.outputs: unknown output 'e3'"),
     ("[analysis]\nseed = 1.5\n", "analysis.seed: expected an integer"),
+    ("[analysis]\nstall_generations = -1\n", "analysis.stall_generations: must be at least 0"),
     ("preset = \"mine\"\n", "preset: unknown preset 'mine'"),
     ("[fuzzy.dispersion]\nwidth = 5\n", "fuzzy.dispersion.width: unknown key"),
 ]

@@ -4,25 +4,31 @@ For every alpha-level, output and instant the analysis bounds the output over
 the alpha-cut box of the uncertain parameters:
 
 1. seeds: the nominal vector and a lattice on the edges of every box
-   (``uncertainty.seeds``);
-2. global search: per alpha-level, Differential Evolution (DE/rand/1/bin, the
+   (``uncertainty.lines.box_edges``);
+2. segment bisection: the edges are sampled adaptively where the outputs are
+   not linear along them, down to the switching surfaces of the branch
+   switches at joint-velocity reversals (``uncertainty.lines``);
+3. global search: per alpha-level, Differential Evolution (DE/rand/1/bin, the
    paper's settings by default) whose objective is how far a trajectory pushes
-   past the seed envelope, summed over outputs, instants and both bounds; every
-   trajectory DE simulates updates the bounds at all instants;
-3. certification: each bound's incumbent is checked against the first-order
+   past the envelope found so far, summed over outputs, instants and both
+   bounds;
+4. zero-error search: the minima of e_sum = |e1| + |e2|, mostly zero inside
+   the box, by a chord-Newton iteration per instant (``uncertainty.refine``);
+5. certification: each bound's incumbent is checked against the first-order
    optimality conditions of its box problem with exact forward sensitivities
    (``uncertainty.certify``);
-4. refinement: minima of e_sum towards e1 = e2 = 0, other uncertified bounds by
-   batched trust-region steps (``uncertainty.refine``);
-5. polish: the uncertified bounds of largest predicted gain by IPOPT
+6. refinement: uncertified bounds by batched trust-region steps;
+7. polish: the uncertified bounds of largest predicted gain by IPOPT
    (``uncertainty.polish``); a polished point, simulated again, replaces an
    incumbent only where it is better.
 
-Bounds are values actually simulated, so none is narrower than an evaluated
-point; they are nested across alpha-levels because every point updates every
-box that contains it.
+Every trajectory simulated in any stage updates every bound at every instant
+of every level whose box contains it.  Bounds are values actually simulated,
+so none is narrower than an evaluated point; they are nested across
+alpha-levels because every point updates every box that contains it.
 """
 
+import contextlib
 import time
 
 import numpy as np
@@ -31,22 +37,34 @@ from uncertainty import de
 from uncertainty.certify import CERTIFY_TOLERANCE, BoundCertifier
 from uncertainty.envelope import Envelope, output_values
 from uncertainty.fuzzy import FuzzyNumber, alpha_cut_box
+from uncertainty.lines import box_edges, refine_segments, segment_lattice
 from uncertainty.parameters import INDEX
 from uncertainty.polish import BoundPolisher
 from uncertainty.progress import Progress
 from uncertainty.refine import refine, refine_zero_errors
 from uncertainty.result import FuzzyResult
-from uncertainty.seeds import corners, edge_lattice
+from uncertainty.seeds import corners
 
 MAX_CORNER_VARIABLES = 10
 #: The polish stops after this many polished bounds in a row that it did not improve:
-#: candidates come largest predicted gain first, and after the local refinement the
-#: remaining large "gains" are mostly the steep ridges of the smoothed Coulomb sign
-#: at velocity reversals, where the incumbent is already the top of the ridge.
-MAX_FAILED_POLISHES = 5
-#: Edge lattices are simulated for up to this many uncertain parameters.
+#: candidates come largest predicted gain first, and after the segment search and
+#: the local refinement the remaining large "gains" are mostly those of incumbents
+#: next to the switching surfaces of velocity reversals, where the linear model is
+#: steep but the incumbent is already the supremum on its side.
+MAX_FAILED_POLISHES = 2
+#: Bounds whose first-order gain exceeds this fraction of the output's peak are not
+#: polished: no box move can gain the whole envelope width, so their linear model
+#: describes a near-discontinuity (an incumbent at a switching surface), not a slope.
+MAX_POLISH_GAIN = 1.0
+#: A DE generation that moves no bound by more than this fraction of its output's
+#: peak width counts towards the stall rule (``AnalysisSettings.stall_generations``).
+STALL_TOLERANCE = 1e-4
+#: Edges are searched for up to this many uncertain parameters (n 2^(n-1) edges per box).
 MAX_EDGE_VARIABLES = 6
-POINTS_PER_EDGE = 17
+#: Points of the first lattice on every edge, ends included.
+POINTS_PER_EDGE = 9
+#: Simulations per batch in the stages that run thousands (memory: about 0.3 MB each).
+CHUNK = 256
 
 
 def fuzzy_parameters(scenario):
@@ -72,7 +90,10 @@ class Study:
         return plants
 
     def simulate(self, points):
-        """Simulate points (n, n_vars); update the envelope; return their outputs (n, n_outputs, n_t)."""
+        """Simulate points (n, n_vars) and update the envelope.
+
+        Returns their outputs (n, n_outputs, n_t) and raw roll-out outputs (n, n_t, 6).
+        """
         points = np.atleast_2d(points)
         _, raw = self.simulator.outputs(self.plants(points))
         self.n_simulations += len(points)
@@ -80,10 +101,65 @@ class Study:
         self.envelope.update(points, values)
         return values, raw
 
+    def raw_at(self, points, instants):
+        """Simulate points (n, n_vars) in chunks, updating the envelope.
+
+        Returns the raw outputs (n, 6) of point i at instant ``instants[i]``.
+        """
+        points = np.atleast_2d(points)
+        result = np.empty((len(points), 6))
+        for start in range(0, len(points), CHUNK):
+            part = slice(start, start + CHUNK)
+            _, raw = self.simulate(points[part])
+            result[part] = raw[np.arange(len(raw)), instants[part]]
+        return result
+
+
+class StageTimer:
+    """Wall seconds per named stage: ``with timer("name"): ...``."""
+
+    def __init__(self):
+        self.seconds = {}
+
+    @contextlib.contextmanager
+    def __call__(self, name):
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
+
+
+def _edge_lattice(study, boxes):
+    """Simulate ``POINTS_PER_EDGE`` points on every edge of every box.
+
+    Returns the lattice (n_edges, POINTS_PER_EDGE, n_vars) and its outputs in
+    single precision (n_edges, POINTS_PER_EDGE, n_outputs, n_t), or (None, None)
+    when there are too many uncertain parameters for edges.
+    """
+    if len(study.indices) > MAX_EDGE_VARIABLES:
+        return None, None
+    segments = [box_edges(box) for box in boxes if np.any(box[:, 1] > box[:, 0])]
+    if not segments:
+        return None, None
+    starts = np.vstack([start for start, _ in segments])
+    ends = np.vstack([end for _, end in segments])
+    lattice = segment_lattice(starts, ends, POINTS_PER_EDGE)
+    unique, inverse = np.unique(lattice.reshape(-1, lattice.shape[2]), axis=0, return_inverse=True)
+    values = np.empty((len(unique), len(study.outputs), study.envelope.bounds.shape[2]), dtype=np.float32)
+    for start in range(0, len(unique), CHUNK):
+        values[start:start + CHUNK] = study.simulate(unique[start:start + CHUNK])[0]
+    return lattice, values[inverse.ravel()].reshape(lattice.shape[:2] + values.shape[1:])
+
 
 def _global_search(study, boxes, alpha_levels, settings, rng, progress):
-    """One DE per non-degenerate alpha-level; returns the number of DE runs."""
-    n_runs = 0
+    """One DE per non-degenerate alpha-level; returns the number of DE runs and of generations.
+
+    A level's DE stops early once ``settings.stall_generations`` generations in
+    a row have moved no bound of that level by more than ``STALL_TOLERANCE`` of
+    its output's peak width (never, when that setting is 0).
+    """
+    n_runs = n_generations = 0
     envelope = study.envelope
     for a in np.argsort(alpha_levels):
         box = boxes[a]
@@ -93,22 +169,29 @@ def _global_search(study, boxes, alpha_levels, settings, rng, progress):
         scale = np.max(reference[..., 1] - reference[..., 0], axis=1)
         scale = np.where(scale > 0, scale, 1.0)
         total = settings.generations
+        stall = {"last": envelope.bounds[:, a].copy(), "quiet": 0, "generations": 0}
 
         def objective(points, reference=reference, scale=scale):
             values, _ = study.simulate(points)
             return -envelope.improvement(values, reference, scale)
 
-        def callback(generation, best_x, best_f, a=a, total=total):
+        def callback(generation, best_x, best_f, a=a, total=total, stall=stall, scale=scale):
             progress(f"DE, alpha = {alpha_levels[a]:g}", generation, total)
+            stall["generations"] = generation
+            moved = np.max(np.abs(envelope.bounds[:, a] - stall["last"]) / scale[:, None, None])
+            stall["last"] = envelope.bounds[:, a].copy()
+            stall["quiet"] = stall["quiet"] + 1 if moved <= STALL_TOLERANCE else 0
+            return 0 < settings.stall_generations <= stall["quiet"]
 
         de.differential_evolution(objective, box, population_per_variable=settings.population_per_variable,
                                   generations=settings.generations, crossover=settings.crossover,
                                   mutation=settings.mutation, seed=rng, callback=callback)
         n_runs += 1
-    return n_runs
+        n_generations += stall["generations"]
+    return n_runs, n_generations
 
 
-def _certify_and_polish(study, boxes, alpha_levels, budget, progress):
+def _certify_and_polish(study, boxes, levels, budget, progress, timer):
     """Certify every bound's incumbent; polish the worst by IPOPT, greedily. Returns counts.
 
     Each polished point is simulated, and its trajectory updates every bound it
@@ -116,22 +199,21 @@ def _certify_and_polish(study, boxes, alpha_levels, budget, progress):
     polish usually settles its neighbouring instants too.
     """
     envelope = study.envelope
-    levels = [a for a in range(len(alpha_levels)) if np.any(boxes[a][:, 1] > boxes[a][:, 0])]
     certifier = BoundCertifier(study, boxes, levels)
-    certifier.refresh()
+    with timer("certification"):
+        certifier.refresh()
     progress("certification", 1, 1)
     n_bounds = len(study.outputs) * len(levels) * 2 * envelope.bounds.shape[2]
     uncertified_at_start = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
-    before = envelope.bounds.copy()
-    zero_errors = refine_zero_errors(study, certifier, boxes, levels, progress=progress)
-    certifier.refresh((envelope.bounds != before).transpose(0, 1, 3, 2))
-    refinement = refine(study, certifier, boxes, CERTIFY_TOLERANCE, progress=progress)
+    with timer("refinement"):
+        refinement = refine(study, certifier, boxes, CERTIFY_TOLERANCE, progress=progress)
     uncertified_after_refinement = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
     tried = np.zeros(certifier.gains.shape, dtype=bool)
     polisher = None
     n_polished = n_improved = failures_in_a_row = 0
+    polish_start = time.perf_counter()
     while n_polished < budget and failures_in_a_row < MAX_FAILED_POLISHES:
-        open_gains = np.where(tried, -np.inf, certifier.gains)
+        open_gains = np.where(tried | (certifier.gains > MAX_POLISH_GAIN), -np.inf, certifier.gains)
         o, a, side, k = np.unravel_index(int(np.argmax(open_gains)), open_gains.shape)
         if not open_gains[o, a, side, k] > CERTIFY_TOLERANCE:
             break
@@ -139,10 +221,11 @@ def _certify_and_polish(study, boxes, alpha_levels, budget, progress):
             polisher = BoundPolisher(study.simulator, study.scenario.robot, study.indices)
         tried[o, a, side, k] = True
         start = envelope.arguments[o, a, k, side].copy()
-        y, _ = certifier.cache[start.tobytes()]
+        errors_at_start = certifier.errors[o, a, side, k].copy()
         before_bounds = envelope.bounds.copy()
         before = before_bounds[o, a, k, side]
-        x, _status = polisher.polish(study.outputs[o], 1 if side == 1 else -1, k, boxes[a], start, y[k, 0:2])
+        x, _status = polisher.polish(study.outputs[o], 1 if side == 1 else -1, k, boxes[a], start, errors_at_start,
+                                     certifier.scale[o])
         study.simulate(x[None])
         n_polished += 1
         after = envelope.bounds[o, a, k, side]
@@ -154,12 +237,14 @@ def _certify_and_polish(study, boxes, alpha_levels, budget, progress):
         changed = (envelope.bounds != before_bounds).transpose(0, 1, 3, 2)
         certifier.refresh(changed)
         progress("IPOPT polish", n_polished, budget)
+    timer.seconds["polish"] = time.perf_counter() - polish_start
     remaining = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
+    at_switching_surfaces = int(np.sum(certifier.gains[:, levels] > MAX_POLISH_GAIN))
     return {"bounds": n_bounds, "certified": n_bounds - remaining, "uncertified_after_search": uncertified_at_start,
-            "zero_error_simulations": zero_errors["simulations"],
             "refinement_rounds": refinement["rounds"], "refinement_simulations": refinement["simulations"],
             "uncertified_after_refinement": uncertified_after_refinement,
             "polished": n_polished, "improved_by_polish": n_improved, "uncertified_left": remaining,
+            "uncertified_at_switching_surfaces": at_switching_surfaces,
             "certify_tolerance": CERTIFY_TOLERANCE}
 
 
@@ -193,22 +278,36 @@ def analyze(scenario, progress=None, polish_budget=20):
     study = Study(scenario, simulator, envelope, indices)
     rng = de.make_rng(scenario.analysis.seed)
 
+    timer = StageTimer()
     nominal = np.array([number.nominal for number in numbers])
-    seeds = [nominal[None]]
-    if len(indices) <= MAX_EDGE_VARIABLES:
-        seeds += [edge_lattice(box, POINTS_PER_EDGE) for box in boxes if np.any(box[:, 1] > box[:, 0])]
-    elif len(indices) <= MAX_CORNER_VARIABLES:
-        seeds += [corners(box) for box in boxes]
-    seeds = np.unique(np.vstack(seeds), axis=0)
-    for start in range(0, len(seeds), 256):
-        study.simulate(seeds[start:start + 256])
+    with timer("seeds"):
+        study.simulate(nominal[None])
+        lattice, values = _edge_lattice(study, boxes)
+        if lattice is None and len(indices) <= MAX_CORNER_VARIABLES:
+            for box in boxes:
+                study.simulate(corners(box))
     report("seeds (nominal, box edges)", 1, 1)
+    segments = {"simulations": 0, "cliffs": 0}
+    if lattice is not None:
+        lower_outputs = np.array([name != "e_sum" for name in scenario.analysis.outputs])
+        with timer("segments"):
+            segments = refine_segments(study, lattice, values, lower_outputs=lower_outputs, progress=report)
+        del lattice, values
 
-    n_de_runs = _global_search(study, boxes, alpha_levels, scenario.analysis, rng, report)
+    levels = [a for a in range(len(alpha_levels)) if np.any(boxes[a][:, 1] > boxes[a][:, 0])]
+    with timer("zero_error"):
+        zero_errors = refine_zero_errors(study, boxes, levels, progress=report)
+    with timer("differential_evolution"):
+        n_de_runs, n_de_generations = _global_search(study, boxes, alpha_levels, scenario.analysis, rng, report)
     counts = {"bounds": 0, "certified": 0, "polished": 0, "improved_by_polish": 0, "uncertified_left": None}
     if scenario.analysis.polish:
-        counts = _certify_and_polish(study, boxes, alpha_levels, polish_budget, report)
+        counts = _certify_and_polish(study, boxes, levels, polish_budget, report, timer)
+    counts["zero_error_simulations"] = zero_errors["simulations"]
     counts["de_runs"] = n_de_runs
+    counts["de_generations"] = n_de_generations
+    counts["segment_simulations"] = segments["simulations"]
+    counts["switching_surfaces_bisected"] = segments["cliffs"]
+    counts["stage_seconds"] = {name: round(value, 3) for name, value in timer.seconds.items()}
     nominal_raw = simulator.outputs(study.plants(nominal[None]))[1][0]
     return FuzzyResult(
         t=simulator.times, outputs=tuple(scenario.analysis.outputs), alpha_levels=tuple(alpha_levels.tolist()),

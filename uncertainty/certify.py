@@ -16,6 +16,8 @@ CERTIFY_TOLERANCE = 1e-4
 
 
 RAW_ROWS = {"e1": 0, "e2": 1, "xp": 2, "yp": 3}
+#: Incumbents whose sensitivities are computed at once (about 0.5 MB each).
+CHUNK = 128
 
 
 def first_order_gains(points, gradients, box, direction):
@@ -25,7 +27,7 @@ def first_order_gains(points, gradients, box, direction):
     ----------
     points, gradients : ndarray (n, n_vars)
         Incumbents and the gradients of their objectives there.
-    box : ndarray (n_vars, 2)
+    box : ndarray (n_vars, 2), or (n, n_vars, 2): one box per bound
     direction : float or ndarray (n,)
         1 for a maximum, -1 for a minimum.
 
@@ -36,10 +38,11 @@ def first_order_gains(points, gradients, box, direction):
         zero exactly where the first-order (KKT) conditions of the box problem hold.
     """
     g = np.asarray(direction)[..., None] * gradients
-    width = box[:, 1] - box[:, 0]
-    tol = 1e-12 * np.maximum(np.abs(box).max(axis=1), 1.0)
-    room_up = np.where(width > 0, box[:, 1] - points, 0.0)
-    room_down = np.where(width > 0, points - box[:, 0], 0.0)
+    lower, upper = box[..., 0], box[..., 1]
+    width = upper - lower
+    tol = 1e-12 * np.maximum(np.abs(box).max(axis=-1), 1.0)
+    room_up = np.where(width > 0, upper - points, 0.0)
+    room_down = np.where(width > 0, points - lower, 0.0)
     room_up = np.where(room_up > tol, room_up, 0.0)
     room_down = np.where(room_down > tol, room_down, 0.0)
     return np.sum(np.maximum(g, 0.0) * room_up + np.maximum(-g, 0.0) * room_down, axis=-1)
@@ -53,46 +56,41 @@ class BoundCertifier:
     output's envelope peak; a bound is certified when it is at most
     ``CERTIFY_TOLERANCE``.  A minimum of e_sum whose incumbent has e_i = 0
     sits on a kink; it is never certified by this test (the polish decides).
-    """
 
-    rows = {"e1": 0, "e2": 1, "xp": 2, "yp": 3}
+    For the refinement it also keeps, per bound, the errors (e1, e2) at its
+    incumbent, their Jacobian and the gradient of the bound's objective there
+    (``errors``, ``error_jacobians``, ``gradients``): a few numbers per bound
+    instead of whole sensitivity trajectories.
+    """
 
     def __init__(self, study, boxes, levels):
         self.study = study
         self.boxes = boxes
         self.levels = levels
-        self.cache = {}
         envelope = study.envelope
-        scale = np.max(envelope.bounds[..., 1] - envelope.bounds[..., 0], axis=(1, 2))
-        self.scale = np.where(scale > 0, scale, 1.0)
+        self.scale = envelope.peak_widths()
         n_out, _, n_t, _ = envelope.bounds.shape
+        n_vars = len(study.indices)
         self.gains = np.zeros((n_out, len(boxes), 2, n_t))
-
-    def sensitivities(self, points):
-        """Cache y, dy/dx for the points not seen yet."""
-        new = [p for p in np.unique(np.atleast_2d(points), axis=0) if p.tobytes() not in self.cache]
-        if new:
-            y, dy = output_sensitivities(self.study.simulator, self.study.plants(np.array(new)), self.study.indices)
-            for i, point in enumerate(new):
-                self.cache[point.tobytes()] = (y[i], dy[i])
-
-    def prune(self):
-        """Forget the sensitivities of points that no longer hold any bound (about 0.5 MB each)."""
-        arguments = self.study.envelope.arguments[:, self.levels].reshape(-1, len(self.study.indices))
-        current = {point.tobytes() for point in np.unique(arguments, axis=0)}
-        for key in [key for key in self.cache if key not in current]:
-            del self.cache[key]
+        self.errors = np.zeros(self.gains.shape + (2,))
+        self.error_jacobians = np.zeros(self.gains.shape + (2, n_vars))
+        self.gradients = np.zeros(self.gains.shape + (n_vars,))
+        self.n_sensitivity_runs = 0
 
     def refresh(self, mask=None):
-        """Recompute the gains of the bounds in ``mask`` (o, a, side, k), or of all."""
+        """Recompute the gains of the bounds in ``mask`` (o, a, side, k), or of all.
+
+        The incumbents' sensitivities are computed in chunks of ``CHUNK``
+        points, so memory does not grow with the number of distinct incumbents.
+        """
         envelope = self.study.envelope
-        arguments = envelope.arguments.transpose(0, 1, 3, 2, 4)  # (o, a, side, k, n_vars)
         if mask is None:
             mask = np.zeros(self.gains.shape, dtype=bool)
             mask[:, self.levels] = True
-        if "e_sum" in self.study.outputs:
+        names = self.study.outputs
+        if "e_sum" in names:
             # A minimum of |e1| + |e2| at most the tolerance is certified by its value alone.
-            o = self.study.outputs.index("e_sum")
+            o = names.index("e_sum")
             value = envelope.bounds[o, :, :, 0] / self.scale[o]
             settled = mask[o, :, 0] & (value <= CERTIFY_TOLERANCE)
             self.gains[o, :, 0][settled] = value[settled]
@@ -101,35 +99,31 @@ class BoundCertifier:
         selected = np.argwhere(mask)
         if selected.size == 0:
             return
-        points = arguments[tuple(selected.T)]
-        self.sensitivities(points)
-        keys = [p.tobytes() for p in points]
-        for key in set(keys):
-            rows = selected[[i for i, k in enumerate(keys) if k == key]]
-            y, dy = self.cache[key]
-            point = np.frombuffer(key)
-            for o in np.unique(rows[:, 0]):
-                name = self.study.outputs[o]
-                part = rows[rows[:, 0] == o]
-                k = part[:, 3]
-                direction = np.where(part[:, 2] == 1, 1.0, -1.0)
-                if name == "e_sum":
-                    e = y[k, 0:2]
-                    signs = np.where(e >= 0, 1.0, -1.0)
-                    gradient = np.einsum("ni,niv->nv", signs, dy[k, 0:2, :])
-                    kink = (direction < 0) & np.any(np.abs(e) < 1e-14, axis=1) & \
-                        np.any(np.abs(dy[k, 0:2, :]).sum(axis=2) > 0, axis=1)
-                else:
-                    gradient = dy[k, RAW_ROWS[name], :]
-                    kink = np.zeros(len(k), dtype=bool)
-                for a in np.unique(part[:, 1]):
-                    here = part[:, 1] == a
-                    gains = first_order_gains(np.broadcast_to(point, (here.sum(), len(point))),
-                                              gradient[here], self.boxes[a], direction[here]) / self.scale[o]
-                    if name == "e_sum":
-                        # |e1| + |e2| >= 0: a minimum cannot fall by more than its value.
-                        value = np.abs(y[k[here], 0:2]).sum(axis=1) / self.scale[o]
-                        gains = np.where(direction[here] < 0, np.minimum(gains, value), gains)
-                    gains = np.where(kink[here], np.inf, gains)
-                    self.gains[o, a, part[here, 2], part[here, 3]] = gains
-        self.prune()
+        o, a, side, k = selected.T
+        points = envelope.arguments[o, a, k, side]
+        unique, inverse = np.unique(points, axis=0, return_inverse=True)
+        inverse = inverse.ravel()
+        rows = np.array([RAW_ROWS.get(name, 0) for name in names])[o]
+        is_sum = np.array([name == "e_sum" for name in names])[o]
+        direction = np.where(side == 1, 1.0, -1.0)
+        for start in range(0, len(unique), CHUNK):
+            chunk = (inverse >= start) & (inverse < start + CHUNK)
+            y, dy = output_sensitivities(self.study.simulator, self.study.plants(unique[start:start + CHUNK]),
+                                         self.study.indices)
+            self.n_sensitivity_runs += len(y)
+            i, kc = inverse[chunk] - start, k[chunk]
+            e, de = y[i, kc, 0:2], dy[i, kc, 0:2, :]
+            signs = np.where(e >= 0, 1.0, -1.0)
+            gradient = np.where(is_sum[chunk, None], np.einsum("ni,niv->nv", signs, de),
+                                dy[i, kc, rows[chunk], :])
+            where = tuple(column[chunk] for column in (o, a, side, k))
+            self.errors[where], self.error_jacobians[where], self.gradients[where] = e, de, gradient
+            gains = first_order_gains(points[chunk], gradient, self.boxes[a[chunk]], direction[chunk]) / \
+                self.scale[o[chunk]]
+            minimum_of_sum = is_sum[chunk] & (direction[chunk] < 0)
+            # |e1| + |e2| >= 0: a minimum cannot fall by more than its value.
+            value = np.abs(e).sum(axis=1) / self.scale[o[chunk]]
+            gains = np.where(minimum_of_sum, np.minimum(gains, value), gains)
+            kink = minimum_of_sum & np.any(np.abs(e) < 1e-14, axis=1) & np.any(np.abs(de).sum(axis=2) > 0, axis=1)
+            self.gains[where] = np.where(kink, np.inf, gains)
+

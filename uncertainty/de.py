@@ -246,7 +246,7 @@ def differential_evolution(
         Population size per variable; the population is
         ``max(4, population_per_variable * n_vars)``.
     generations : int, optional
-        Number of generations (positive); no other stopping rule.
+        Number of generations (positive); the only other stopping rule is the callback's.
     crossover : float, optional
         Crossover probability ``CR`` in ``[0, 1]``.
     mutation : float, optional
@@ -257,7 +257,7 @@ def differential_evolution(
         Starting population inside the box; uniform random in the box if omitted.
     callback : callable, optional
         ``callback(generation, best_x, best_f)`` after each generation (``generation`` counts
-        from 1); its return value is ignored.
+        from 1); when it returns True the search stops after that generation.
 
     Returns
     -------
@@ -288,6 +288,7 @@ def differential_evolution(
     population_f = _evaluate(objective, population)
     evaluated_x, evaluated_f = [population.copy()], [population_f.copy()]
 
+    generation = 0
     for generation in range(1, generations + 1):
         trials = _trial_population(rng, population, box, crossover, mutation)
         trials_f = _evaluate(objective, trials)
@@ -298,7 +299,8 @@ def differential_evolution(
         population_f = np.where(accept, trials_f, population_f)
         if callback is not None:
             best = int(np.argmin(population_f))
-            callback(generation, population[best].copy(), float(population_f[best]))
+            if callback(generation, population[best].copy(), float(population_f[best])) is True:
+                break
 
     best = int(np.argmin(population_f))
     all_x, all_f = np.concatenate(evaluated_x), np.concatenate(evaluated_f)
@@ -306,7 +308,7 @@ def differential_evolution(
         x=population[best].copy(),
         fun=float(population_f[best]),
         n_evaluations=int(all_f.size),
-        n_generations=generations,
+        n_generations=generation,
         population=population,
         population_f=population_f,
         evaluated_x=all_x,

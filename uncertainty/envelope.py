@@ -65,18 +65,20 @@ class Envelope:
             chosen = np.flatnonzero(membership[:, a])
             if chosen.size == 0:
                 continue
-            v = values[chosen]
-            low_index, high_index = np.argmin(v, axis=0), np.argmax(v, axis=0)
-            low = np.take_along_axis(v, low_index[None], axis=0)[0]
-            high = np.take_along_axis(v, high_index[None], axis=0)[0]
-            better_low = low < self.bounds[:, a, :, 0]
-            better_high = high > self.bounds[:, a, :, 1]
-            self.bounds[:, a, :, 0] = np.where(better_low, low, self.bounds[:, a, :, 0])
-            self.bounds[:, a, :, 1] = np.where(better_high, high, self.bounds[:, a, :, 1])
-            self.arguments[:, a, :, 0] = np.where(better_low[..., None], points[chosen][low_index],
-                                                  self.arguments[:, a, :, 0])
-            self.arguments[:, a, :, 1] = np.where(better_high[..., None], points[chosen][high_index],
-                                                  self.arguments[:, a, :, 1])
+            v = values if chosen.size == len(points) else values[chosen]
+            self._take(a, 0, v, points[chosen], v.min(axis=0) < self.bounds[:, a, :, 0], np.argmin)
+            self._take(a, 1, v, points[chosen], v.max(axis=0) > self.bounds[:, a, :, 1], np.argmax)
+
+    def _take(self, a, side, v, points, better, arg):
+        """Store, where ``better`` (n_outputs, n_instants), the extreme of v over its first axis."""
+        if not better.any():
+            return
+        # Only the improved bounds need their argument: gather those columns first
+        # (arg-reductions along a long, strided first axis are slow).
+        columns = v[:, better]
+        which = arg(np.ascontiguousarray(columns.T), axis=1)
+        self.bounds[:, a, :, side][better] = columns[which, np.arange(columns.shape[1])]
+        self.arguments[:, a, :, side][better] = points[which]
 
     def improvement(self, values, reference_bounds, scale):
         """Sum over outputs, instants and both bounds of how far values pass ``reference_bounds``.
@@ -87,3 +89,9 @@ class Envelope:
         below = np.maximum(reference_bounds[None, :, :, 0] - values, 0.0)
         above = np.maximum(values - reference_bounds[None, :, :, 1], 0.0)
         return ((below + above).sum(axis=2) / scale[None, :]).sum(axis=1)
+
+    def peak_widths(self):
+        """(n_outputs,) the largest width over levels and instants (1 where there is none yet)."""
+        width = self.bounds[..., 1] - self.bounds[..., 0]
+        width = np.where(np.isfinite(width), width, 0.0).max(axis=(1, 2))
+        return np.where(width > 0, width, 1.0)

@@ -20,8 +20,9 @@ from uncertainty.compiled import compile_function
 #: Rows of the roll-out outputs that the polish can select.
 OUTPUT_ROWS = {"e1": 0, "e2": 1, "xp": 2, "yp": 3}
 IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                 "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-12,
-                 "ipopt.acceptable_tol": 1e-9, "ipopt.max_iter": 50}
+                 "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-9,
+                 "ipopt.acceptable_tol": 1e-7, "ipopt.acceptable_iter": 5, "ipopt.max_iter": 50,
+                 "ipopt.mu_strategy": "adaptive"}
 
 
 class BoundPolisher:
@@ -56,14 +57,22 @@ class BoundPolisher:
         picked = ca.Function(name, [x, selection],
                              [ca.mtimes(selection.T, ca.vec(y[0:len(OUTPUT_ROWS), :]))])
         picked = compile_function(picked, with_jacobian=True)
+        # IPOPT works in the unit box u in [0, 1]^n (x = lower + u * width) on the
+        # objective divided by the output's envelope width: unscaled, an objective
+        # of 1e-3 rad under IPOPT's first barrier term (mu = 0.1) stays at the
+        # centre of the box for dozens of iterations.
+        n_vars = len(self.indices)
+        u, lower, width = ca.MX.sym("u", n_vars), ca.MX.sym("lower", n_vars), ca.MX.sym("width", n_vars)
+        inverse_scale = ca.MX.sym("inverse_scale")
         w = ca.MX.sym("w", n_selected, 2)
-        values = picked(x, w)
-        self._linear = ca.nlpsol("polish_linear", "ipopt",
-                                 {"x": x, "p": ca.vec(w), "f": -values[0]}, IPOPT_OPTIONS)
+        values = picked(lower + u * width, w) * inverse_scale
+        parameters = ca.vertcat(ca.vec(w), lower, width, inverse_scale)
+        self._linear = ca.nlpsol("polish_linear", "ipopt", {"x": u, "p": parameters, "f": -values[0]},
+                                 IPOPT_OPTIONS)
         t = ca.MX.sym("t", 2)
         self._epigraph = ca.nlpsol(
             "polish_epigraph", "ipopt",
-            {"x": ca.vertcat(x, t), "p": ca.vec(w), "f": t[0] + t[1],
+            {"x": ca.vertcat(u, t), "p": parameters, "f": t[0] + t[1],
              "g": ca.vertcat(t[0] - values[0], t[0] + values[0], t[1] - values[1], t[1] + values[1])},
             IPOPT_OPTIONS)
 
@@ -81,7 +90,7 @@ class BoundPolisher:
         plant[self.indices] = x
         return plant
 
-    def polish(self, output, direction, instant, box, start, e_start):
+    def polish(self, output, direction, instant, box, start, e_start, scale=1.0):
         """Run IPOPT from ``start``; return the candidate point and IPOPT's status.
 
         Parameters
@@ -94,6 +103,8 @@ class BoundPolisher:
         start : ndarray (n_vars,)
         e_start : ndarray (2,)
             e1, e2 at ``start`` (for e_sum: the branch of a maximum, the start of the epigraph).
+        scale : float
+            Typical size of the output (its envelope width): IPOPT sees the output divided by it.
 
         Returns
         -------
@@ -101,13 +112,18 @@ class BoundPolisher:
             The point, clipped to the box against IPOPT's bound relaxation, and the return status.
         """
         lbx, ubx = box[:, 0], box[:, 1]
+        width = np.where(ubx > lbx, ubx - lbx, 1.0)
+        start_unit = np.clip((start - lbx) / width, 0.0, 1.0)
+        zero, one = np.zeros(len(start)), np.where(ubx > lbx, 1.0, 0.0)
+        scaling = np.concatenate([lbx, width, [1.0 / scale]])
         if output == "e_sum" and direction < 0:
             weights = self._selection({0: [(0, instant, 1.0)], 1: [(1, instant, 1.0)]})
-            solution = self._epigraph(x0=np.concatenate([start, np.abs(e_start)]), p=weights,
-                                      lbx=np.concatenate([lbx, [0.0, 0.0]]),
-                                      ubx=np.concatenate([ubx, [np.inf, np.inf]]), lbg=0.0, ubg=np.inf)
+            solution = self._epigraph(x0=np.concatenate([start_unit, np.abs(e_start) / scale]),
+                                      p=np.concatenate([weights, scaling]),
+                                      lbx=np.concatenate([zero, [0.0, 0.0]]),
+                                      ubx=np.concatenate([one, [np.inf, np.inf]]), lbg=0.0, ubg=np.inf)
             status = self._epigraph.stats()["return_status"]
-            x = np.asarray(solution["x"]).ravel()[: len(self.indices)]
+            u = np.asarray(solution["x"]).ravel()[: len(self.indices)]
         else:
             if output == "e_sum":
                 signs = np.where(np.asarray(e_start) >= 0, 1.0, -1.0)
@@ -115,7 +131,7 @@ class BoundPolisher:
             else:
                 entries = [(OUTPUT_ROWS[output], instant, 1.0)]
             weights = self._selection({0: [(row, k, direction * weight) for row, k, weight in entries]})
-            solution = self._linear(x0=start, p=weights, lbx=lbx, ubx=ubx)
+            solution = self._linear(x0=start_unit, p=np.concatenate([weights, scaling]), lbx=zero, ubx=one)
             status = self._linear.stats()["return_status"]
-            x = np.asarray(solution["x"]).ravel()
-        return np.clip(x, lbx, ubx), status
+            u = np.asarray(solution["x"]).ravel()
+        return np.clip(lbx + u * width, lbx, ubx), status

@@ -13,7 +13,11 @@ bounds that did not improve shrink.  Rounds stop when no bound is left to
 refine or nothing improves.
 """
 
+import itertools
+
 import numpy as np
+
+from uncertainty.sensitivity import output_sensitivities
 
 #: First trust-region radius, as a fraction of the box width.
 INITIAL_RADIUS = 0.25
@@ -58,7 +62,7 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None):
     ----------
     study : uncertainty.analysis.Study
     certifier : uncertainty.certify.BoundCertifier
-        Holds the gains (first-order test) and the sensitivity cache.
+        Holds the gains (first-order test) and each bound's gradient.
     boxes : ndarray (n_alpha, n_vars, 2)
     tolerance : float
         Gain at or below which a bound counts as certified.
@@ -86,19 +90,13 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None):
         proposals = []
         for o, a, side, k in active:
             point = envelope.arguments[o, a, k, side]
-            y, dy = certifier.cache[point.tobytes()]
             direction = 1.0 if side == 1 else -1.0
-            e = y[k, 0:2]
-            if names[o] == "e_sum":
-                signs = np.where(e >= 0, 1.0, -1.0)
-                gradient = signs @ dy[k, 0:2, :]
-                if direction < 0:
-                    step = zero_error_step(point, e, dy[k, 0:2, :], boxes[a], radius[o, a, side, k])
-                    if step is not None:
-                        proposals.append(step)
-            else:
-                gradient = dy[k, certifier.rows[names[o]], :]
-            step = gradient_step(point, gradient, boxes[a], direction, radius[o, a, side, k])
+            if names[o] == "e_sum" and direction < 0:
+                step = zero_error_step(point, certifier.errors[o, a, side, k], certifier.error_jacobians[o, a, side, k],
+                                       boxes[a], radius[o, a, side, k])
+                if step is not None:
+                    proposals.append(step)
+            step = gradient_step(point, certifier.gradients[o, a, side, k], boxes[a], direction, radius[o, a, side, k])
             if step is not None:
                 proposals.append(step)
         if not proposals:
@@ -122,20 +120,73 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None):
     return {"rounds": rounds, "simulations": n_simulated, "improved": n_improved}
 
 
-#: The zero-error search stops at this |e1| + |e2| (rad): round-off of the simulation.
-ZERO_ERROR = 1e-15
+#: The zero-error search stops at |e1| + |e2| below this fraction of e_sum's peak width.
+ZERO_ERROR = 1e-6
 
 
-def refine_zero_errors(study, certifier, boxes, levels, iterations=6, progress=None):
-    """Drive the minimum of e_sum towards e1 = e2 = 0, for every instant at once.
+def least_absolute_steps(errors, jacobians, lower, upper):
+    """Steps d in [lower, upper] minimising |e1 + J1 d| + |e2 + J2 d|, for many problems at once.
 
-    A chord (simplified Newton) iteration per instant: the Jacobian of (e1, e2)
-    at the box's centre, from exact sensitivities, is kept while the errors
-    come from fresh simulations of the iterates; the minimum-norm step keeps
-    the iterate close, and it is clipped to the box.  Instants whose minimum is
-    not zero (no zero-error point in the box) stop where the errors stop falling.
-    Inner boxes go first: their points lie in every outer box, so an outer
-    level only works on the instants its inner levels left above ``ZERO_ERROR``.
+    The objective is piecewise linear, so a minimiser lies where n of the
+    constraints {r1 = 0, r2 = 0, d_j = lower_j or upper_j} are active
+    (r = e + J d).  All such points are enumerated: for each set H of active
+    residuals (none, one or both) and each choice of n - |H| coordinates held
+    at a bound, the remaining |H| coordinates solve H's equations.  That is
+    exact, and for the few uncertain variables of a study (at most about 8)
+    cheaper than one linear program per instant.
+
+    Parameters
+    ----------
+    errors : ndarray (m, 2)
+    jacobians : ndarray (m, 2, n)
+    lower, upper : ndarray (m, n)
+        Bounds of the steps (lower <= 0 <= upper).
+
+    Returns
+    -------
+    numpy.ndarray (m, n)
+        The best step of each problem (the zero step when nothing is better).
+    """
+    m, n = lower.shape
+    best = np.zeros((m, n))
+    best_value = np.abs(errors).sum(axis=1)
+    for active in ((), (0,), (1,), (0, 1)):
+        for free in itertools.combinations(range(n), len(active)):
+            held = [j for j in range(n) if j not in free]
+            for code in itertools.product((0, 1), repeat=len(held)):
+                d = np.zeros((m, n))
+                for j, c in zip(held, code):
+                    d[:, j] = upper[:, j] if c else lower[:, j]
+                if active:
+                    residual = errors[:, list(active)] + np.einsum("mij,mj->mi", jacobians[:, list(active)], d)
+                    system = jacobians[:, list(active)][:, :, list(free)]
+                    solvable = np.abs(np.linalg.det(system)) > 1e-300
+                    solution = np.zeros((m, len(free)))
+                    solution[solvable] = np.linalg.solve(system[solvable], -residual[solvable][..., None])[..., 0]
+                    d[:, list(free)] = solution
+                    feasible = solvable & np.all((d >= lower) & (d <= upper), axis=1)
+                else:
+                    feasible = np.ones(m, dtype=bool)
+                value = np.abs(errors + np.einsum("mij,mj->mi", jacobians, d)).sum(axis=1)
+                better = feasible & (value < best_value)
+                best[better] = d[better]
+                best_value[better] = value[better]
+    return best
+
+
+def refine_zero_errors(study, boxes, levels, iterations=4, progress=None):
+    """Drive the minimum of e_sum = |e1| + |e2| towards zero, for every instant at once.
+
+    A chord (simplified Newton) iteration per instant, started from the
+    nominal point (the centre of every box, where the errors are small) with
+    the Jacobian of (e1, e2) there, from exact sensitivities; the errors come
+    from fresh simulations of the iterates.  Each step is the minimum-norm
+    solution of e + J d = 0 (in box-width units) when it stays in the box, and
+    otherwise the least-absolute-value step inside the box (a small linear
+    program), so instants without a zero-error point in the box end on their
+    constrained minimum.  Inner boxes go first: their points lie in every outer
+    box, so an outer level works only on the instants its inner levels left
+    above ``ZERO_ERROR``.
 
     Returns
     -------
@@ -146,41 +197,45 @@ def refine_zero_errors(study, certifier, boxes, levels, iterations=6, progress=N
         return {"simulations": 0}
     o = study.outputs.index("e_sum")
     envelope = study.envelope
+    target = ZERO_ERROR * envelope.peak_widths()[o]
+    centre = np.mean(boxes[levels[0]], axis=1)
+    y_centre, dy_centre = (array[0] for array in output_sensitivities(study.simulator, study.plants(centre[None]),
+                                                                        study.indices))
     n_simulated = 0
     for a in sorted(levels, key=lambda level: np.sum(boxes[level][:, 1] - boxes[level][:, 0])):
         box = boxes[a]
-        width = box[:, 1] - box[:, 0]
-        instants = np.flatnonzero(envelope.bounds[o, a, :, 0] > ZERO_ERROR)
-        points = envelope.arguments[o, a, instants, 0].copy()
-        # One Jacobian for every instant, at the box's centre: the chord iteration
-        # needs it only roughly, and one sensitivity run replaces thousands.
-        centre = box.mean(axis=1)
-        certifier.sensitivities(centre[None])
-        _, dy_centre = certifier.cache[centre.tobytes()]
+        width = np.where(box[:, 1] > box[:, 0], box[:, 1] - box[:, 0], 1.0)
+        instants = np.flatnonzero(envelope.bounds[o, a, :, 0] > target)
+        if instants.size == 0:
+            continue
         jacobians = dy_centre[instants, 0:2, :] * width[None, None, :]
-        unique, inverse = np.unique(points, axis=0, return_inverse=True)
-        _, raw = study.simulate(unique)
-        n_simulated += len(unique)
-        errors = raw[inverse.ravel(), instants, 0:2]
+        points = np.broadcast_to(centre, (len(instants), len(centre))).copy()
+        errors = y_centre[instants, 0:2].copy()
         live = np.ones(len(instants), dtype=bool)
         for iteration in range(1, iterations + 1):
-            normal = np.einsum("nij,nkj->nik", jacobians[live], jacobians[live])
-            solvable = np.abs(np.linalg.det(normal)) > 1e-300
-            index = np.flatnonzero(live)[solvable]
+            index = np.flatnonzero(live)
             if index.size == 0:
                 break
-            multipliers = np.linalg.solve(normal[solvable], errors[index][..., None])[..., 0]
-            steps = -np.einsum("nij,ni->nj", jacobians[index], multipliers)
-            candidates = np.clip(points[index] + steps * width, box[:, 0], box[:, 1])
-            unique, inverse = np.unique(candidates, axis=0, return_inverse=True)
-            _, raw = study.simulate(unique)
-            n_simulated += len(unique)
-            new_errors = raw[inverse.ravel(), instants[index], 0:2]
+            normal = np.einsum("nij,nkj->nik", jacobians[index], jacobians[index])
+            solvable = np.abs(np.linalg.det(normal)) > 1e-300
+            steps = np.zeros((len(index), len(centre)))
+            steps[solvable] = -np.einsum("nij,ni->nj", jacobians[index][solvable], np.linalg.solve(
+                normal[solvable], errors[index][solvable][..., None])[..., 0])
+            candidates = points[index] + steps * width
+            inside = solvable & np.all((candidates >= box[:, 0]) & (candidates <= box[:, 1]), axis=1)
+            outside = np.flatnonzero(~inside)
+            if outside.size:
+                i = index[outside]
+                steps = least_absolute_steps(errors[i], jacobians[i], (box[:, 0] - points[i]) / width,
+                                             (box[:, 1] - points[i]) / width)
+                candidates[outside] = np.clip(points[i] + steps * width, box[:, 0], box[:, 1])
+            new_errors = study.raw_at(candidates, instants[index])[:, 0:2]
+            n_simulated += len(candidates)
             better = np.abs(new_errors).sum(axis=1) < np.abs(errors[index]).sum(axis=1)
             points[index[better]] = candidates[better]
             errors[index[better]] = new_errors[better]
             live[index[~better]] = False
-            live[index[np.abs(new_errors).sum(axis=1) <= ZERO_ERROR]] = False
+            live[index[np.abs(new_errors).sum(axis=1) <= target]] = False
             if progress is not None:
                 progress(f"zero-error search, alpha {a}", iteration, iterations)
     return {"simulations": n_simulated}

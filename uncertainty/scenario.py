@@ -32,6 +32,9 @@ class AnalysisSettings:
     seed: int = 0
     population_per_variable: int = 10
     generations: int = 100
+    #: DE stops once this many generations in a row have moved no bound by more
+    #: than ``uncertainty.analysis.STALL_TOLERANCE`` of its peak (0: all generations).
+    stall_generations: int = 10
     crossover: float = 0.8
     mutation: float = 0.8
     polish: bool = True
@@ -86,7 +89,8 @@ class Scenario:
             "fuzzy": {"alpha_levels": list(self.alpha_levels), "dispersion": dict(self.dispersion)},
             "analysis": {"outputs": list(self.analysis.outputs), "seed": self.analysis.seed,
                          "population_per_variable": self.analysis.population_per_variable,
-                         "generations": self.analysis.generations, "crossover": self.analysis.crossover,
+                         "generations": self.analysis.generations,
+                         "stall_generations": self.analysis.stall_generations, "crossover": self.analysis.crossover,
                          "mutation": self.analysis.mutation, "polish": self.analysis.polish},
         }
 
@@ -146,7 +150,8 @@ TRAJECTORY_KEYS = ("centre", "radius", "period", "duration", "dt", "direction", 
 CONTROLLER_KEYS = ("omega_r", "xi", "acceleration_feedforward")
 FRICTION_KEYS = ("v", "d", "coulomb_smoothing")
 FUZZY_KEYS = ("alpha_levels", "dispersion")
-ANALYSIS_KEYS = ("outputs", "seed", "population_per_variable", "generations", "crossover", "mutation", "polish")
+ANALYSIS_KEYS = ("outputs", "seed", "population_per_variable", "generations", "stall_generations", "crossover",
+                 "mutation", "polish")
 
 
 def from_dict(settings):
@@ -279,6 +284,9 @@ def from_dict(settings):
     for key in ("population_per_variable", "generations"):
         if key in analysis_settings:
             analysis_changes[key] = _integer(f"analysis.{key}", analysis_settings[key], 1)
+    if "stall_generations" in analysis_settings:
+        analysis_changes["stall_generations"] = _integer("analysis.stall_generations",
+                                                         analysis_settings["stall_generations"], 0)
     if "crossover" in analysis_settings:
         value = _number("analysis.crossover", analysis_settings["crossover"])
         if not 0 <= value <= 1:

@@ -1,0 +1,53 @@
+"""IPOPT polish of single bounds on the paper preset, against the box's corners."""
+
+import numpy as np
+import pytest
+
+from uncertainty.analysis import fuzzy_parameters
+from uncertainty.fuzzy import alpha_cut_box
+from uncertainty.parameters import INDEX
+from uncertainty.polish import BoundPolisher
+from uncertainty.scenario import preset
+from uncertainty.seeds import corners
+
+#: An instant far from the velocity reversals, where the response is close to
+#: affine in the friction parameters, so that its extremes sit on corners.
+INSTANT = 100
+
+
+@pytest.fixture(scope="module")
+def setting():
+    scenario = preset("paper")
+    simulator = scenario.simulator()
+    indices = [INDEX[name] for name in scenario.uncertain]
+    box = alpha_cut_box(fuzzy_parameters(scenario), 0.0)
+    return scenario, simulator, indices, box, BoundPolisher(simulator, scenario.robot, indices)
+
+
+def simulate(scenario, simulator, indices, points):
+    plants = np.tile(scenario.robot, (len(points), 1))
+    plants[:, indices] = points
+    return simulator.outputs(plants)[1]
+
+
+def test_polish_from_the_centre_reaches_the_best_corner(setting):
+    scenario, simulator, indices, box, polisher = setting
+    corner_points = corners(box)
+    e1 = simulate(scenario, simulator, indices, corner_points)[:, INSTANT, 0]
+    centre = box.mean(axis=1)
+    for direction, best in ((1, np.argmax(e1)), (-1, np.argmin(e1))):
+        x, status = polisher.polish("e1", direction, INSTANT, box, centre, np.zeros(2), scale=5e-3)
+        assert status in ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded")
+        assert np.all(x >= box[:, 0]) and np.all(x <= box[:, 1])
+        value = simulate(scenario, simulator, indices, x[None])[0, INSTANT, 0]
+        assert direction * value >= direction * e1[best] - 1e-9 * np.ptp(e1)
+        np.testing.assert_allclose(x, corner_points[best], atol=1e-6 * 10)
+
+
+def test_polish_of_an_e_sum_minimum_finds_zero_error(setting):
+    scenario, simulator, indices, box, polisher = setting
+    centre = box.mean(axis=1)
+    e_centre = simulate(scenario, simulator, indices, centre[None])[0, INSTANT, 0:2]
+    x, _ = polisher.polish("e_sum", -1, INSTANT, box, centre, e_centre, scale=5e-3)
+    e = simulate(scenario, simulator, indices, x[None])[0, INSTANT, 0:2]
+    assert np.abs(e).sum() < 1e-3 * np.abs(e_centre).sum()

@@ -1,0 +1,170 @@
+"""Adaptive search along segments of the box: bisection of kinks and cliffs.
+
+Most extremes of these responses sit on corners of the alpha-cut box, and most
+of the others on its edges.  Near joint-velocity reversals, though, the closed
+loop has branch switches: a joint either breaks away from near-zero velocity
+one way or the other, and which way depends on the parameters.  Across the
+switching surface the trajectory jumps, and on the side that lingers longest
+the errors grow steeply (like the logarithm of the distance to the surface),
+so the extreme of an instant after the reversal is the value reached as the
+parameters tend to the surface.  No sampling of fixed resolution finds it.
+
+``refine_segments`` samples segments adaptively: an interval [a, b] whose
+midpoint's outputs differ from the average of its ends by more than a
+tolerance at an instant where the interval could still move a bound is split
+in two.  On smooth stretches this stops after a few levels; an interval that
+holds a jump keeps the jump in one half at every level, and is bisected down
+to ``min_length`` (a fraction of the segment), i.e. to the switching surface
+to near machine precision.  Every simulated point updates every bound.
+"""
+
+import numpy as np
+
+#: An interval is split when its midpoint's outputs differ from the mean of its
+#: ends by more than this fraction of the output's envelope peak width.
+LINEARITY_TOLERANCE = 2e-5
+#: Intervals shorter than this fraction of their segment are not split further.
+MIN_LENGTH = 2.0 ** -46
+#: A bound is "within reach" of an interval when the interval's best end is at
+#: most this many times its midpoint deviation (plus the tolerance) from the bound.
+REACH = 4.0
+#: ...but never more than this fraction of the peak width: at a jump the deviation
+#: stays about half the jump at every level, while what the values can still gain
+#: towards the switching surface is the slow growth on its lingering side.
+MAX_REACH = 3e-2
+#: Intervals handled per batch of simulations (memory: about 0.4 MB per interval).
+CHUNK = 256
+
+
+def segment_lattice(starts, ends, points_per_segment):
+    """Points at equal fractions along segments.
+
+    Parameters
+    ----------
+    starts, ends : ndarray (n_segments, n_vars)
+    points_per_segment : int
+        Ends included.
+
+    Returns
+    -------
+    numpy.ndarray (n_segments, points_per_segment, n_vars)
+    """
+    fractions = np.linspace(0.0, 1.0, points_per_segment)
+    return starts[:, None, :] + fractions[None, :, None] * (ends - starts)[:, None, :]
+
+
+def box_edges(box):
+    """The edges of a box (n_vars, 2) as segments: (starts, ends), each (n_edges, n_vars).
+
+    Coordinates of zero width give no edge along them.
+    """
+    n = box.shape[0]
+    starts, ends = [], []
+    for free in range(n):
+        if not box[free, 1] > box[free, 0]:
+            continue
+        others = [j for j in range(n) if j != free]
+        codes = (np.arange(2 ** (n - 1))[:, None] >> np.arange(n - 1)[None, :]) & 1
+        corner = np.where(codes == 1, box[others, 1][None, :], box[others, 0][None, :])
+        start = np.empty((len(codes), n))
+        start[:, others] = corner
+        start[:, free] = box[free, 0]
+        end = start.copy()
+        end[:, free] = box[free, 1]
+        starts.append(start)
+        ends.append(end)
+    unique = np.unique(np.hstack([np.vstack(starts), np.vstack(ends)]), axis=0)
+    return unique[:, :n], unique[:, n:]
+
+
+def _open(envelope, middle, y_left, y_middle, y_right, tolerance, lower_outputs):
+    """(n,) True for the intervals to split: not linear where they could still move a bound.
+
+    An interval is not linear at an instant when its midpoint's output is off
+    the mean of its ends by more than ``tolerance`` (relative to the output's
+    peak width); it could move a bound there when its three values come within
+    ``REACH`` deviations (plus the tolerance) of that bound, at any level whose
+    box holds the interval.  Lower bounds count only for ``lower_outputs``.
+    """
+    scale = envelope.peak_widths().astype(y_middle.dtype)[None, :, None]
+    deviation = np.abs(y_middle - 0.5 * (y_left + y_right)) / scale
+    i, o, k = np.nonzero(deviation > tolerance)
+    if i.size == 0:
+        return np.zeros(len(middle), dtype=bool)
+    margin = (np.minimum(REACH * deviation[i, o, k], MAX_REACH) + tolerance) * scale[0, o, 0]
+    upper = np.maximum(np.maximum(y_left[i, o, k], y_right[i, o, k]), y_middle[i, o, k]) + margin
+    lower = np.minimum(np.minimum(y_left[i, o, k], y_right[i, o, k]), y_middle[i, o, k]) - margin
+    inside = envelope.inside(middle)[i]
+    near = np.zeros(i.size, dtype=bool)
+    for a in range(inside.shape[1]):
+        bounds = envelope.bounds[:, a]
+        near |= inside[:, a] & ((upper >= bounds[o, k, 1]) | (lower_outputs[o] & (lower <= bounds[o, k, 0])))
+    result = np.zeros(len(middle), dtype=bool)
+    result[i[near]] = True
+    return result
+
+
+def refine_segments(study, lattice, values, tolerance=LINEARITY_TOLERANCE, min_length=MIN_LENGTH,
+                    max_rounds=60, lower_outputs=None, progress=None):
+    """Bisect the intervals of sampled segments where the outputs are not linear.
+
+    Parameters
+    ----------
+    study : uncertainty.analysis.Study
+        Simulates points and updates the envelope.
+    lattice : ndarray (n_segments, m, n_vars)
+        Points along each segment (``segment_lattice``), all inside the box of
+        the analysis' outermost level.
+    values : ndarray (n_segments, m, n_outputs, n_t)
+        Their simulated outputs.  The ends of open intervals are kept in
+        single precision: ample for the linearity test (the bounds themselves
+        come from the double-precision simulations).
+    tolerance : float
+        Relative midpoint deviation below which an interval is taken as linear.
+    min_length : float
+        Smallest interval, as a fraction of its segment.
+    lower_outputs : ndarray of bool (n_outputs,), optional
+        Outputs whose lower bounds the search serves (default all).  The
+        minima of e_sum sit on its kinks, mostly inside the box, and have a
+        search of their own.
+    max_rounds : int
+    progress : callable, optional
+
+    Returns
+    -------
+    dict
+        ``simulations`` run, ``rounds``, ``cliffs``: intervals still open at
+        ``min_length`` (jumps bisected to the end).
+    """
+    envelope = study.envelope
+    m = lattice.shape[1]
+    lower_outputs = np.ones(values.shape[2], dtype=bool) if lower_outputs is None else np.asarray(lower_outputs)
+    left = lattice[:, :-1].reshape(-1, lattice.shape[2])
+    right = lattice[:, 1:].reshape(-1, lattice.shape[2])
+    y_left = values[:, :-1].reshape((-1,) + values.shape[2:]).astype(np.float32, copy=False)
+    y_right = values[:, 1:].reshape((-1,) + values.shape[2:]).astype(np.float32, copy=False)
+    length = np.full(len(left), 1.0 / (m - 1))
+    n_simulated = rounds = cliffs = 0
+    for rounds in range(1, max_rounds + 1):
+        if len(left) == 0:
+            break
+        children = []
+        for chunk in range(0, len(left), CHUNK):
+            part = slice(chunk, chunk + CHUNK)
+            middle = 0.5 * (left[part] + right[part])
+            y_middle, _ = study.simulate(middle)
+            y_middle = y_middle.astype(np.float32)
+            n_simulated += len(middle)
+            keep = _open(envelope, middle, y_left[part], y_middle, y_right[part], tolerance, lower_outputs)
+            at_floor = keep & (length[part] / 2 < min_length)
+            cliffs += int(at_floor.sum())
+            index = np.flatnonzero(keep & ~at_floor)
+            children.append((np.concatenate([left[part][index], middle[index]]),
+                             np.concatenate([middle[index], right[part][index]]),
+                             np.concatenate([y_left[part][index], y_middle[index]]),
+                             np.concatenate([y_middle[index], y_right[part][index]]),
+                             np.concatenate([length[part][index]] * 2) / 2))
+        left, right, y_left, y_right, length = (np.concatenate(column) for column in zip(*children))
+        if progress is not None:
+            progress("segment bisection", rounds, max_rounds)
+    return {"simulations": n_simulated, "rounds": rounds, "cliffs": cliffs}
