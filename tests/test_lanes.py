@@ -48,11 +48,11 @@ def lane_run(simulator, plants, friction_only, rows=None):
     plants = np.ascontiguousarray(plants)
     rows = np.arange(len(plants)) if rows is None else rows
     n_instants = simulator.settings.n_steps + 1
-    states, outputs = np.zeros((len(plants), n_instants, 6)), np.zeros((len(plants), n_instants, 6))
+    states, outputs = np.zeros((len(plants), 6, n_instants)), np.zeros((len(plants), 6, n_instants))
     x0, r, p_model, s, dt = simulator._shared
     kernel = lanes.rollout_kernel(friction_only)
     lanes.run_blocks(kernel.blocks(rows, x0, r, plants, p_model, s, dt, None, states, outputs), 1)
-    return states, outputs
+    return states.transpose(0, 2, 1), outputs.transpose(0, 2, 1)
 
 
 def native_run(simulator, plants, friction_only):
@@ -187,12 +187,12 @@ def test_portable_build_is_bit_identical_to_the_scalar_rollout(simulator, paper,
     assert not kernel.vectorised and list(tmp_path.glob("*.failed"))
     plants = friction_plants(paper, 10, np.random.default_rng(16))
     n_instants = simulator.settings.n_steps + 1
-    states, outputs = np.empty((10, n_instants, 6)), np.empty((10, n_instants, 6))
+    states, outputs = np.empty((10, 6, n_instants)), np.empty((10, 6, n_instants))
     x0, r, p_model, s, dt = simulator._shared
     lanes.run_blocks(kernel.blocks(range(10), x0, r, plants, p_model, s, dt, None, states, outputs), 2)
     native_states, native_outputs = native_run(simulator, plants, True)
-    np.testing.assert_array_equal(states, native_states)
-    np.testing.assert_array_equal(outputs, native_outputs)
+    np.testing.assert_array_equal(states.transpose(0, 2, 1), native_states)
+    np.testing.assert_array_equal(outputs.transpose(0, 2, 1), native_outputs)
 
 
 def test_arrays_the_driver_cannot_read_are_refused(simulator, paper):
@@ -200,7 +200,7 @@ def test_arrays_the_driver_cannot_read_are_refused(simulator, paper):
     kernel = lanes.rollout_kernel(True)
     n_instants = simulator.settings.n_steps + 1
     plants = np.tile(paper, (3, 1))
-    out = np.empty((3, n_instants, 6))
+    out = np.empty((3, 6, n_instants))
     with pytest.raises(ValueError, match="plants must be a C-ordered"):
         kernel.blocks([0], x0, r, np.asfortranarray(plants), p_model, s, dt, None, out, out)
     with pytest.raises(ValueError, match="out_y1 must be"):

@@ -44,6 +44,7 @@ from uncertainty.progress import Progress
 from uncertainty.refine import refine, refine_zero_errors
 from uncertainty.result import FuzzyResult
 from uncertainty.seeds import corners
+from uncertainty.sensitivity import output_sensitivities
 
 MAX_CORNER_VARIABLES = 10
 #: The polish stops after this many polished bounds in a row that it did not improve:
@@ -65,6 +66,8 @@ MAX_EDGE_VARIABLES = 6
 POINTS_PER_EDGE = 9
 #: Simulations per batch in the stages that run thousands (memory: about 0.3 MB each).
 CHUNK = 256
+#: Sensitivity runs per batch (about 0.5 MB each).
+SENSITIVITY_CHUNK = 128
 
 
 def fuzzy_parameters(scenario):
@@ -100,6 +103,29 @@ class Study:
         values = output_values(raw, self.outputs)
         self.envelope.update(points, values)
         return values, raw
+
+    def error_sensitivities(self, points, instants):
+        """e1, e2 of point i at instant ``instants[i]`` and their Jacobian, from exact sensitivities.
+
+        The runs' outputs update the envelope like simulations (they are the
+        same numbers) and count as such.
+
+        Returns
+        -------
+        (numpy.ndarray, numpy.ndarray)
+            Errors (n, 2) and Jacobians (n, 2, n_vars).
+        """
+        points = np.atleast_2d(points)
+        errors = np.empty((len(points), 2))
+        jacobians = np.empty((len(points), 2, len(self.indices)))
+        for start in range(0, len(points), SENSITIVITY_CHUNK):
+            part = slice(start, start + SENSITIVITY_CHUNK)
+            y, dy = output_sensitivities(self.simulator, self.plants(points[part]), self.indices)
+            self.n_simulations += len(y)
+            self.envelope.update(points[part], output_values(y, self.outputs))
+            rows = np.arange(len(y))
+            errors[part], jacobians[part] = y[rows, instants[part], 0:2], dy[rows, instants[part], 0:2, :]
+        return errors, jacobians
 
     def raw_at(self, points, instants):
         """Simulate points (n, n_vars) in chunks, updating the envelope.

@@ -8,7 +8,7 @@ iterations of one ``#pragma omp simd`` loop: entry j of a lane-varying array
 of the arrays shared by all lanes (reference, model parameters, settings,
 step, directions) at ``[j]``.  A small driver (``lanes_driver.c``) loops over
 the steps of one block of ``WIDTH`` plants and writes every instant straight
-into the caller's (n_runs, n_instants, width) arrays.
+into the caller's (n_runs, width, n_instants) arrays.
 
 Built with ``-march=native`` and the SIMD variants of sin, cos, tanh of glibc's
 libmvec, the loop runs as vector code.  Every lane executes the very same
@@ -380,9 +380,10 @@ class LaneKernel:
         s : ndarray (5,)
         dt : ndarray (1,) or (1, 1)
         directions : ndarray (n_parameters, n_directions), Fortran order, or None when there are none
-        out_states : ndarray (n_rows, n + 1, 6) or None
-        out_y1, out_y2 : ndarray (n_rows, n + 1, k)
-            The two parts of the outputs (``out_y2`` None when there is one).
+        out_states : ndarray (n_rows, 6, n + 1) or None
+        out_y1, out_y2 : ndarray (n_rows, k, n + 1)
+            The two parts of the outputs (``out_y2`` None when there is one); each
+            quantity's time series is contiguous.
 
         Returns
         -------
@@ -399,9 +400,9 @@ class LaneKernel:
                 ("plants", plants, (n_rows, n_parameters), "C"), ("p_model", p_model, (n_parameters,), "F"),
                 ("s", s, (5,), "F"), ("dt", dt, (1,), "F"),
                 ("directions", directions, (n_parameters, self.n_directions), "F"),
-                ("out_states", out_states, (n_rows, n_instants, 6), "C"),
-                ("out_y1", out_y1, (n_rows, n_instants, self.n_outputs[0]), "C"),
-                ("out_y2", out_y2, (n_rows, n_instants, self.n_outputs[1]), "C")):
+                ("out_states", out_states, (n_rows, 6, n_instants), "C"),
+                ("out_y1", out_y1, (n_rows, self.n_outputs[0], n_instants), "C"),
+                ("out_y2", out_y2, (n_rows, self.n_outputs[1], n_instants), "C")):
             if array is None and may_be_none.get(name, False):
                 continue
             good = isinstance(array, np.ndarray) and array.dtype == np.float64 and n_steps >= 1 \

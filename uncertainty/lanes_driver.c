@@ -16,7 +16,8 @@
  * r is the 6 x (2 n_steps + 1) reference, column-major (RK4 stage columns t_0, t_0 + dt/2, t_1, ...):
  * step k reads its three stage columns, 18 contiguous numbers from column 2k.  plants is
  * (n_rows, NP) row-major; out_states (may be NULL), out_y1 and out_y2 (NULL when NY == NY1) are
- * row-major (n_rows, n_steps + 1, width) with width NX0, NY1 and NY - NY1.
+ * row-major (n_rows, width, n_steps + 1) with width NX0, NY1 and NY - NY1: each output's time
+ * series is contiguous, as the analysis reads it.
  * Returns 0, or 1 for invalid arguments.
  */
 int fivebar_lanes_rollout(long long n_steps, long long n_valid, const long long *rows,
@@ -45,14 +46,14 @@ int fivebar_lanes_rollout(long long n_steps, long long n_valid, const long long 
         const double *x = state[k & 1];
         lanes_output(x, r + 12 * k, p, p_model, s, directions, y);
         for (long long lane = 0; lane < n_valid; ++lane) {
-            const long long at = row[lane] * n_instants + k;
+            const long long at = row[lane];
             if (out_states)
                 for (int j = 0; j < NX0; ++j)
-                    out_states[at * NX0 + j] = x[j * W + lane];
+                    out_states[(at * NX0 + j) * n_instants + k] = x[j * W + lane];
             for (int j = 0; j < NY1; ++j)
-                out_y1[at * NY1 + j] = y[j * W + lane];
+                out_y1[(at * NY1 + j) * n_instants + k] = y[j * W + lane];
             for (int j = NY1; j < NY; ++j)
-                out_y2[at * (NY - NY1) + j - NY1] = y[j * W + lane];
+                out_y2[(at * (NY - NY1) + j - NY1) * n_instants + k] = y[j * W + lane];
         }
         if (k == n_steps)
             break;

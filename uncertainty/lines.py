@@ -86,12 +86,16 @@ def _open(envelope, middle, y_left, y_middle, y_right, tolerance, lower_outputs)
     ``REACH`` deviations (plus the tolerance) of that bound, at any level whose
     box holds the interval.  Lower bounds count only for ``lower_outputs``.
     """
-    scale = envelope.peak_widths().astype(y_middle.dtype)[None, :, None]
-    deviation = np.abs(y_middle - 0.5 * (y_left + y_right)) / scale
-    i, o, k = np.nonzero(deviation > tolerance)
+    scale = envelope.peak_widths().astype(y_middle.dtype)
+    offset = np.add(y_left, y_right)  # then, in place: |y_middle - mean of the ends|
+    offset *= 0.5
+    np.subtract(y_middle, offset, out=offset)
+    np.abs(offset, out=offset)
+    i, o, k = np.nonzero(offset > (tolerance * scale)[None, :, None])
     if i.size == 0:
         return np.zeros(len(middle), dtype=bool)
-    margin = (np.minimum(REACH * deviation[i, o, k], MAX_REACH) + tolerance) * scale[0, o, 0]
+    deviation = offset[i, o, k] / scale[o]
+    margin = (np.minimum(REACH * deviation, MAX_REACH) + tolerance) * scale[o]
     upper = np.maximum(np.maximum(y_left[i, o, k], y_right[i, o, k]), y_middle[i, o, k]) + margin
     lower = np.minimum(np.minimum(y_left[i, o, k], y_right[i, o, k]), y_middle[i, o, k]) - margin
     inside = envelope.inside(middle)[i]

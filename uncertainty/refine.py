@@ -121,7 +121,7 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None):
 
 
 #: The zero-error search stops at |e1| + |e2| below this fraction of e_sum's peak width.
-ZERO_ERROR = 1e-6
+ZERO_ERROR = 1e-5
 
 
 def least_absolute_steps(errors, jacobians, lower, upper):
@@ -174,7 +174,28 @@ def least_absolute_steps(errors, jacobians, lower, upper):
     return best
 
 
-def refine_zero_errors(study, boxes, levels, iterations=4, progress=None):
+def _steps_towards_zero(points, errors, jacobians, box):
+    """Next iterates towards e = 0 from ``points`` (n, n_vars), Jacobians in box-width units.
+
+    The minimum-norm solution of e + J d = 0 where it stays in the box, the
+    least-absolute-value step inside the box (``least_absolute_steps``) elsewhere.
+    """
+    width = np.where(box[:, 1] > box[:, 0], box[:, 1] - box[:, 0], 1.0)
+    normal = np.einsum("nij,nkj->nik", jacobians, jacobians)
+    solvable = np.abs(np.linalg.det(normal)) > 1e-300
+    steps = np.zeros(points.shape)
+    steps[solvable] = -np.einsum("nij,ni->nj", jacobians[solvable], np.linalg.solve(
+        normal[solvable], errors[solvable][..., None])[..., 0])
+    candidates = points + steps * width
+    outside = np.flatnonzero(~(solvable & np.all((candidates >= box[:, 0]) & (candidates <= box[:, 1]), axis=1)))
+    if outside.size:
+        steps = least_absolute_steps(errors[outside], jacobians[outside], (box[:, 0] - points[outside]) / width,
+                                     (box[:, 1] - points[outside]) / width)
+        candidates[outside] = points[outside] + steps * width
+    return np.clip(candidates, box[:, 0], box[:, 1])
+
+
+def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=3, progress=None):
     """Drive the minimum of e_sum = |e1| + |e2| towards zero, for every instant at once.
 
     A chord (simplified Newton) iteration per instant, started from the
@@ -184,9 +205,12 @@ def refine_zero_errors(study, boxes, levels, iterations=4, progress=None):
     solution of e + J d = 0 (in box-width units) when it stays in the box, and
     otherwise the least-absolute-value step inside the box (a small linear
     program), so instants without a zero-error point in the box end on their
-    constrained minimum.  Inner boxes go first: their points lie in every outer
-    box, so an outer level works only on the instants its inner levels left
-    above ``ZERO_ERROR``.
+    constrained minimum.  The instants still above ``ZERO_ERROR`` of the peak
+    after that (next to velocity reversals, where the centre's Jacobian is a
+    poor model) take up to ``newton_iterations`` Newton steps with the exact
+    Jacobian at each iterate.  Inner boxes go first: their points lie in every
+    outer box, so an outer level works only on the instants its inner levels
+    left above ``ZERO_ERROR``.
 
     Returns
     -------
@@ -216,19 +240,7 @@ def refine_zero_errors(study, boxes, levels, iterations=4, progress=None):
             index = np.flatnonzero(live)
             if index.size == 0:
                 break
-            normal = np.einsum("nij,nkj->nik", jacobians[index], jacobians[index])
-            solvable = np.abs(np.linalg.det(normal)) > 1e-300
-            steps = np.zeros((len(index), len(centre)))
-            steps[solvable] = -np.einsum("nij,ni->nj", jacobians[index][solvable], np.linalg.solve(
-                normal[solvable], errors[index][solvable][..., None])[..., 0])
-            candidates = points[index] + steps * width
-            inside = solvable & np.all((candidates >= box[:, 0]) & (candidates <= box[:, 1]), axis=1)
-            outside = np.flatnonzero(~inside)
-            if outside.size:
-                i = index[outside]
-                steps = least_absolute_steps(errors[i], jacobians[i], (box[:, 0] - points[i]) / width,
-                                             (box[:, 1] - points[i]) / width)
-                candidates[outside] = np.clip(points[i] + steps * width, box[:, 0], box[:, 1])
+            candidates = _steps_towards_zero(points[index], errors[index], jacobians[index], box)
             new_errors = study.raw_at(candidates, instants[index])[:, 0:2]
             n_simulated += len(candidates)
             better = np.abs(new_errors).sum(axis=1) < np.abs(errors[index]).sum(axis=1)
@@ -238,4 +250,19 @@ def refine_zero_errors(study, boxes, levels, iterations=4, progress=None):
             live[index[np.abs(new_errors).sum(axis=1) <= target]] = False
             if progress is not None:
                 progress(f"zero-error search, alpha {a}", iteration, iterations)
+        # Where the centre's Jacobian was not good enough (next to velocity reversals):
+        # Newton steps with the exact Jacobian at each iterate.
+        stuck = instants[envelope.bounds[o, a, instants, 0] > target]
+        points = envelope.arguments[o, a, stuck, 0].copy()
+        for iteration in range(1, newton_iterations + 1):
+            if stuck.size == 0:
+                break
+            errors, jacobians = study.error_sensitivities(points, stuck)
+            n_simulated += len(stuck)
+            points = _steps_towards_zero(points, errors, jacobians * width[None, None, :], box)
+            if progress is not None:
+                progress(f"zero-error Newton, alpha {a}", iteration, newton_iterations)
+        if stuck.size:
+            study.raw_at(points, stuck)
+            n_simulated += len(stuck)
     return {"simulations": n_simulated}

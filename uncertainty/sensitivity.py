@@ -48,9 +48,9 @@ def output_sensitivities(simulator, plants, indices):
         directions[index, j] = 1.0
     friction_only = simulator.friction_only_rows(plants) & (set(indices) <= set(fivebar.FRICTION_INDICES))
     x0, r, p_model, s, dt = simulator._shared
-    y_all = np.empty((len(plants), n + 1, 6))
-    dy_all = np.empty((len(plants), n + 1, 6, m))
-    dy_rows = dy_all.reshape(len(plants), n + 1, 6 * m) if m else None  # a view: per instant, row by row
+    # The kernels write each time series contiguously: per instant the derivative row by row.
+    y_all = np.empty((len(plants), 6, n + 1))
+    dy_rows = np.empty((len(plants), 6 * m, n + 1)) if m else None
     calls = []
     for variant in (True, False):
         rows = np.flatnonzero(friction_only == variant)
@@ -58,4 +58,6 @@ def output_sensitivities(simulator, plants, indices):
             calls += lanes.sensitivity_kernel(m, variant).blocks(rows, x0, r, plants, p_model, s, dt, directions,
                                                                   None, y_all, dy_rows)
     lanes.run_blocks(calls, simulator.n_threads)
-    return y_all, dy_all
+    dy_all = dy_rows.reshape(len(plants), 6, m, n + 1).transpose(0, 3, 1, 2) if m else \
+        np.empty((len(plants), n + 1, 6, 0))
+    return y_all.transpose(0, 2, 1), dy_all

@@ -266,8 +266,9 @@ class Simulator:
         if not np.all(np.isfinite(plants)):
             raise ValueError("plants has non-finite entries")
         n_samples, n_instants = plants.shape[0], self.settings.n_steps + 1
-        states = np.empty((n_samples, n_instants, 6))
-        outputs = np.empty((n_samples, n_instants, 6))
+        # The kernels write each time series contiguously; the arrays returned are views of them.
+        states = np.empty((n_samples, 6, n_instants))
+        outputs = np.empty((n_samples, 6, n_instants))
         friction_only = self.friction_only_rows(plants)
         x0, r, p_model, s, dt = self._shared
         calls = []
@@ -277,7 +278,7 @@ class Simulator:
                 calls += lanes.rollout_kernel(variant).blocks(rows, x0, r, plants, p_model, s, dt, None,
                                                               states, outputs)
         lanes.run_blocks(calls, self.n_threads)
-        return states, outputs
+        return states.transpose(0, 2, 1), outputs.transpose(0, 2, 1)
 
     def run_batch(self, plants):
         """Runs for every row of ``plants`` (n_samples x n_parameters)."""
