@@ -551,8 +551,11 @@ def run():
         f"bound containing it, mixed = some of each, equal = all within {INSIDE_TOLERANCE:g}.",
         f"reference: bench/reference_envelope.npz, rebuilt by `{REFERENCE_COMMAND}` "
         f"({reference['settings'].get('n_simulations', 0):,} simulations in {build_s:.0f} s): union of a "
-        f"{reference['settings'].get('grid_points_per_variable')}^4 grid, the edge lattice "
-        f"({reference['settings'].get('edge_points')} per edge), ours' bound arguments and Nelder-Mead on the "
+        f"{reference['settings'].get('grid_points_per_variable')}^4 grid, "
+        f"{reference['settings'].get('edge_points')} points on every edge with "
+        f"{reference['settings'].get('jumps_bisected', 0)} jumps between them bisected "
+        f"{reference['settings'].get('jump_bisections', 0)} times, ours' bound arguments (so ours' error is how "
+        f"far the independent sources beat it) and Nelder-Mead on the "
         f"{reference['settings'].get('refined_per_output_and_level')} most disputed bounds per output and level.",
         f"g) result.wall_s = {result.wall_s:.1f} s, measured {ours_s:.1f} s (the ratio column uses the measured); "
         f"counts: {result.counts.get('certified')} of {result.counts.get('bounds')} bounds certified; peak memory "

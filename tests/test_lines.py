@@ -43,6 +43,10 @@ class FunctionStudy:
         self.envelope.update(points, values)
         return values, None
 
+    def simulate_batches(self, batches):
+        for points in batches:
+            yield (points, *self.simulate(points))
+
 
 def test_box_edges_are_the_edges():
     box = np.array([[0.0, 1.0], [2.0, 3.0], [5.0, 5.0]])
@@ -69,7 +73,7 @@ def test_segments_find_the_switching_surface_and_an_edge_maximum():
     # min_length (2^-46 of the edge) of it.  The 5-point lattice saw at most 1.112.
     assert coarse[0, 0, 0, 1] < 1.113
     assert upper[0, 0] == pytest.approx(1.22, abs=1e-12)
-    assert info["cliffs"] >= 1
+    assert info["at_floor"] >= 1
     point = study.envelope.arguments[0, 0, 0, 1]
     assert SWITCH - 1e-12 <= point[0] < SWITCH and point[1] == 1.0  # where the capped growth begins
     # The parabola's maximum on the edges x0 = 1: 1 + 0.05, at x1 = 0.7, to the linearity tolerance.

@@ -39,6 +39,7 @@ from uncertainty.envelope import Envelope, output_values
 from uncertainty.fuzzy import FuzzyNumber, alpha_cut_box
 from uncertainty.lines import box_edges, refine_segments, segment_lattice
 from uncertainty.parameters import INDEX
+from uncertainty.pipeline import ahead
 from uncertainty.polish import BoundPolisher
 from uncertainty.progress import Progress
 from uncertainty.refine import refine, refine_zero_errors
@@ -92,17 +93,49 @@ class Study:
         plants[:, self.indices] = points
         return plants
 
+    def _run(self, points):
+        """Raw outputs (n, n_t, 6) of points (n, n_vars); touches nothing shared (runs one batch ahead)."""
+        return self.simulator.outputs(self.plants(np.atleast_2d(points)))[1]
+
+    def _register(self, points, raw):
+        """Count simulated points and update the envelope; returns their outputs (n, n_outputs, n_t)."""
+        points = np.atleast_2d(points)
+        self.n_simulations += len(points)
+        values = output_values(raw, self.outputs)
+        self.envelope.update(points, values)
+        return values
+
     def simulate(self, points):
         """Simulate points (n, n_vars) and update the envelope.
 
         Returns their outputs (n, n_outputs, n_t) and raw roll-out outputs (n, n_t, 6).
         """
-        points = np.atleast_2d(points)
-        _, raw = self.simulator.outputs(self.plants(points))
-        self.n_simulations += len(points)
-        values = output_values(raw, self.outputs)
-        self.envelope.update(points, values)
-        return values, raw
+        raw = self._run(points)
+        return self._register(points, raw), raw
+
+    def simulate_batches(self, batches):
+        """Simulate batches of points in order, each while the caller works on the one before.
+
+        Yields
+        ------
+        (points, values, raw) per batch, as ``simulate`` returns them; the
+        envelope is updated batch by batch, in order.
+        """
+        for points, raw in ahead(self._run, batches):
+            yield points, self._register(points, raw), raw
+
+    def sensitivity_batches(self, batches):
+        """Like ``simulate_batches``, for forward-sensitivity runs: yields (points, y, dy).
+
+        The runs' outputs update the envelope like simulations (they are the same
+        numbers) and count as such.
+        """
+        def run(points):
+            return output_sensitivities(self.simulator, self.plants(np.atleast_2d(points)), self.indices)
+
+        for points, (y, dy) in ahead(run, batches):
+            self._register(points, y)
+            yield points, y, dy
 
     def error_sensitivities(self, points, instants):
         """e1, e2 of point i at instant ``instants[i]`` and their Jacobian, from exact sensitivities.
@@ -118,11 +151,10 @@ class Study:
         points = np.atleast_2d(points)
         errors = np.empty((len(points), 2))
         jacobians = np.empty((len(points), 2, len(self.indices)))
-        for start in range(0, len(points), SENSITIVITY_CHUNK):
-            part = slice(start, start + SENSITIVITY_CHUNK)
-            y, dy = output_sensitivities(self.simulator, self.plants(points[part]), self.indices)
-            self.n_simulations += len(y)
-            self.envelope.update(points[part], output_values(y, self.outputs))
+        starts = range(0, len(points), SENSITIVITY_CHUNK)
+        for start, (_, y, dy) in zip(starts, self.sensitivity_batches(points[s:s + SENSITIVITY_CHUNK]
+                                                                      for s in starts)):
+            part = slice(start, start + len(y))
             rows = np.arange(len(y))
             errors[part], jacobians[part] = y[rows, instants[part], 0:2], dy[rows, instants[part], 0:2, :]
         return errors, jacobians
@@ -134,10 +166,9 @@ class Study:
         """
         points = np.atleast_2d(points)
         result = np.empty((len(points), 6))
-        for start in range(0, len(points), CHUNK):
-            part = slice(start, start + CHUNK)
-            _, raw = self.simulate(points[part])
-            result[part] = raw[np.arange(len(raw)), instants[part]]
+        starts = range(0, len(points), CHUNK)
+        for start, (_, _, raw) in zip(starts, self.simulate_batches(points[s:s + CHUNK] for s in starts)):
+            result[start:start + len(raw)] = raw[np.arange(len(raw)), instants[start:start + len(raw)]]
         return result
 
 
@@ -173,8 +204,9 @@ def _edge_lattice(study, boxes):
     lattice = segment_lattice(starts, ends, POINTS_PER_EDGE)
     unique, inverse = np.unique(lattice.reshape(-1, lattice.shape[2]), axis=0, return_inverse=True)
     values = np.empty((len(unique), len(study.outputs), study.envelope.bounds.shape[2]), dtype=np.float32)
-    for start in range(0, len(unique), CHUNK):
-        values[start:start + CHUNK] = study.simulate(unique[start:start + CHUNK])[0]
+    starts = range(0, len(unique), CHUNK)
+    for start, (_, chunk_values, _) in zip(starts, study.simulate_batches(unique[s:s + CHUNK] for s in starts)):
+        values[start:start + len(chunk_values)] = chunk_values
     return lattice, values[inverse.ravel()].reshape(lattice.shape[:2] + values.shape[1:])
 
 
@@ -313,7 +345,7 @@ def analyze(scenario, progress=None, polish_budget=20):
             for box in boxes:
                 study.simulate(corners(box))
     report("seeds (nominal, box edges)", 1, 1)
-    segments = {"simulations": 0, "cliffs": 0}
+    segments = {"simulations": 0, "at_floor": 0}
     if lattice is not None:
         lower_outputs = np.array([name != "e_sum" for name in scenario.analysis.outputs])
         with timer("segments"):
@@ -332,7 +364,7 @@ def analyze(scenario, progress=None, polish_budget=20):
     counts["de_runs"] = n_de_runs
     counts["de_generations"] = n_de_generations
     counts["segment_simulations"] = segments["simulations"]
-    counts["switching_surfaces_bisected"] = segments["cliffs"]
+    counts["segment_intervals_at_floor"] = segments["at_floor"]
     counts["stage_seconds"] = {name: round(value, 3) for name, value in timer.seconds.items()}
     nominal_raw = simulator.outputs(study.plants(nominal[None]))[1][0]
     return FuzzyResult(

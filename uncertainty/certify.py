@@ -8,8 +8,6 @@ conditions of its box problem, to that tolerance.
 
 import numpy as np
 
-from uncertainty.sensitivity import output_sensitivities
-
 #: A bound is certified when the first-order gain its incumbent could still make
 #: over the box is at most this fraction of the output's envelope peak.
 CERTIFY_TOLERANCE = 1e-4
@@ -106,10 +104,10 @@ class BoundCertifier:
         rows = np.array([RAW_ROWS.get(name, 0) for name in names])[o]
         is_sum = np.array([name == "e_sum" for name in names])[o]
         direction = np.where(side == 1, 1.0, -1.0)
-        for start in range(0, len(unique), CHUNK):
+        starts = range(0, len(unique), CHUNK)
+        runs = self.study.sensitivity_batches(unique[s:s + CHUNK] for s in starts)
+        for start, (_, y, dy) in zip(starts, runs):
             chunk = (inverse >= start) & (inverse < start + CHUNK)
-            y, dy = output_sensitivities(self.study.simulator, self.study.plants(unique[start:start + CHUNK]),
-                                         self.study.indices)
             self.n_sensitivity_runs += len(y)
             i, kc = inverse[chunk] - start, k[chunk]
             e, de = y[i, kc, 0:2], dy[i, kc, 0:2, :]

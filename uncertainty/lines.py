@@ -137,8 +137,9 @@ def refine_segments(study, lattice, values, tolerance=LINEARITY_TOLERANCE, min_l
     Returns
     -------
     dict
-        ``simulations`` run, ``rounds``, ``cliffs``: intervals still open at
-        ``min_length`` (jumps bisected to the end).
+        ``simulations`` run, ``rounds``, ``at_floor``: intervals still open at
+        ``min_length`` (jumps bisected to the end, and next to a jump its
+        other half where rounding noise still looks non-linear).
     """
     envelope = study.envelope
     m = lattice.shape[1]
@@ -148,20 +149,20 @@ def refine_segments(study, lattice, values, tolerance=LINEARITY_TOLERANCE, min_l
     y_left = values[:, :-1].reshape((-1,) + values.shape[2:]).astype(np.float32, copy=False)
     y_right = values[:, 1:].reshape((-1,) + values.shape[2:]).astype(np.float32, copy=False)
     length = np.full(len(left), 1.0 / (m - 1))
-    n_simulated = rounds = cliffs = 0
+    n_simulated = rounds = at_floor_total = 0
     for rounds in range(1, max_rounds + 1):
         if len(left) == 0:
             break
         children = []
-        for chunk in range(0, len(left), CHUNK):
+        starts = range(0, len(left), CHUNK)
+        middles = (0.5 * (left[s:s + CHUNK] + right[s:s + CHUNK]) for s in starts)
+        for chunk, (middle, y_middle, _) in zip(starts, study.simulate_batches(middles)):
             part = slice(chunk, chunk + CHUNK)
-            middle = 0.5 * (left[part] + right[part])
-            y_middle, _ = study.simulate(middle)
             y_middle = y_middle.astype(np.float32)
             n_simulated += len(middle)
             keep = _open(envelope, middle, y_left[part], y_middle, y_right[part], tolerance, lower_outputs)
             at_floor = keep & (length[part] / 2 < min_length)
-            cliffs += int(at_floor.sum())
+            at_floor_total += int(at_floor.sum())
             index = np.flatnonzero(keep & ~at_floor)
             children.append((np.concatenate([left[part][index], middle[index]]),
                              np.concatenate([middle[index], right[part][index]]),
@@ -171,4 +172,4 @@ def refine_segments(study, lattice, values, tolerance=LINEARITY_TOLERANCE, min_l
         left, right, y_left, y_right, length = (np.concatenate(column) for column in zip(*children))
         if progress is not None:
             progress("segment bisection", rounds, max_rounds)
-    return {"simulations": n_simulated, "rounds": rounds, "cliffs": cliffs}
+    return {"simulations": n_simulated, "rounds": rounds, "at_floor": at_floor_total}
