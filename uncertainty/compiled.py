@@ -61,33 +61,36 @@ def build_library(function, name=None, with_jacobian=False):
     if cc is None:
         warnings.warn("no C compiler found; running CasADi's virtual machine (slower)", stacklevel=3)
         return None
+    if name != function.name():
+        inputs = function.mx_in()
+        function = ca.Function(name, inputs, function(inputs), function.name_in(), function.name_out())
+    # The key is a hash of the function's serialisation (deterministic, and several times
+    # cheaper than printing the C of a long roll-out, which is only done to build).
+    fingerprint = function.serialize() + ("+jacobian" if with_jacobian else "")
+    key = hashlib.sha256((fingerprint + " ".join((cc,) + CFLAGS) + ca.__version__).encode()).hexdigest()[:20]
+    directory = cache_directory()
+    library = directory / f"{name}_{key}.so"
+    if library.exists():
+        return library
     with tempfile.TemporaryDirectory() as tmp:
         source = pathlib.Path(tmp) / f"{name}.c"
         generator = ca.CodeGenerator(source.name, {"with_header": False})
-        if name != function.name():
-            inputs = function.mx_in()
-            function = ca.Function(name, inputs, function(inputs), function.name_in(), function.name_out())
         generator.add(function)
         if with_jacobian:
             generator.add(function.jacobian())  # named jac_<name>: casadi.external finds it
         generator.generate(tmp + os.sep)
-        code = source.read_bytes()
-        key = hashlib.sha256(code + " ".join((cc,) + CFLAGS).encode() + ca.__version__.encode()).hexdigest()[:20]
-        directory = cache_directory()
-        library = directory / f"{name}_{key}.so"
-        if not library.exists():
-            directory.mkdir(parents=True, exist_ok=True)
-            # A private partial file: other threads or processes may build the same library at once.
-            handle, partial = tempfile.mkstemp(prefix=f".{name}_", suffix=".so", dir=directory)
-            os.close(handle)
-            result = subprocess.run([cc, *CFLAGS, str(source), "-o", partial, "-lm"],
-                                    capture_output=True, text=True)
-            if result.returncode != 0:
-                os.unlink(partial)
-                warnings.warn(f"compiling {name} failed; running CasADi's virtual machine:\n{result.stderr[-2000:]}",
-                              stacklevel=3)
-                return None
-            os.replace(partial, library)
+        directory.mkdir(parents=True, exist_ok=True)
+        # A private partial file: other threads or processes may build the same library at once.
+        handle, partial = tempfile.mkstemp(prefix=f".{name}_", suffix=".so", dir=directory)
+        os.close(handle)
+        result = subprocess.run([cc, *CFLAGS, str(source), "-o", partial, "-lm"],
+                                capture_output=True, text=True)
+        if result.returncode != 0:
+            os.unlink(partial)
+            warnings.warn(f"compiling {name} failed; running CasADi's virtual machine:\n{result.stderr[-2000:]}",
+                          stacklevel=3)
+            return None
+        os.replace(partial, library)
     return library
 
 
