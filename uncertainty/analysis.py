@@ -350,11 +350,19 @@ def analyze(scenario, progress=None, polish_budget=20):
         lower_outputs = np.array([name != "e_sum" for name in scenario.analysis.outputs])
         with timer("segments"):
             segments = refine_segments(study, lattice, values, lower_outputs=lower_outputs, progress=report)
-        del lattice, values
+        del values
+    if lattice is not None:
+        lattice_points = np.unique(lattice.reshape(-1, lattice.shape[2]), axis=0)
+    elif len(indices) <= MAX_CORNER_VARIABLES:
+        lattice_points = np.unique(np.vstack([corners(box) for box in boxes]), axis=0)
+    else:
+        lattice_points = None
 
     levels = [a for a in range(len(alpha_levels)) if np.any(boxes[a][:, 1] > boxes[a][:, 0])]
     with timer("zero_error"):
-        zero_errors = refine_zero_errors(study, boxes, levels, progress=report)
+        starts = [part for part in (lattice_points, segments.get("floor_points")) if part is not None]
+        zero_errors = refine_zero_errors(study, boxes, levels, starts=np.vstack(starts) if starts else None,
+                                         progress=report)
     with timer("differential_evolution"):
         n_de_runs, n_de_generations = _global_search(study, boxes, alpha_levels, scenario.analysis, rng, report)
     counts = {"bounds": 0, "certified": 0, "polished": 0, "improved_by_polish": 0, "uncertified_left": None}

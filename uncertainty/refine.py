@@ -122,6 +122,12 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None):
 
 #: The zero-error search stops at |e1| + |e2| below this fraction of e_sum's peak width.
 ZERO_ERROR = 1e-5
+#: Minima still above this fraction of the peak width after Newton from the incumbent
+#: (the certification tolerance) start Newton again from ``MULTISTARTS`` other points.
+MULTISTART_ABOVE = 1e-4
+MULTISTARTS = 2
+#: Simulations per batch.
+CHUNK = 256
 
 
 def least_absolute_steps(errors, jacobians, lower, upper):
@@ -195,7 +201,22 @@ def _steps_towards_zero(points, errors, jacobians, box):
     return np.clip(candidates, box[:, 0], box[:, 1])
 
 
-def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=3, progress=None):
+def _newton(study, box, instants, points, iterations):
+    """Newton steps towards e = 0 at ``instants`` from ``points`` (exact Jacobians); returns runs made.
+
+    Every iterate's run updates the envelope (the last one by a plain simulation).
+    """
+    if len(instants) == 0:
+        return 0
+    width = np.where(box[:, 1] > box[:, 0], box[:, 1] - box[:, 0], 1.0)
+    for _ in range(iterations):
+        errors, jacobians = study.error_sensitivities(points, instants)
+        points = _steps_towards_zero(points, errors, jacobians * width[None, None, :], box)
+    study.raw_at(points, instants)
+    return (iterations + 1) * len(instants)
+
+
+def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=3, starts=None, progress=None):
     """Drive the minimum of e_sum = |e1| + |e2| towards zero, for every instant at once.
 
     A chord (simplified Newton) iteration per instant, started from the
@@ -211,6 +232,20 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=3, 
     Jacobian at each iterate.  Inner boxes go first: their points lie in every
     outer box, so an outer level works only on the instants its inner levels
     left above ``ZERO_ERROR``.
+
+    Parameters
+    ----------
+    study : uncertainty.analysis.Study
+    boxes : ndarray (n_alpha, n_vars, 2)
+    levels : sequence of int
+        The non-degenerate levels.
+    iterations, newton_iterations : int
+        Chord iterations from the centre; Newton iterations from each start.
+    starts : ndarray (n, n_vars), optional
+        Other starting points for the minima Newton leaves above
+        ``MULTISTART_ABOVE`` of the peak: the best ``MULTISTARTS`` of them at
+        each such instant (e.g. the points next to switching surfaces).
+    progress : callable, optional
 
     Returns
     -------
@@ -251,18 +286,23 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=3, 
             if progress is not None:
                 progress(f"zero-error search, alpha {a}", iteration, iterations)
         # Where the centre's Jacobian was not good enough (next to velocity reversals):
-        # Newton steps with the exact Jacobian at each iterate.
+        # Newton steps with the exact Jacobian at each iterate, from the incumbent.
         stuck = instants[envelope.bounds[o, a, instants, 0] > target]
-        points = envelope.arguments[o, a, stuck, 0].copy()
-        for iteration in range(1, newton_iterations + 1):
-            if stuck.size == 0:
-                break
-            errors, jacobians = study.error_sensitivities(points, stuck)
-            n_simulated += len(stuck)
-            points = _steps_towards_zero(points, errors, jacobians * width[None, None, :], box)
-            if progress is not None:
-                progress(f"zero-error Newton, alpha {a}", iteration, newton_iterations)
-        if stuck.size:
-            study.raw_at(points, stuck)
-            n_simulated += len(stuck)
+        n_simulated += _newton(study, box, stuck, envelope.arguments[o, a, stuck, 0].copy(), newton_iterations)
+        # Where that converged to a local minimum above the certification tolerance (next
+        # to a reversal the zero-error points can lie in a narrow strip beyond a switching
+        # surface, on a face of the box), Newton starts again from the best of ``starts``
+        # at that instant (the edge lattice and the points next to switching surfaces).
+        stuck = instants[envelope.bounds[o, a, instants, 0] > MULTISTART_ABOVE * envelope.peak_widths()[o]]
+        inside = starts[np.all((starts >= box[:, 0]) & (starts <= box[:, 1]), axis=1)] if starts is not None \
+            else np.empty((0, len(centre)))
+        if stuck.size and len(inside):
+            raw = np.concatenate([batch_raw for _, _, batch_raw in study.simulate_batches(
+                inside[s:s + CHUNK] for s in range(0, len(inside), CHUNK))])
+            n_simulated += len(inside)
+            e_sum = np.abs(raw[:, stuck, 0]) + np.abs(raw[:, stuck, 1])  # (n_starts, n_stuck)
+            best = np.argsort(e_sum, axis=0, kind="stable")[:MULTISTARTS]  # (MULTISTARTS, n_stuck)
+            n_simulated += _newton(study, box, np.tile(stuck, len(best)), inside[best.ravel()], newton_iterations)
+        if progress is not None:
+            progress(f"zero-error Newton, alpha {a}", 1, 1)
     return {"simulations": n_simulated}
