@@ -6,9 +6,15 @@ source among four).  For alpha = 0 and alpha = 0.5 it is the union (running
 min and max) of
 
 1. a dense grid, `GRID_POINTS` points per uncertain variable (9^4 = 6561 per level);
-2. the edge lattice of each box, `EDGE_POINTS` points per edge (corners included);
+2. `EDGE_POINTS` evenly spaced points on every edge of each box (corners
+   included), and on every edge a bisection of each jump between neighbouring
+   points (`bisect_jump`): at the joint-velocity reversals the closed loop
+   switches branch, and the extremes after a reversal are the values reached
+   as the parameters tend to the switching surface, which no fixed lattice
+   resolves;
 3. the parameter vectors at which ``uncertainty.analyze(preset("paper"))`` puts
-   its bounds, simulated again;
+   its bounds, simulated again (so the reference is the best value known; the
+   analysis' error against it is how much the independent sources beat it);
 4. a local refinement: for the `N_REFINED` bounds per output and level on which
    the three sources above disagree most, bounded Nelder-Mead (scipy) on that
    bound's value at its instant, started from the best point known.  A minimum
@@ -38,7 +44,7 @@ import numpy as np
 from scipy.optimize import linprog, minimize
 
 import uncertainty
-from uncertainty.analysis import edge_lattice, fuzzy_parameters
+from uncertainty.analysis import fuzzy_parameters
 from uncertainty.envelope import Envelope, output_values
 from uncertainty.fuzzy import alpha_cut_box
 from uncertainty.parameters import INDEX
@@ -48,7 +54,12 @@ from uncertainty.scenario import preset
 PATH = pathlib.Path(__file__).with_name("reference_envelope.npz")
 COMMAND = "python -m bench.reference"
 GRID_POINTS = 9
-EDGE_POINTS = 65
+EDGE_POINTS = 257
+#: Neighbours on an edge whose outputs differ by more than this fraction of the
+#: peak width, and by 4 times more than either neighbouring pair, hold a jump.
+JUMP = 0.02
+#: Bisections of each jump: 2^-44 of the edge, a few ulps of the parameters.
+JUMP_BISECTIONS = 44
 N_REFINED = 200
 XATOL = 1e-9
 #: fatol of Nelder-Mead, relative to the output's peak envelope width (scipy's is absolute).
@@ -139,6 +150,60 @@ def grid(box, points_per_variable):
     fractions = np.linspace(0.0, 1.0, points_per_variable)
     unit = np.array(list(itertools.product(fractions, repeat=box.shape[0])))
     return box[:, 0] + unit * (box[:, 1] - box[:, 0])
+
+
+def edges(box):
+    """Every edge of a box as (start, end) pairs of corners differing in one coordinate."""
+    n = box.shape[0]
+    pairs = []
+    for free in range(n):
+        for code in itertools.product((0, 1), repeat=n - 1):
+            corner = list(code[:free]) + [0] + list(code[free:])
+            start = np.array([box[j, c] for j, c in enumerate(corner)])
+            end = start.copy()
+            end[free] = box[free, 1]
+            pairs.append((start, end))
+    return pairs
+
+
+def bisect_jump(search, source, a_point, b_point, a_values, b_values, peaks):
+    """Bisect a jump between two close points; every evaluation updates the envelope and ``source``.
+
+    At each step the half across which the outputs differ most (relative to
+    the peak widths) holds the jump.  Returns the number of simulations.
+    """
+    for _ in range(JUMP_BISECTIONS):
+        middle = 0.5 * (a_point + b_point)
+        values = search.values(middle[None])[0]
+        search.record(middle, values)
+        with search.lock:
+            source.update(middle[None], values[None])
+        left = np.max(np.abs(values - a_values) / peaks[:, None])
+        right = np.max(np.abs(b_values - values) / peaks[:, None])
+        if left >= right:
+            b_point, b_values = middle, values
+        else:
+            a_point, a_values = middle, values
+    return JUMP_BISECTIONS
+
+
+def search_edges(search, a, source, peaks):
+    """`EDGE_POINTS` points on every edge of box a, then `bisect_jump` on its jumps; returns jumps found."""
+    fractions = np.linspace(0.0, 1.0, EDGE_POINTS)
+    jumps = []
+    for start, end in edges(search.boxes[a]):
+        points = start + fractions[:, None] * (end - start)
+        values = np.concatenate([search.values(points[i:i + CHUNK]) for i in range(0, len(points), CHUNK)])
+        with search.lock:
+            for envelope in (search.envelope, source):
+                envelope.update(points, values)
+        step = np.max(np.abs(np.diff(values, axis=0)) / peaks[None, :, None], axis=(1, 2))
+        neighbours = np.maximum(np.r_[0.0, step[:-1]], np.r_[step[1:], 0.0])
+        for i in np.flatnonzero((step > JUMP) & (step > 4 * neighbours)):
+            jumps.append((points[i], points[i + 1], values[i], values[i + 1]))
+    with ThreadPoolExecutor(N_WORKERS) as pool:
+        list(pool.map(lambda jump: bisect_jump(search, source, *jump, peaks), jumps))
+    return len(jumps)
 
 
 def disagreement(sources, levels):
@@ -281,9 +346,10 @@ def build(path=PATH, verbose=True):
     for a in levels:
         search.simulate(grid(search.boxes[a], GRID_POINTS), grid_envelope)
     say(f"dense grid: {GRID_POINTS}^{len(search.indices)} points per level, {len(levels)} levels")
-    for a in levels:
-        search.simulate(edge_lattice(search.boxes[a], EDGE_POINTS), edge_envelope)
-    say(f"edge lattice: {EDGE_POINTS} points per edge; {search.n_simulations} simulations so far")
+    peaks = np.max(grid_envelope.bounds[..., 1] - grid_envelope.bounds[..., 0], axis=(1, 2))
+    n_jumps = sum(search_edges(search, a, edge_envelope, peaks) for a in levels)
+    say(f"edges: {EDGE_POINTS} points per edge, {n_jumps} jumps bisected {JUMP_BISECTIONS} times; "
+        f"{search.n_simulations} simulations so far")
 
     result = uncertainty.analyze(scenario, progress=False, polish_budget=ANALYSIS_POLISH_BUDGET)
     arguments = result.arguments[:, levels].reshape(-1, len(search.indices))
@@ -329,7 +395,7 @@ def build(path=PATH, verbose=True):
         f"{n_final_kink_evaluations} evaluations, {n_kink_improved} improved")
 
     bounds = search.envelope.bounds.copy()
-    for name, source in (("dense grid", grid_envelope), ("edge lattice", edge_envelope),
+    for name, source in (("dense grid", grid_envelope), ("edges and their jumps", edge_envelope),
                          ("analyze arguments", analysis_envelope), ("union before Nelder-Mead", None)):
         source_bounds = before_refinement if source is None else source.bounds
         error = np.abs(source_bounds[:, levels] - bounds[:, levels]) / peaks[:, levels, None, None]
@@ -337,7 +403,8 @@ def build(path=PATH, verbose=True):
             f"bounds off by more than 1e-4: {int(np.sum(error > 1e-4))}")
     settings = {
         "command": COMMAND, "scenario": scenario.to_dict(), "grid_points_per_variable": GRID_POINTS,
-        "edge_points": EDGE_POINTS, "refined_per_output_and_level": N_REFINED,
+        "edge_points": EDGE_POINTS, "jump_threshold_relative_to_peak": JUMP, "jump_bisections": JUMP_BISECTIONS,
+        "jumps_bisected": n_jumps, "refined_per_output_and_level": N_REFINED,
         "kink_search": {"method": "sequential linear programming (scipy linprog) on |e1| + |e2|, unit box",
                         "max_evaluations": MAX_KINK_EVALUATIONS, "initial_radius": KINK_INITIAL_RADIUS,
                         "min_radius": KINK_MIN_RADIUS, "fd_step": FD_STEP},
