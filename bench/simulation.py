@@ -334,13 +334,13 @@ def lane_outputs(simulator, plants, friction_only, n_threads=GENERAL_THREADS):
     """
     plants = np.ascontiguousarray(plants)
     n_instants = simulator.settings.n_steps + 1
-    states = np.empty((len(plants), n_instants, 6))
-    outputs = np.empty((len(plants), n_instants, 6))
+    states = np.empty((len(plants), 6, n_instants))  # the kernels' layout: time series contiguous
+    outputs = np.empty((len(plants), 6, n_instants))
     x0, r, p_model, s, dt = simulator._shared
     kernel = lanes.rollout_kernel(friction_only)
     lanes.run_blocks(kernel.blocks(range(len(plants)), x0, r, plants, p_model, s, dt, None, states, outputs),
                      n_threads)
-    return outputs
+    return outputs.transpose(0, 2, 1)
 
 
 def time_forced(batch, simulator, plants, friction_only, n_threads=GENERAL_THREADS):
