@@ -346,22 +346,22 @@ def analyze(scenario, progress=None, polish_budget=20):
                 study.simulate(corners(box))
     report("seeds (nominal, box edges)", 1, 1)
     segments = {"simulations": 0, "at_floor": 0}
+    starts = start_values = None
     if lattice is not None:
         lower_outputs = np.array([name != "e_sum" for name in scenario.analysis.outputs])
         with timer("segments"):
             segments = refine_segments(study, lattice, values, lower_outputs=lower_outputs, progress=report)
+        # The lattice and its e_sum at every instant: starting points of the zero-error search.
+        starts, first = np.unique(lattice.reshape(-1, lattice.shape[2]), axis=0, return_index=True)
+        if "e_sum" in scenario.analysis.outputs:
+            start_values = values.reshape((-1,) + values.shape[2:])[first, scenario.analysis.outputs.index("e_sum")]
         del values
-    if lattice is not None:
-        lattice_points = np.unique(lattice.reshape(-1, lattice.shape[2]), axis=0)
     elif len(indices) <= MAX_CORNER_VARIABLES:
-        lattice_points = np.unique(np.vstack([corners(box) for box in boxes]), axis=0)
-    else:
-        lattice_points = None
+        starts = np.unique(np.vstack([corners(box) for box in boxes]), axis=0)
 
     levels = [a for a in range(len(alpha_levels)) if np.any(boxes[a][:, 1] > boxes[a][:, 0])]
     with timer("zero_error"):
-        starts = [part for part in (lattice_points, segments.get("floor_points")) if part is not None]
-        zero_errors = refine_zero_errors(study, boxes, levels, starts=np.vstack(starts) if starts else None,
+        zero_errors = refine_zero_errors(study, boxes, levels, starts=starts, start_values=start_values,
                                          progress=report)
     with timer("differential_evolution"):
         n_de_runs, n_de_generations = _global_search(study, boxes, alpha_levels, scenario.analysis, rng, report)

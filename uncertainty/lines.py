@@ -139,8 +139,7 @@ def refine_segments(study, lattice, values, tolerance=LINEARITY_TOLERANCE, min_l
     dict
         ``simulations`` run, ``rounds``, ``at_floor``: intervals still open at
         ``min_length`` (jumps bisected to the end, and next to a jump its
-        other half where rounding noise still looks non-linear), and
-        ``floor_points``: their ends, on both sides of the switching surfaces.
+        other half where rounding noise still looks non-linear).
     """
     envelope = study.envelope
     m = lattice.shape[1]
@@ -151,7 +150,6 @@ def refine_segments(study, lattice, values, tolerance=LINEARITY_TOLERANCE, min_l
     y_right = values[:, 1:].reshape((-1,) + values.shape[2:]).astype(np.float32, copy=False)
     length = np.full(len(left), 1.0 / (m - 1))
     n_simulated = rounds = at_floor_total = 0
-    floor_points = [np.empty((0, lattice.shape[2]))]
     for rounds in range(1, max_rounds + 1):
         if len(left) == 0:
             break
@@ -165,7 +163,6 @@ def refine_segments(study, lattice, values, tolerance=LINEARITY_TOLERANCE, min_l
             keep = _open(envelope, middle, y_left[part], y_middle, y_right[part], tolerance, lower_outputs)
             at_floor = keep & (length[part] / 2 < min_length)
             at_floor_total += int(at_floor.sum())
-            floor_points.append(np.concatenate([left[part][at_floor], right[part][at_floor]]))
             index = np.flatnonzero(keep & ~at_floor)
             children.append((np.concatenate([left[part][index], middle[index]]),
                              np.concatenate([middle[index], right[part][index]]),
@@ -175,5 +172,4 @@ def refine_segments(study, lattice, values, tolerance=LINEARITY_TOLERANCE, min_l
         left, right, y_left, y_right, length = (np.concatenate(column) for column in zip(*children))
         if progress is not None:
             progress("segment bisection", rounds, max_rounds)
-    return {"simulations": n_simulated, "rounds": rounds, "at_floor": at_floor_total,
-            "floor_points": np.unique(np.concatenate(floor_points), axis=0)}
+    return {"simulations": n_simulated, "rounds": rounds, "at_floor": at_floor_total}

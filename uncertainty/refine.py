@@ -216,7 +216,8 @@ def _newton(study, box, instants, points, iterations):
     return (iterations + 1) * len(instants)
 
 
-def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=3, starts=None, progress=None):
+def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=3, starts=None, start_values=None,
+                       progress=None):
     """Drive the minimum of e_sum = |e1| + |e2| towards zero, for every instant at once.
 
     A chord (simplified Newton) iteration per instant, started from the
@@ -244,7 +245,10 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=3, 
     starts : ndarray (n, n_vars), optional
         Other starting points for the minima Newton leaves above
         ``MULTISTART_ABOVE`` of the peak: the best ``MULTISTARTS`` of them at
-        each such instant (e.g. the points next to switching surfaces).
+        each such instant (e.g. the edge lattice).
+    start_values : ndarray (n, n_t), optional
+        e_sum of the starts at every instant, when already simulated (else
+        they are simulated here).
     progress : callable, optional
 
     Returns
@@ -292,17 +296,20 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=3, 
         # Where that converged to a local minimum above the certification tolerance (next
         # to a reversal the zero-error points can lie in a narrow strip beyond a switching
         # surface, on a face of the box), Newton starts again from the best of ``starts``
-        # at that instant (the edge lattice and the points next to switching surfaces).
+        # at that instant (the edge lattice).
         stuck = instants[envelope.bounds[o, a, instants, 0] > MULTISTART_ABOVE * envelope.peak_widths()[o]]
-        inside = starts[np.all((starts >= box[:, 0]) & (starts <= box[:, 1]), axis=1)] if starts is not None \
-            else np.empty((0, len(centre)))
-        if stuck.size and len(inside):
-            raw = np.concatenate([batch_raw for _, _, batch_raw in study.simulate_batches(
-                inside[s:s + CHUNK] for s in range(0, len(inside), CHUNK))])
-            n_simulated += len(inside)
-            e_sum = np.abs(raw[:, stuck, 0]) + np.abs(raw[:, stuck, 1])  # (n_starts, n_stuck)
+        if stuck.size and starts is not None:
+            inside = np.flatnonzero(np.all((starts >= box[:, 0]) & (starts <= box[:, 1]), axis=1))
+            if start_values is None:
+                raw = np.concatenate([batch_raw for _, _, batch_raw in study.simulate_batches(
+                    starts[inside[s:s + CHUNK]] for s in range(0, len(inside), CHUNK))])
+                n_simulated += len(inside)
+                e_sum = np.abs(raw[:, stuck, 0]) + np.abs(raw[:, stuck, 1])  # (n_starts, n_stuck)
+            else:
+                e_sum = start_values[inside][:, stuck]
             best = np.argsort(e_sum, axis=0, kind="stable")[:MULTISTARTS]  # (MULTISTARTS, n_stuck)
-            n_simulated += _newton(study, box, np.tile(stuck, len(best)), inside[best.ravel()], newton_iterations)
+            n_simulated += _newton(study, box, np.tile(stuck, len(best)), starts[inside[best.ravel()]],
+                                   newton_iterations)
         if progress is not None:
             progress(f"zero-error Newton, alpha {a}", 1, 1)
     return {"simulations": n_simulated}
