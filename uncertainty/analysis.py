@@ -244,6 +244,7 @@ def _global_search(study, boxes, alpha_levels, settings, rng, progress):
         de.differential_evolution(objective, box, population_per_variable=settings.population_per_variable,
                                   generations=settings.generations, crossover=settings.crossover,
                                   mutation=settings.mutation, seed=rng, callback=callback)
+        progress(f"DE, alpha = {alpha_levels[a]:g}", stall["generations"], stall["generations"])  # done
         n_runs += 1
         n_generations += stall["generations"]
     return n_runs, n_generations

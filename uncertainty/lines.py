@@ -172,4 +172,6 @@ def refine_segments(study, lattice, values, tolerance=LINEARITY_TOLERANCE, min_l
         left, right, y_left, y_right, length = (np.concatenate(column) for column in zip(*children))
         if progress is not None:
             progress("segment bisection", rounds, max_rounds)
+    if progress is not None:
+        progress("segment bisection", rounds, rounds)  # done: complete the bar
     return {"simulations": n_simulated, "rounds": rounds, "at_floor": at_floor_total}
