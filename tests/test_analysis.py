@@ -114,3 +114,15 @@ def test_same_seed_same_numbers(scenario):
     second = uncertainty.analyze(short, progress=False, polish_budget=0)
     np.testing.assert_array_equal(first.bounds, second.bounds)
     assert first.n_simulations == second.n_simulations
+
+
+def test_a_crisp_level_alone_is_the_nominal_run():
+    base = preset("paper")
+    crisp = dataclasses.replace(base, alpha_levels=(1.0,))
+    result = uncertainty.analyze(crisp, progress=False)
+    nominal = crisp.simulator().run()
+    expected = output_values(np.column_stack([nominal.e, nominal.xy, nominal.tau]), result.outputs)
+    assert result.bounds.shape == (len(result.outputs), 1, len(result.t), 2)
+    np.testing.assert_array_equal(result.bounds[:, 0, :, 0], expected)
+    np.testing.assert_array_equal(result.bounds[:, 0, :, 1], expected)
+    assert result.counts["bounds"] == 0

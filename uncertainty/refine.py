@@ -256,7 +256,7 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=3, 
     dict
         ``simulations`` run.
     """
-    if "e_sum" not in study.outputs:
+    if "e_sum" not in study.outputs or not levels:
         return {"simulations": 0}
     o = study.outputs.index("e_sum")
     envelope = study.envelope
