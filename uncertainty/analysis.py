@@ -363,7 +363,7 @@ def analyze(scenario, progress=None, polish_budget=20):
     levels = [a for a in range(len(alpha_levels)) if np.any(boxes[a][:, 1] > boxes[a][:, 0])]
     with timer("zero_error"):
         zero_errors = refine_zero_errors(study, boxes, levels, starts=starts, start_values=start_values,
-                                         progress=report)
+                                         alpha_levels=alpha_levels, progress=report)
     with timer("differential_evolution"):
         n_de_runs, n_de_generations = _global_search(study, boxes, alpha_levels, scenario.analysis, rng, report)
     counts = {"bounds": 0, "certified": 0, "polished": 0, "improved_by_polish": 0, "uncertified_left": None}

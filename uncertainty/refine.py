@@ -217,7 +217,7 @@ def _newton(study, box, instants, points, iterations):
 
 
 def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=3, starts=None, start_values=None,
-                       progress=None):
+                       alpha_levels=None, progress=None):
     """Drive the minimum of e_sum = |e1| + |e2| towards zero, for every instant at once.
 
     A chord (simplified Newton) iteration per instant, started from the
@@ -249,6 +249,8 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=3, 
     start_values : ndarray (n, n_t), optional
         e_sum of the starts at every instant, when already simulated (else
         they are simulated here).
+    alpha_levels : sequence of float, optional
+        The levels' alpha values, for the progress report.
     progress : callable, optional
 
     Returns
@@ -267,6 +269,7 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=3, 
     n_simulated = 0
     for a in sorted(levels, key=lambda level: np.sum(boxes[level][:, 1] - boxes[level][:, 0])):
         box = boxes[a]
+        label = f"alpha = {alpha_levels[a]:g}" if alpha_levels is not None else f"level {a}"
         width = np.where(box[:, 1] > box[:, 0], box[:, 1] - box[:, 0], 1.0)
         instants = np.flatnonzero(envelope.bounds[o, a, :, 0] > target)
         if instants.size == 0:
@@ -288,7 +291,7 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=3, 
             live[index[~better]] = False
             live[index[np.abs(new_errors).sum(axis=1) <= target]] = False
             if progress is not None:
-                progress(f"zero-error search, alpha {a}", iteration, iterations)
+                progress(f"zero-error search, {label}", iteration, iterations)
         # Where the centre's Jacobian was not good enough (next to velocity reversals):
         # Newton steps with the exact Jacobian at each iterate, from the incumbent.
         stuck = instants[envelope.bounds[o, a, instants, 0] > target]
@@ -311,5 +314,5 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=3, 
             n_simulated += _newton(study, box, np.tile(stuck, len(best)), starts[inside[best.ravel()]],
                                    newton_iterations)
         if progress is not None:
-            progress(f"zero-error Newton, alpha {a}", 1, 1)
+            progress(f"zero-error Newton, {label}", 1, 1)
     return {"simulations": n_simulated}
