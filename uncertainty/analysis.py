@@ -87,6 +87,8 @@ class Study:
         self.indices = list(indices)
         self.outputs = scenario.analysis.outputs
         self.n_simulations = 0
+        #: Of those, runs with forward sensitivities.
+        self.n_sensitivity_runs = 0
 
     def plants(self, points):
         plants = np.tile(self.scenario.robot, (len(points), 1))
@@ -135,6 +137,7 @@ class Study:
 
         for points, (y, dy) in ahead(run, batches):
             self._register(points, y)
+            self.n_sensitivity_runs += len(y)
             yield points, y, dy
 
     def error_sensitivities(self, points, instants):
@@ -370,6 +373,7 @@ def analyze(scenario, progress=None, polish_budget=20):
     if scenario.analysis.polish:
         counts = _certify_and_polish(study, boxes, levels, polish_budget, report, timer)
     counts["zero_error_simulations"] = zero_errors["simulations"]
+    counts["sensitivity_runs"] = study.n_sensitivity_runs
     counts["de_runs"] = n_de_runs
     counts["de_generations"] = n_de_generations
     counts["segment_simulations"] = segments["simulations"]

@@ -17,8 +17,6 @@ import itertools
 
 import numpy as np
 
-from uncertainty.sensitivity import output_sensitivities
-
 #: First trust-region radius, as a fraction of the box width.
 INITIAL_RADIUS = 0.25
 SHRINK = 0.25
@@ -264,8 +262,7 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=3, 
     envelope = study.envelope
     target = ZERO_ERROR * envelope.peak_widths()[o]
     centre = np.mean(boxes[levels[0]], axis=1)
-    y_centre, dy_centre = (array[0] for array in output_sensitivities(study.simulator, study.plants(centre[None]),
-                                                                        study.indices))
+    [(y_centre, dy_centre)] = [(y[0], dy[0]) for _, y, dy in study.sensitivity_batches([centre[None]])]
     n_simulated = 0
     for a in sorted(levels, key=lambda level: np.sum(boxes[level][:, 1] - boxes[level][:, 0])):
         box = boxes[a]
