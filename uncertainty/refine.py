@@ -214,7 +214,7 @@ def _newton(study, box, instants, points, iterations):
     return (iterations + 1) * len(instants)
 
 
-def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=3, starts=None, start_values=None,
+def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=2, starts=None, start_values=None,
                        alpha_levels=None, progress=None):
     """Drive the minimum of e_sum = |e1| + |e2| towards zero, for every instant at once.
 
