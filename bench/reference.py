@@ -28,9 +28,8 @@ Every simulated trajectory updates every bound, at every instant, of every
 level whose box contains it; the bounds are values actually simulated.  At
 alpha = 1 the box is a point and the bounds are the nominal run.  The search's
 own simulations run in chunks of at most `CHUNK` trajectories (about 50 MB of
-outputs each); the process's peak memory, about 1.9 GiB, is that of the
-``uncertainty.analyze`` run (source 3).  The build takes about 8 minutes on two
-idle cores (about 20 when other jobs share them).
+outputs each).  The build takes about 21 minutes on two idle cores (880,000
+simulations, most of them single Nelder-Mead and kink-search evaluations).
 """
 
 import itertools
@@ -445,7 +444,7 @@ def load(path=PATH):
     """
     path = pathlib.Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"{path} is missing; rebuild it with `{COMMAND}` (about 8 minutes)")
+        raise FileNotFoundError(f"{path} is missing; rebuild it with `{COMMAND}` (about 21 minutes)")
     with np.load(path, allow_pickle=False) as stored:
         data = {key: stored[key] for key in stored.files}
     data["settings"] = json.loads(str(data["settings"]))
