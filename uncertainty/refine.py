@@ -38,19 +38,28 @@ def gradient_step(point, gradient, box, direction, radius):
     return np.clip(point + radius * width * scaled / size, box[:, 0], box[:, 1])
 
 
-def zero_error_step(point, errors, jacobian, box, radius):
-    """Minimum-norm step (width-scaled) solving e + J d = 0, shortened to the trust region."""
-    width = box[:, 1] - box[:, 0]
-    scaled = jacobian * width[None, :]
-    try:
-        step = -scaled.T @ np.linalg.solve(scaled @ scaled.T, errors)
-    except np.linalg.LinAlgError:
-        return None
-    size = np.max(np.abs(step))
-    if not np.isfinite(size) or size == 0:
-        return None
-    step *= min(1.0, radius / size)
-    return np.clip(point + width * step, box[:, 0], box[:, 1])
+def zero_error_steps(points, errors, jacobians, boxes, radii):
+    """Steps towards e = 0 (``_steps_towards_zero``) inside each point's trust region and box.
+
+    Parameters
+    ----------
+    points : ndarray (n, n_vars)
+    errors : ndarray (n, 2)
+    jacobians : ndarray (n, 2, n_vars)
+        d(e1, e2)/dx in parameter units.
+    boxes : ndarray (n, n_vars, 2)
+    radii : ndarray (n,)
+        Trust regions, in box widths about each point.
+
+    Returns
+    -------
+    numpy.ndarray (n, n_vars)
+    """
+    width = boxes[..., 1] - boxes[..., 0]
+    trust = np.stack([np.maximum(boxes[..., 0], points - radii[:, None] * width),
+                      np.minimum(boxes[..., 1], points + radii[:, None] * width)], axis=-1)
+    trust_width = np.where(trust[..., 1] > trust[..., 0], trust[..., 1] - trust[..., 0], 1.0)
+    return _steps_towards_zero(points, errors, jacobians * trust_width[:, None, :], trust)
 
 
 def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None):
@@ -87,16 +96,17 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None):
             active = active[np.sort(order)]
         proposals = []
         for o, a, side, k in active:
-            point = envelope.arguments[o, a, k, side]
-            direction = 1.0 if side == 1 else -1.0
-            if names[o] == "e_sum" and direction < 0:
-                step = zero_error_step(point, certifier.errors[o, a, side, k], certifier.error_jacobians[o, a, side, k],
-                                       boxes[a], radius[o, a, side, k])
-                if step is not None:
-                    proposals.append(step)
-            step = gradient_step(point, certifier.gradients[o, a, side, k], boxes[a], direction, radius[o, a, side, k])
+            step = gradient_step(envelope.arguments[o, a, k, side], certifier.gradients[o, a, side, k], boxes[a],
+                                 1.0 if side == 1 else -1.0, radius[o, a, side, k])
             if step is not None:
                 proposals.append(step)
+        if "e_sum" in names:
+            # Minima of e_sum also step towards e1 = e2 = 0, all at once.
+            o, a, side, k = active[(active[:, 0] == names.index("e_sum")) & (active[:, 2] == 0)].T
+            if o.size:
+                proposals.extend(zero_error_steps(envelope.arguments[o, a, k, side], certifier.errors[o, a, side, k],
+                                                  certifier.error_jacobians[o, a, side, k], boxes[a],
+                                                  radius[o, a, side, k]))
         if not proposals:
             break
         before = envelope.bounds.copy()
@@ -182,21 +192,24 @@ def _steps_towards_zero(points, errors, jacobians, box):
     """Next iterates towards e = 0 from ``points`` (n, n_vars), Jacobians in box-width units.
 
     The minimum-norm solution of e + J d = 0 where it stays in the box, the
-    least-absolute-value step inside the box (``least_absolute_steps``) elsewhere.
+    least-absolute-value step inside the box (``least_absolute_steps``)
+    elsewhere.  ``box`` is (n_vars, 2), or (n, n_vars, 2): one box per point.
     """
-    width = np.where(box[:, 1] > box[:, 0], box[:, 1] - box[:, 0], 1.0)
+    lower, upper = np.broadcast_to(box[..., 0], points.shape), np.broadcast_to(box[..., 1], points.shape)
+    width = np.where(upper > lower, upper - lower, 1.0)
     normal = np.einsum("nij,nkj->nik", jacobians, jacobians)
     solvable = np.abs(np.linalg.det(normal)) > 1e-300
     steps = np.zeros(points.shape)
     steps[solvable] = -np.einsum("nij,ni->nj", jacobians[solvable], np.linalg.solve(
         normal[solvable], errors[solvable][..., None])[..., 0])
     candidates = points + steps * width
-    outside = np.flatnonzero(~(solvable & np.all((candidates >= box[:, 0]) & (candidates <= box[:, 1]), axis=1)))
+    outside = np.flatnonzero(~(solvable & np.all((candidates >= lower) & (candidates <= upper), axis=1)))
     if outside.size:
-        steps = least_absolute_steps(errors[outside], jacobians[outside], (box[:, 0] - points[outside]) / width,
-                                     (box[:, 1] - points[outside]) / width)
-        candidates[outside] = points[outside] + steps * width
-    return np.clip(candidates, box[:, 0], box[:, 1])
+        steps = least_absolute_steps(errors[outside], jacobians[outside],
+                                     (lower[outside] - points[outside]) / width[outside],
+                                     (upper[outside] - points[outside]) / width[outside])
+        candidates[outside] = points[outside] + steps * width[outside]
+    return np.clip(candidates, lower, upper)
 
 
 def _newton(study, box, instants, points, iterations):
