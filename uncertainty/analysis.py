@@ -8,12 +8,13 @@ the alpha-cut box of the uncertain parameters:
 2. segment bisection: the edges are sampled adaptively where the outputs are
    not linear along them, down to the switching surfaces of the branch
    switches at joint-velocity reversals (``uncertainty.lines``);
-3. global search: per alpha-level, Differential Evolution (DE/rand/1/bin, the
-   paper's settings by default) whose objective is how far a trajectory pushes
-   past the envelope found so far, summed over outputs, instants and both
-   bounds;
-4. zero-error search: the minima of e_sum = |e1| + |e2|, mostly zero inside
-   the box, by a chord-Newton iteration per instant (``uncertainty.refine``);
+3. zero-error search: the minima of e_sum = |e1| + |e2|, mostly zero inside
+   the box, by a chord-Newton iteration per instant, then Newton where that
+   stalls (``uncertainty.refine``);
+4. global search: per alpha-level, Differential Evolution (DE/rand/1/bin, the
+   paper's settings by default, stopped once it stalls) whose objective is how
+   far a trajectory pushes past the envelope found so far, summed over
+   outputs, instants and both bounds;
 5. certification: each bound's incumbent is checked against the first-order
    optimality conditions of its box problem with exact forward sensitivities
    (``uncertainty.certify``);

@@ -73,7 +73,6 @@ class BoundCertifier:
         self.errors = np.zeros(self.gains.shape + (2,))
         self.error_jacobians = np.zeros(self.gains.shape + (2, n_vars))
         self.gradients = np.zeros(self.gains.shape + (n_vars,))
-        self.n_sensitivity_runs = 0
 
     def refresh(self, mask=None):
         """Recompute the gains of the bounds in ``mask`` (o, a, side, k), or of all.
@@ -108,7 +107,6 @@ class BoundCertifier:
         runs = self.study.sensitivity_batches(unique[s:s + CHUNK] for s in starts)
         for start, (_, y, dy) in zip(starts, runs):
             chunk = (inverse >= start) & (inverse < start + CHUNK)
-            self.n_sensitivity_runs += len(y)
             i, kc = inverse[chunk] - start, k[chunk]
             e, de = y[i, kc, 0:2], dy[i, kc, 0:2, :]
             signs = np.where(e >= 0, 1.0, -1.0)
