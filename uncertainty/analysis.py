@@ -254,27 +254,18 @@ def _global_search(study, boxes, alpha_levels, settings, rng, progress):
     return n_runs, n_generations
 
 
-def _certify_and_polish(study, boxes, levels, budget, progress, timer):
-    """Certify every bound's incumbent; polish the worst by IPOPT, greedily. Returns counts.
+def _polish(study, certifier, boxes, budget, progress):
+    """IPOPT on the uncertified bounds of largest gain, greedily; returns (polished, improved).
 
-    Each polished point is simulated, and its trajectory updates every bound it
-    betters; those bounds are certified again at their new incumbent, so one
-    polish usually settles its neighbouring instants too.
+    At most ``budget`` polishes, stopping after ``MAX_FAILED_POLISHES`` in a row
+    that improve nothing; bounds at switching surfaces (gain above
+    ``MAX_POLISH_GAIN``) are left out.  Each polished point is simulated, and the
+    bounds it betters are certified again at their new incumbent.
     """
     envelope = study.envelope
-    certifier = BoundCertifier(study, boxes, levels)
-    with timer("certification"):
-        certifier.refresh()
-    progress("certification", 1, 1)
-    n_bounds = len(study.outputs) * len(levels) * 2 * envelope.bounds.shape[2]
-    uncertified_at_start = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
-    with timer("refinement"):
-        refinement = refine(study, certifier, boxes, CERTIFY_TOLERANCE, progress=progress)
-    uncertified_after_refinement = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
     tried = np.zeros(certifier.gains.shape, dtype=bool)
     polisher = None
     n_polished = n_improved = failures_in_a_row = 0
-    polish_start = time.perf_counter()
     while n_polished < budget and failures_in_a_row < MAX_FAILED_POLISHES:
         open_gains = np.where(tried | (certifier.gains > MAX_POLISH_GAIN), -np.inf, certifier.gains)
         o, a, side, k = np.unravel_index(int(np.argmax(open_gains)), open_gains.shape)
@@ -300,7 +291,26 @@ def _certify_and_polish(study, boxes, levels, budget, progress, timer):
         changed = (envelope.bounds != before_bounds).transpose(0, 1, 3, 2)
         certifier.refresh(changed)
         progress("IPOPT polish", n_polished, budget)
-    timer.seconds["polish"] = time.perf_counter() - polish_start
+    return n_polished, n_improved
+
+
+def _certify_and_polish(study, boxes, levels, budget, progress, timer):
+    """Certify every bound's incumbent, refine the uncertified ones, polish the worst (``_polish``).
+
+    Returns the counts of ``meta.json``; each stage's time goes to ``timer``.
+    """
+    envelope = study.envelope
+    certifier = BoundCertifier(study, boxes, levels)
+    with timer("certification"):
+        certifier.refresh()
+    progress("certification", 1, 1)
+    n_bounds = len(study.outputs) * len(levels) * 2 * envelope.bounds.shape[2]
+    uncertified_at_start = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
+    with timer("refinement"):
+        refinement = refine(study, certifier, boxes, CERTIFY_TOLERANCE, progress=progress)
+    uncertified_after_refinement = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
+    with timer("polish"):
+        n_polished, n_improved = _polish(study, certifier, boxes, budget, progress)
     remaining = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
     at_switching_surfaces = int(np.sum(certifier.gains[:, levels] > MAX_POLISH_GAIN))
     return {"bounds": n_bounds, "certified": n_bounds - remaining, "uncertified_after_search": uncertified_at_start,
