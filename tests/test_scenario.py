@@ -1,11 +1,15 @@
-"""Scenario files: every bad key is named; a failed run writes no result."""
+"""Scenarios: every bad key is named, fuzzy numbers of any shape, files that cannot be read.
 
-import subprocess
-import sys
+The command line's handling of them (exit codes, nothing written) is in ``test_cli.py``.
+"""
 
+import json
+
+import numpy as np
 import pytest
 
 from uncertainty import scenario as scenarios
+from uncertainty.fuzzy import FuzzyNumber
 
 CASES = [
     ("[robot]\nmass = 3.0\n", "robot.mass: unknown key"),
@@ -56,24 +60,141 @@ def test_a_scenario_sets_what_it_names(tmp_path):
     assert loaded.analysis.outputs == ("e1", "xp") and loaded.analysis.seed == 4
 
 
-def run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "uncertainty.cli", *args], capture_output=True, text=True)
+# ----------------------------------------------------------------------------- files that cannot be read
+
+def test_a_missing_or_unreadable_file_names_the_path(tmp_path):
+    with pytest.raises(scenarios.ScenarioError, match=r"^\S*missing.toml: no such file$"):
+        scenarios.load(tmp_path / "missing.toml")
+    with pytest.raises(scenarios.ScenarioError, match=r": is a directory, not a file$"):
+        scenarios.load(tmp_path)
+    binary = tmp_path / "binary.toml"
+    binary.write_bytes(b"[robot]\nl2_1 = \xff\n")
+    with pytest.raises(scenarios.ScenarioError, match=r"binary.toml: not valid TOML: not UTF-8 text \(byte 15\)"):
+        scenarios.load(binary)
 
 
-def test_unreachable_trajectory_fails_without_writing(tmp_path):
-    path = tmp_path / "far.toml"
-    path.write_text("[trajectory]\nradius = 0.4\n")
-    out = tmp_path / "out"
-    done = run_cli("analyze", str(path), "--out", str(out))
-    assert done.returncode == 2
-    assert "unreachable point at t = 0 s" in done.stderr
-    assert not out.exists()
+def test_file_errors_name_the_key_when_there_is_one(tmp_path):
+    # Tests run as root, so a permission error is made, not provoked.
+    denied = scenarios.file_error("samples.csv", PermissionError(13, "Permission denied"), "trajectory.file")
+    assert isinstance(denied, scenarios.ScenarioError)
+    assert str(denied) == "trajectory.file: samples.csv: cannot be read: Permission denied"
+    with pytest.raises(scenarios.ScenarioError, match=r"^trajectory.file: \S*nothing.csv: no such file$"):
+        scenarios.read_input_file(tmp_path / "nothing.csv", "trajectory.file")
+    present = tmp_path / "samples.csv"
+    present.write_bytes(b"t,x\n")
+    assert scenarios.read_input_file(present, "trajectory.file") == b"t,x\n"
 
 
-def test_bad_key_fails_without_writing(tmp_path):
-    path = tmp_path / "bad.toml"
-    path.write_text("[fuzzy.dispersion]\nv1 = 120\n")
-    out = tmp_path / "out"
-    done = run_cli("analyze", str(path), "--out", str(out))
-    assert done.returncode == 2 and "fuzzy.dispersion.v1" in done.stderr
-    assert not out.exists()
+# ----------------------------------------------------------------------------- fuzzy numbers of any shape
+
+PAPER = scenarios.preset("paper")
+M21 = float(PAPER.robot[scenarios.PARAMETERS.index("m2_1")])
+
+
+def scenario(**changes):
+    return scenarios.Scenario(**changes)
+
+
+def test_fuzzy_numbers_in_the_order_of_parameters():
+    trapezoid = FuzzyNumber.trapezoidal(0.9 * M21, M21, 1.1 * M21, 1.3 * M21)
+    chosen = scenario(dispersion={"d2": 5.0, "v1": 2}, fuzzy_parameters={"m2_1": trapezoid})
+    numbers = chosen.fuzzy_numbers()
+    assert list(numbers) == ["m2_1", "v1", "d2"] and chosen.uncertain == ("m2_1", "v1", "d2")
+    assert numbers["m2_1"] is trapezoid
+    assert numbers["v1"] == FuzzyNumber.from_dispersion(100.0, 2.0)
+    assert numbers["d2"] == FuzzyNumber.from_dispersion(50.0, 5.0)
+    assert chosen.dispersion == {"d2": 5.0, "v1": 2.0} and type(chosen.dispersion["v1"]) is float
+
+
+def test_the_paper_preset_is_eq_23():
+    numbers = PAPER.fuzzy_numbers()
+    assert list(numbers) == ["v1", "v2", "d1", "d2"]
+    for name, number in numbers.items():
+        value = PAPER.robot[scenarios.PARAMETERS.index(name)]
+        assert number.points == (0.95 * value, value, 1.05 * value)
+
+
+def test_a_crisp_parameter_is_allowed_but_not_uncertain():
+    chosen = scenario(dispersion={"v1": 0, "d1": 5}, fuzzy_parameters={"m2_1": FuzzyNumber.triangular(M21, M21, M21)})
+    assert chosen.uncertain == ("d1",)
+    # 5 % of a value 0 is 0: crisp as well
+    frictionless_v2 = scenario(robot=np.where(np.array(scenarios.PARAMETERS) == "v2", 0.0, PAPER.robot),
+                               dispersion={"v2": 5.0, "d1": 5})
+    assert frictionless_v2.uncertain == ("d1",)
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"dispersion": {}}, "fuzzy.dispersion: nothing is fuzzy: no parameter has a dispersion or a fuzzy number"),
+    ({"dispersion": {"v1": 0}}, r"fuzzy.dispersion: nothing is fuzzy: every dispersion is 0 \(v1 = 0 %\)"),
+    ({"robot": np.where(np.array(scenarios.PARAMETERS) == "v2", 0.0, PAPER.robot), "dispersion": {"v2": 5}},
+     r"fuzzy.dispersion: nothing is fuzzy: every dispersion is 0 or of a parameter whose value is 0 "
+     r"\(v2 = 5 % of 0\)"),
+    ({"dispersion": {}, "fuzzy_parameters": {"m2_1": FuzzyNumber.triangular(M21, M21, M21)}},
+     "fuzzy.parameters: nothing is fuzzy: every fuzzy number is crisp"),
+])
+def test_nothing_fuzzy_is_refused_by_require_uncertain(changes, message):
+    chosen = scenario(**changes)
+    assert chosen.fuzzy_numbers() == {} and chosen.uncertain == ()
+    with pytest.raises(scenarios.ScenarioError, match=message):
+        chosen.require_uncertain()
+
+
+def test_analyze_refuses_nothing_fuzzy_before_any_work(monkeypatch):
+    import uncertainty
+
+    def refuse(self):
+        raise AssertionError("the simulator was built")
+
+    monkeypatch.setattr(scenarios.Scenario, "simulator", refuse)
+    with pytest.raises(scenarios.ScenarioError, match="fuzzy.dispersion: nothing is fuzzy"):
+        uncertainty.analyze(scenario(dispersion={"v1": 0.0}), progress=False)
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"dispersion": {"v1": FuzzyNumber.triangular(95, 100, 105)}},
+     r"^fuzzy.dispersion.v1: a dispersion is a percentage, got a FuzzyNumber; .*fuzzy_parameters "
+     r"\(fuzzy.parameters.v1\)"),
+    ({"dispersion": {"v1": 5}, "fuzzy_parameters": {"v1": FuzzyNumber.triangular(95, 100, 105)}},
+     r"^fuzzy.parameters.v1: also given by fuzzy.dispersion.v1"),
+    ({"dispersion": {"v1": True}}, r"^fuzzy.dispersion.v1: expected a number, got bool"),
+    ({"dispersion": {"v1": "5"}}, r"^fuzzy.dispersion.v1: expected a number, got str"),
+    ({"dispersion": {"v1": float("nan")}}, r"^fuzzy.dispersion.v1: must be finite"),
+    ({"dispersion": {"v1": -1}}, r"^fuzzy.dispersion.v1: a dispersion must not be negative"),
+    ({"dispersion": {"v1": 100}}, r"^fuzzy.dispersion.v1: a dispersion must be below 100 %"),
+    ({"dispersion": {"mass": 5}}, r"^fuzzy.dispersion.mass: unknown key"),
+    ({"dispersion": [("v1", 5)]}, r"^fuzzy.dispersion: expected a mapping"),
+    ({"fuzzy_parameters": {"mass": FuzzyNumber.triangular(1, 2, 3)}}, r"^fuzzy.parameters.mass: unknown key"),
+    ({"fuzzy_parameters": {"m2_1": 5.0}},
+     r"^fuzzy.parameters.m2_1: expected an uncertainty.fuzzy.FuzzyNumber, got float 5.0 \(a dispersion"),
+    ({"fuzzy_parameters": {"m2_1": FuzzyNumber.triangular(1.1 * M21, 1.2 * M21, 1.3 * M21)}},
+     r"^fuzzy.parameters.m2_1: the robot's \(model's\) value .* lies outside the support .*set robot.m2_1"),
+    ({"robot": [1.0, 2.0]}, r"^robot: robot must have shape"),
+])
+def test_bad_fuzzy_settings_name_the_key(changes, message):
+    with pytest.raises(scenarios.ScenarioError, match=message):
+        scenario(**changes)
+
+
+def test_a_robot_value_in_the_support_but_off_the_core_is_allowed():
+    number = FuzzyNumber.trapezoidal(0.8 * M21, 1.05 * M21, 1.1 * M21, 1.2 * M21)
+    chosen = scenario(fuzzy_parameters={"m2_1": number})
+    assert chosen.fuzzy_numbers()["m2_1"] is number
+
+
+def test_to_dict_records_every_number():
+    number = FuzzyNumber.piecewise_linear([0.9 * M21, M21, 1.2 * M21, 1.3 * M21], [0, 1, 0.5, 0])
+    settings = scenario(dispersion={"v1": 5, "d1": 0}, fuzzy_parameters={"m2_1": number}).to_dict()
+    fuzzy = json.loads(json.dumps(settings))["fuzzy"]
+    assert fuzzy["dispersion"] == {"v1": 5.0, "d1": 0.0}
+    assert fuzzy["parameters"] == {"m2_1": {"shape": "piecewise_linear", "points": list(number.points),
+                                            "memberships": [0.0, 1.0, 0.5, 0.0]}}
+    assert list(fuzzy["numbers"]) == ["m2_1", "v1"]
+    assert fuzzy["numbers"]["v1"] == {"shape": "triangular", "points": [95.0, 100.0, 105.0],
+                                      "memberships": [0.0, 1.0, 0.0]}
+    trapezoid = FuzzyNumber.trapezoidal(0.9 * M21, M21, 1.1 * M21, 1.3 * M21)
+    assert scenarios.describe_fuzzy_number(trapezoid)["shape"] == "trapezoidal"
+
+
+def test_from_dict_keeps_the_checks_of_the_toml_file():
+    loaded = scenarios.from_dict({"fuzzy": {"dispersion": {"v1": 0, "m2_1": 2}}})
+    assert loaded.uncertain == ("m2_1",) and loaded.fuzzy_parameters == {}

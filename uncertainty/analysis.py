@@ -37,7 +37,7 @@ import numpy as np
 from uncertainty import de
 from uncertainty.certify import CERTIFY_TOLERANCE, BoundCertifier
 from uncertainty.envelope import Envelope, output_values
-from uncertainty.fuzzy import FuzzyNumber, alpha_cut_box
+from uncertainty.fuzzy import alpha_cut_box
 from uncertainty.lines import box_edges, refine_segments, segment_lattice
 from uncertainty.parameters import INDEX
 from uncertainty.pipeline import ahead
@@ -73,9 +73,12 @@ SENSITIVITY_CHUNK = 128
 
 
 def fuzzy_parameters(scenario):
-    """Triangular fuzzy numbers (Eq. 23) of the scenario's uncertain parameters."""
-    return [FuzzyNumber.from_dispersion(scenario.robot[INDEX[name]], scenario.dispersion[name])
-            for name in scenario.uncertain]
+    """The fuzzy numbers of the scenario's uncertain parameters (``Scenario.fuzzy_numbers``), as a list.
+
+    Their order is that of ``scenario.uncertain``: triangular numbers (Eq. 23) for
+    dispersions, the numbers of ``scenario.fuzzy_parameters`` as given.
+    """
+    return list(scenario.fuzzy_numbers().values())
 
 
 class Study:
@@ -340,19 +343,19 @@ def analyze(scenario, progress=None, polish_budget=20):
     """
     start_time = time.perf_counter()
     report = progress if callable(progress) else Progress(progress)
-    if not scenario.uncertain:
-        raise ValueError("fuzzy.dispersion: no uncertain parameter")
+    uncertain = scenario.require_uncertain()
+    numbers = list(uncertain.values())
     simulator = scenario.simulator()
-    numbers = fuzzy_parameters(scenario)
     alpha_levels = np.asarray(scenario.alpha_levels, dtype=float)
     boxes = np.array([alpha_cut_box(numbers, level) for level in alpha_levels])
-    indices = [INDEX[name] for name in scenario.uncertain]
+    indices = [INDEX[name] for name in uncertain]
     envelope = Envelope(boxes, len(scenario.analysis.outputs), scenario.simulation.n_steps + 1)
     study = Study(scenario, simulator, envelope, indices)
     rng = de.make_rng(scenario.analysis.seed)
 
     timer = StageTimer()
-    nominal = np.array([number.nominal for number in numbers])
+    # The nominal point is the model's (robot's) value, which may lie anywhere in a number's support.
+    nominal = np.asarray(scenario.robot, dtype=float)[indices]
     with timer("seeds"):
         study.simulate(nominal[None])
         lattice, values = _edge_lattice(study, boxes)
