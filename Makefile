@@ -23,7 +23,7 @@ test-all: setup
 	$(PY) -m pytest -q -m 'slow or not slow'
 
 paper: setup
-	$(VENV)/bin/fivebar analyze --preset paper --out results/paper
+	$(VENV)/bin/fivebar analyze --preset paper --out results/paper --overwrite
 
 bench: setup
 	$(PY) -m bench

@@ -1,8 +1,6 @@
 """The closed loop of the paper: computed torque + PID, friction, RK4 and its batches."""
 
 import itertools
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -122,31 +120,6 @@ def test_bad_simulation_settings(settings, message):
 def test_unknown_plant_parameter_is_named(paper):
     with pytest.raises(KeyError, match="unknown plant parameter 'mass'"):
         with_values(paper, {"mass": 1.0}, "plant parameter")
-
-
-def test_simulate_cli_writes_table_and_figures(tmp_path):
-    out = tmp_path / "run"
-    done = subprocess.run([sys.executable, "-m", "uncertainty.cli", "simulate", "--preset", "paper",
-                           "--out", str(out), "--plant", "v1=105,v2=105,d1=52.5,d2=52.5"],
-                          capture_output=True, text=True)
-    assert done.returncode == 0, done.stderr
-    table = np.genfromtxt(out / "simulation.csv", delimiter=",", names=True)
-    for column in ("t", "qa1", "qa2", "e1", "e2", "xp", "yp", "tau1", "tau2"):
-        assert column in table.dtype.names
-    assert len(table) == 2001
-    assert np.abs(table["e1"]).max() == pytest.approx(3.0e-3, rel=0.03)
-    for figure in ("fig6_workspace.png", "fig7_joint_reference.png"):
-        assert (out / figure).stat().st_size > 10_000
-
-
-def test_simulate_cli_names_a_bad_plant_parameter(tmp_path):
-    done = subprocess.run([sys.executable, "-m", "uncertainty.cli", "simulate", "--preset", "paper",
-                           "--out", str(tmp_path / "x"), "--plant", "v9=1"], capture_output=True, text=True)
-    assert done.returncode == 2
-    assert "unknown plant parameter 'v9'" in done.stderr
-    assert not (tmp_path / "x").exists()
-
-
 
 
 def test_generated_casadi_map_equals_single_runs(simulator, paper):

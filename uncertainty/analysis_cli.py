@@ -1,28 +1,22 @@
 """``fivebar analyze``: the fuzzy analysis of a preset or scenario file, with Figs. 6-9."""
 
-import pathlib
-import shutil
-import tempfile
-
-from uncertainty import plots
 from uncertainty.analysis import analyze
+from uncertainty.cli_output import StagedOutput, add_run_arguments, non_negative_int, save_figure, select_scenario
+from uncertainty.progress import Progress
 
 
 def add_parser(commands):
     """Register the ``analyze`` sub-command."""
-    parser = commands.add_parser("analyze", help="fuzzy dynamic analysis (alpha-level optimisation)")
-    parser.add_argument("scenario", nargs="?", help="scenario TOML file")
-    parser.add_argument("--preset", choices=("paper",))
-    parser.add_argument("--out", required=True, help="output directory")
-    parser.add_argument("--polish-budget", type=int, default=20,
+    parser = commands.add_parser(
+        "analyze", help="fuzzy dynamic analysis: envelope.csv, meta.json and Figs. 6-9",
+        description="Fuzzy dynamic analysis (alpha-level optimisation): the bounds of every output at every "
+                    "alpha-level and instant; writes envelope.csv, meta.json, arrays.npz and Figs. 6-9.")
+    add_run_arguments(parser)
+    parser.add_argument("--polish-budget", type=non_negative_int, default=20, metavar="N",
                         help="at most this many uncertified bounds polished by IPOPT (default 20)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress line even on a terminal")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="no progress line on stderr, even on a terminal")
     parser.set_defaults(run=run)
-
-
-def _save(fig, path):
-    fig.savefig(path, dpi=130)
-    plots.plt.close(fig)
 
 
 def summary_table(result):
@@ -38,31 +32,28 @@ def summary_table(result):
     return "\n".join(lines)
 
 
-def run(args):
-    """Run the analysis; write the contract files only when it succeeded."""
-    from uncertainty.cli import _scenario
+def write_result(result, directory):
+    """The contract files of an analysis: ``FuzzyResult.save`` and the figures its outputs allow."""
+    result.save(directory)
+    save_figure(result.plot_workspace(), directory / "fig6_workspace.png")
+    save_figure(result.plot_joint_reference(), directory / "fig7_joint_reference.png")
+    if {"e1", "e2"} <= set(result.outputs):
+        save_figure(result.plot_joint_error(), directory / "fig8_joint_error.png")
+    if {"xp", "yp"} <= set(result.outputs):
+        save_figure(result.plot_end_effector(), directory / "fig9_end_effector.png")
 
-    scenario = _scenario(args)
-    if args.polish_budget < 0:
-        raise ValueError(f"--polish-budget must be >= 0, got {args.polish_budget}")
-    result = analyze(scenario, progress=False if args.no_progress else None, polish_budget=args.polish_budget)
-    out = pathlib.Path(args.out)
-    # Write into a temporary directory first, so a failure leaves no partial result.
-    staging = pathlib.Path(tempfile.mkdtemp(prefix=".analyze-", dir=out.parent if out.parent.exists() else None))
-    try:
-        result.save(staging)
-        _save(result.plot_workspace(), staging / "fig6_workspace.png")
-        _save(result.plot_joint_reference(), staging / "fig7_joint_reference.png")
-        if {"e1", "e2"} <= set(result.outputs):
-            _save(result.plot_joint_error(), staging / "fig8_joint_error.png")
-        if {"xp", "yp"} <= set(result.outputs):
-            _save(result.plot_end_effector(), staging / "fig9_end_effector.png")
-        out.mkdir(parents=True, exist_ok=True)
-        for path in staging.iterdir():
-            shutil.move(str(path), out / path.name)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
-    print("peak envelope width (upper - lower) per output and alpha-level:")
-    print(summary_table(result))
-    print(f"wrote {out}")
+
+def run(args):
+    """Run the analysis; the output directory gets the whole result or nothing."""
+    scenario = select_scenario(args.scenario, args.preset)
+    scenario.require_uncertain()
+    output = StagedOutput(args.out, args.overwrite, inputs=[args.scenario])
+    with Progress(False if args.quiet or args.no_progress else None) as progress, output as staging:
+        result = analyze(scenario, progress=progress, polish_budget=args.polish_budget)
+        with output.writing():
+            write_result(result, staging)
+    if not args.quiet:
+        print("peak envelope width (upper - lower) per output and alpha-level:")
+        print(summary_table(result))
+        print(f"wrote {args.out}")
     return 0

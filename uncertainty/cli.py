@@ -1,73 +1,106 @@
-"""Command line: ``fivebar simulate`` and ``fivebar analyze``.
+"""Command line ``fivebar``: ``simulate`` (one closed-loop run) and ``analyze`` (the fuzzy analysis).
 
 ``fivebar simulate --preset paper --out DIR`` or ``fivebar simulate SCENARIO.toml --out DIR``
-writes ``DIR/simulation.csv`` and Figs. 6-7; ``--plant v1=105,d2=47.5`` sets
-plant values while the controller keeps the scenario's nominal model.
+writes ``DIR/simulation.csv``, ``DIR/simulation.json`` and Figs. 6-7; ``--plant v1=105,d2=47.5``
+sets plant values while the controller keeps the scenario's nominal model.
+
+A bad input (scenario, plant values, output directory) is one line on stderr and exit
+code 2, and nothing is written; Ctrl-C is one line and exit code 130.  Any other
+exception is a bug and shows its traceback.
 """
 
 import argparse
 import json
-import pathlib
 import sys
 
 from uncertainty import analysis_cli, plots
-from uncertainty import scenario as scenario_module
+from uncertainty.cli_output import OutputError, StagedOutput, add_run_arguments, save_figure, select_scenario
 from uncertainty.parameters import parse_assignments, with_values
-from uncertainty.workspace import WorkspaceError
+from uncertainty.result import versions
 
+DESCRIPTION = """Fuzzy dynamic analysis of a five-bar (2-DOF planar parallel) robot: one
+closed-loop simulation, or the bounds of the tracking error and of the end-effector
+position under uncertain parameters given as fuzzy numbers."""
+EPILOG = """examples:
+  fivebar analyze --preset paper --out results/paper
+  fivebar analyze my_robot.toml --out results/mine --overwrite
+  fivebar simulate --preset paper --out run --plant v1=105,d2=47.5
 
-def _scenario(args):
-    if args.scenario and args.preset:
-        raise scenario_module.ScenarioError("give either a scenario file or --preset, not both")
-    if args.scenario:
-        return scenario_module.load(args.scenario)
-    return scenario_module.preset(args.preset or "paper")
-
-
-def _save(fig, path):
-    fig.savefig(path, dpi=130)
-    plots.plt.close(fig)
+An output directory is written whole or not at all: a failed or interrupted run
+leaves it as it was. Exit codes: 0 done, 2 bad input, 130 interrupted (Ctrl-C)."""
 
 
 def simulate(args):
-    """Run one closed-loop simulation and write its table and figures."""
-    scenario = _scenario(args)
-    plant = with_values(scenario.robot, parse_assignments(args.plant or ""), "plant parameter")
-    simulator = scenario.simulator()
-    result = simulator.run(plant)
-    out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    result.to_csv(out / "simulation.csv")
-    _save(plots.workspace(result.xy_reference, scenario.robot, result.qd[0]), out / "fig6_workspace.png")
-    _save(plots.joint_reference(result.t, result.qd), out / "fig7_joint_reference.png")
-    summary = {"max_abs_e1": float(abs(result.e[:, 0]).max()), "max_abs_e2": float(abs(result.e[:, 1]).max()),
-               "plant_overrides": parse_assignments(args.plant or "")}
-    (out / "simulation.json").write_text(json.dumps({**summary, "settings": scenario.to_dict()}, indent=2) + "\n")
-    print(f"max |e1| = {summary['max_abs_e1']:.4e} rad, max |e2| = {summary['max_abs_e2']:.4e} rad; wrote {out}")
+    """Run one closed-loop simulation and write its table, summary and figures."""
+    scenario = select_scenario(args.scenario, args.preset)
+    overrides = parse_assignments(args.plant or "")
+    plant = with_values(scenario.robot, overrides, "plant parameter")
+    output = StagedOutput(args.out, args.overwrite, inputs=[args.scenario])
+    with output as staging:
+        result = scenario.simulator().run(plant)
+        summary = {"max_abs_e1": float(abs(result.e[:, 0]).max()), "max_abs_e2": float(abs(result.e[:, 1]).max()),
+                   "plant_overrides": overrides}
+        with output.writing():
+            write_simulation(result, summary, scenario, staging)
+    if not args.quiet:
+        print(f"max |e1| = {summary['max_abs_e1']:.4e} rad, max |e2| = {summary['max_abs_e2']:.4e} rad; "
+              f"wrote {args.out}")
     return 0
 
 
+def write_simulation(result, summary, scenario, directory):
+    """The files of ``fivebar simulate``: simulation.csv, simulation.json, Figs. 6-7."""
+    result.to_csv(directory / "simulation.csv")
+    save_figure(plots.workspace(result.xy_reference, scenario.robot, result.qd[0]), directory / "fig6_workspace.png")
+    save_figure(plots.joint_reference(result.t, result.qd), directory / "fig7_joint_reference.png")
+    (directory / "simulation.json").write_text(json.dumps({**summary, "settings": scenario.to_dict()}, indent=2)
+                                               + "\n")
+
+
+def version_text():
+    """``fivebar X (casadi Y, sympy Z)``: this package and the versions the generated code depends on."""
+    found = versions()
+    return (f"fivebar {found['fivebar-fuzzy'] or 'unknown'} (casadi {found['casadi'] or 'not installed'}, "
+            f"sympy {found['sympy'] or 'not installed'})")
+
+
 def build_parser():
-    parser = argparse.ArgumentParser(prog="fivebar", description=__doc__.split("\n")[0])
-    commands = parser.add_subparsers(dest="command", required=True)
-    sim = commands.add_parser("simulate", help="one closed-loop run")
-    sim.add_argument("scenario", nargs="?", help="scenario TOML file")
-    sim.add_argument("--preset", choices=scenario_module.PRESETS)
-    sim.add_argument("--out", required=True, help="output directory")
-    sim.add_argument("--plant", help="plant values by name, e.g. v1=105,d2=47.5")
+    """The ``fivebar`` argument parser with its sub-commands."""
+    parser = argparse.ArgumentParser(prog="fivebar", description=DESCRIPTION, epilog=EPILOG,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=version_text(),
+                        help="print the version of fivebar, casadi and sympy and exit")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                     help="what to run (fivebar COMMAND --help tells more)")
+    sim = commands.add_parser("simulate", help="one closed-loop run: simulation.csv and Figs. 6-7",
+                              description="One closed-loop run of the scenario's robot under computed torque "
+                                          "+ PID; writes simulation.csv, simulation.json and Figs. 6-7.")
+    add_run_arguments(sim)
+    sim.add_argument("--plant", metavar="NAME=VALUE,...",
+                     help="plant values by name, e.g. v1=105,d2=47.5 (the controller keeps the scenario's "
+                          "nominal model)")
     sim.set_defaults(run=simulate)
     analysis_cli.add_parser(commands)
     return parser
 
 
+def _one_line(error):
+    """An exception's message on one line (a ``KeyError`` without its quotes)."""
+    message = error.args[0] if isinstance(error, KeyError) and error.args else error
+    return "; ".join(line.strip() for line in str(message).splitlines() if line.strip())
+
+
 def main(argv=None):
-    """Entry point of the ``fivebar`` console script."""
+    """Entry point of the ``fivebar`` console script; returns the exit code."""
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
-    except (scenario_module.ScenarioError, WorkspaceError, KeyError, ValueError, TypeError) as error:
-        message = error.args[0] if isinstance(error, KeyError) and error.args else error
-        print(f"fivebar {args.command}: error: {message}", file=sys.stderr)
+    except KeyboardInterrupt:
+        print(f"fivebar {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except (OutputError, ValueError, TypeError, KeyError) as error:
+        # ScenarioError, WorkspaceError and TrajectoryError are ValueErrors.
+        print(f"fivebar {args.command}: error: {_one_line(error)}", file=sys.stderr)
         return 2
 
 
