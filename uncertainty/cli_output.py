@@ -162,7 +162,8 @@ class StagedOutput:
             for what, path in protected:
                 path = pathlib.Path(os.path.abspath(path))
                 if path == self.target or self.target in path.parents:
-                    raise OutputError(f"{self.name}: holds {what}; not replaced even with --overwrite")
+                    relation = "is" if path == self.target else "holds"
+                    raise OutputError(f"{self.name}: {relation} {what}; not replaced even with --overwrite")
         if not os.access(self.target.parent, os.W_OK | os.X_OK):
             raise OutputError(f"{self.name}: cannot be written: no permission to write in {self.target.parent}")
 
