@@ -20,7 +20,7 @@ test: setup
 	$(PY) -m pytest -q
 
 test-all: setup
-	$(PY) -m pytest -q -m 'slow or not slow'
+	HYPOTHESIS_PROFILE=thorough $(PY) -m pytest -q -m 'slow or not slow'
 
 paper: setup
 	$(VENV)/bin/fivebar analyze --preset paper --out results/paper

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from tests import properties
 from uncertainty.parameters import INDEX, paper_vector
 
 
@@ -57,3 +58,11 @@ def random_configurations(p, n, rng, margin=0.3):
         if min(measures) > margin:
             out.append((qa, qp, xy))
     return out
+
+
+def pytest_terminal_summary(terminalreporter):
+    """Print how many examples each property test ran (hypothesis)."""
+    if properties.EXAMPLES:
+        terminalreporter.write_sep("-", "property examples run")
+        for name, count in sorted(properties.EXAMPLES.items()):
+            terminalreporter.write_line(f"{count:6d}  {name}")
