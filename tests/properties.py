@@ -20,7 +20,13 @@ settings.register_profile("quick", max_examples=QUICK_EXAMPLES, deadline=None, d
                           suppress_health_check=[HealthCheck.too_slow])
 settings.register_profile("thorough", max_examples=THOROUGH_EXAMPLES, deadline=None,
                           suppress_health_check=[HealthCheck.too_slow])
-settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "quick"))
+PROFILE = os.environ.get("HYPOTHESIS_PROFILE", "quick")
+settings.load_profile(PROFILE)
+
+
+def costly(quick_examples):
+    """Settings of a property whose examples each run an analysis: fewer in the quick profile."""
+    return settings(max_examples=quick_examples if PROFILE == "quick" else THOROUGH_EXAMPLES)
 
 #: Examples run per property in this session (printed by ``tests/conftest.py``).
 EXAMPLES = collections.Counter()
