@@ -16,6 +16,9 @@ def add_parser(commands):
     parser.add_argument("--out", required=True, help="output directory")
     parser.add_argument("--polish-budget", type=int, default=20,
                         help="at most this many uncertified bounds polished by IPOPT (default 20)")
+    parser.add_argument("--magnification", type=float, default=plots.DEFAULT_MAGNIFICATION,
+                        help="how many times Fig. 9's plane view magnifies the deviation from the reference "
+                             f"(default {plots.DEFAULT_MAGNIFICATION:g}, fixed so that runs compare by eye)")
     parser.add_argument("--no-progress", action="store_true", help="no progress line even on a terminal")
     parser.set_defaults(run=run)
 
@@ -45,6 +48,7 @@ def run(args):
     scenario = _scenario(args)
     if args.polish_budget < 0:
         raise ValueError(f"--polish-budget must be >= 0, got {args.polish_budget}")
+    plots.check_magnification(args.magnification)
     result = analyze(scenario, progress=False if args.no_progress else None, polish_budget=args.polish_budget)
     out = pathlib.Path(args.out)
     # Write into a temporary directory first, so a failure leaves no partial result.
@@ -55,8 +59,10 @@ def run(args):
         _save(result.plot_joint_reference(), staging / "fig7_joint_reference.png")
         if {"e1", "e2"} <= set(result.outputs):
             _save(result.plot_joint_error(), staging / "fig8_joint_error.png")
+        if "e_sum" in result.outputs:
+            _save(result.plot_error_sum(), staging / "fig8b_error_sum.png")
         if {"xp", "yp"} <= set(result.outputs):
-            _save(result.plot_end_effector(), staging / "fig9_end_effector.png")
+            _save(result.plot_end_effector(magnification=args.magnification), staging / "fig9_end_effector.png")
         out.mkdir(parents=True, exist_ok=True)
         for path in staging.iterdir():
             shutil.move(str(path), out / path.name)

@@ -126,21 +126,66 @@ class FuzzyResult:
                    **data)
 
     def _bounds_of(self, output):
+        if output not in self.outputs:
+            raise KeyError(f"output {output!r} not in this result; available: {', '.join(self.outputs)}")
         return self.bounds[self.outputs.index(output)]
 
-    def plot_workspace(self, ax=None):
-        """Fig. 6."""
-        return plots.workspace(self.xy_reference, self.robot, self.qd[0], ax=ax)
+    def _trajectory_settings(self):
+        trajectory = self.settings.get("trajectory") if isinstance(self.settings, dict) else None
+        return trajectory if isinstance(trajectory, dict) else {}
+
+    def _motion_end(self):
+        """Time the reference comes to rest (s), when the trajectory's settings say so."""
+        trajectory = self._trajectory_settings()
+        if isinstance(trajectory.get("motion_time"), (int, float)):
+            return float(trajectory["motion_time"])
+        if trajectory.get("kind") == "via_points" and trajectory.get("times"):
+            return float(max(trajectory["times"]))
+        return None
+
+    def _fuzzy_context(self):
+        """Keyword arguments that let a figure say what was fuzzy and when the motion ends."""
+        fuzzy = self.settings.get("fuzzy") if isinstance(self.settings, dict) else None
+        return {"uncertain": tuple(self.uncertain), "fuzzy": fuzzy, "motion_end": self._motion_end()}
+
+    def _nominal_of(self, output):
+        return self.nominal[self.outputs.index(output)]
+
+    def plot_workspace(self, ax=None, via_points=None):
+        """Fig. 6: the reference path (its kind in the title), its start and end, the robot at t = 0.
+
+        Parameters
+        ----------
+        ax : matplotlib.axes.Axes, optional
+        via_points : array_like (m, 2), optional
+            Points to mark on the path (m); by default those of a ``via_points`` trajectory.
+        """
+        trajectory = self._trajectory_settings()
+        via_times = None
+        if via_points is None and trajectory.get("kind") == "via_points" and trajectory.get("points"):
+            via_points, via_times = trajectory["points"], trajectory.get("times")
+        return plots.workspace(self.xy_reference, self.robot, self.qd[0], ax=ax, kind=trajectory.get("kind"),
+                               via_points=via_points, via_times=via_times)
 
     def plot_joint_reference(self, ax=None):
         """Fig. 7."""
-        return plots.joint_reference(self.t, self.qd, ax=ax)
+        return plots.joint_reference(self.t, self.qd, ax=ax, motion_end=self._motion_end())
 
-    def plot_joint_error(self, axes=None):
-        """Fig. 8 (needs outputs e1 and e2)."""
-        return plots.joint_error(self.t, {o: self._bounds_of(o) for o in ("e1", "e2")}, self.alpha_levels, axes)
+    def plot_joint_error(self, axes=None, cmap=plots.DEFAULT_COLORMAP):
+        """Fig. 8 (needs outputs e1 and e2); the title names the fuzzy parameters."""
+        return plots.joint_error(self.t, {o: self._bounds_of(o) for o in ("e1", "e2")}, self.alpha_levels, axes,
+                                 nominal={o: self._nominal_of(o) for o in ("e1", "e2")}, cmap=cmap,
+                                 **self._fuzzy_context())
 
-    def plot_end_effector(self, axes=None):
-        """Fig. 9 (needs outputs xp and yp): the plane (magnified deviation) and deviations in time."""
+    def plot_error_sum(self, ax=None, cmap=plots.DEFAULT_COLORMAP):
+        """The envelope of e_sum = |e1| + |e2| (Eq. 24) per alpha-level (needs output e_sum)."""
+        return plots.error_sum(self.t, self._bounds_of("e_sum"), self.alpha_levels, ax=ax,
+                               nominal=self._nominal_of("e_sum"), cmap=cmap, **self._fuzzy_context())
+
+    def plot_end_effector(self, axes=None, magnification=plots.DEFAULT_MAGNIFICATION, cmap=plots.DEFAULT_COLORMAP):
+        """Fig. 9 (needs outputs xp and yp): the plane (deviation magnified ``magnification`` times) and
+        the deviations in time."""
         return plots.end_effector(self.t, self.xy_reference, self._bounds_of("xp"), self._bounds_of("yp"),
-                                  self.alpha_levels, axes=axes)
+                                  self.alpha_levels, axes=axes, magnification=magnification,
+                                  nominal={o: self._nominal_of(o) for o in ("xp", "yp")}, cmap=cmap,
+                                  **self._fuzzy_context())
