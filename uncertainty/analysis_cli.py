@@ -1,5 +1,6 @@
 """``fivebar analyze``: the fuzzy analysis of a preset or scenario file, with Figs. 6-9."""
 
+from uncertainty import plots
 from uncertainty.analysis import analyze
 from uncertainty.cli_output import StagedOutput, add_run_arguments, non_negative_int, save_figure, select_scenario
 from uncertainty.progress import Progress
@@ -14,6 +15,9 @@ def add_parser(commands):
     add_run_arguments(parser)
     parser.add_argument("--polish-budget", type=non_negative_int, default=20, metavar="N",
                         help="at most this many uncertified bounds polished by IPOPT (default 20)")
+    parser.add_argument("--magnification", type=float, default=plots.DEFAULT_MAGNIFICATION,
+                        help="how many times Fig. 9's plane view magnifies the deviation from the reference "
+                             f"(default {plots.DEFAULT_MAGNIFICATION:g}, fixed so that runs compare by eye)")
     parser.add_argument("--no-progress", action="store_true",
                         help="no progress line on stderr, even on a terminal")
     parser.set_defaults(run=run)
@@ -32,26 +36,29 @@ def summary_table(result):
     return "\n".join(lines)
 
 
-def write_result(result, directory):
+def write_result(result, directory, magnification=None):
     """The contract files of an analysis: ``FuzzyResult.save`` and the figures its outputs allow."""
     result.save(directory)
     save_figure(result.plot_workspace(), directory / "fig6_workspace.png")
     save_figure(result.plot_joint_reference(), directory / "fig7_joint_reference.png")
     if {"e1", "e2"} <= set(result.outputs):
         save_figure(result.plot_joint_error(), directory / "fig8_joint_error.png")
+    if "e_sum" in result.outputs:
+        save_figure(result.plot_error_sum(), directory / "fig8b_error_sum.png")
     if {"xp", "yp"} <= set(result.outputs):
-        save_figure(result.plot_end_effector(), directory / "fig9_end_effector.png")
+        save_figure(result.plot_end_effector(magnification=magnification), directory / "fig9_end_effector.png")
 
 
 def run(args):
     """Run the analysis; the output directory gets the whole result or nothing."""
     scenario = select_scenario(args.scenario, args.preset)
     scenario.require_uncertain()
+    plots.check_magnification(args.magnification)
     output = StagedOutput(args.out, args.overwrite, inputs=[args.scenario])
     with Progress(False if args.quiet or args.no_progress else None) as progress, output as staging:
         result = analyze(scenario, progress=progress, polish_budget=args.polish_budget)
         with output.writing():
-            write_result(result, staging)
+            write_result(result, staging, args.magnification)
     if not args.quiet:
         print("peak envelope width (upper - lower) per output and alpha-level:")
         print(summary_table(result))
