@@ -77,3 +77,144 @@ def test_bad_key_fails_without_writing(tmp_path):
     done = run_cli("analyze", str(path), "--out", str(out))
     assert done.returncode == 2 and "fuzzy.dispersion.v1" in done.stderr
     assert not out.exists()
+
+
+# --- [trajectory] kinds ---------------------------------------------------------------------------------------
+
+LINE = 'kind = "line"\nstart = [-0.05, 0.08]\nend = [0.05, 0.12]\n'
+VIA = 'kind = "via_points"\npoints = [[-0.05, 0.08], [0.0, 0.12], [0.05, 0.1]]\n'
+SAMPLES_CSV = "t,x,y\n0,-0.03,0.1\n0.5,-0.02,0.105\n1.0,0.0,0.11\n1.5,0.03,0.11\n"
+TRAJECTORY_CASES = [
+    ('kind = "spiral"\n', None, "trajectory.kind: unknown kind 'spiral'; known: circle, line, samples, via_points"),
+    ("kind = 3\n", None, "trajectory.kind: expected a string"),
+    (LINE + "motion_time = 1\nradius = 0.05\n", None, 'trajectory.radius: not a key of kind "line" '
+                                                      r'\(a key of kind "circle"\); allowed: blend_time, dt, '),
+    ('kind = "circle"\nfile = "a.csv"\n', None, 'trajectory.file: not a key of kind "circle"'),
+    (LINE + "motion_time = 1\ncolour = 1\n", None, "trajectory.colour: unknown key; allowed: "),
+    ('kind = "line"\nstart = [0.0, 0.1]\nmotion_time = 1\n', None,
+     'trajectory.end: missing; kind "line" needs start, end, motion_time'),
+    ('kind = "line"\nstart = [0.1]\nend = [0.05, 0.12]\nmotion_time = 1\n', None,
+     r"trajectory.start: expected a pair of numbers \[x, y\]"),
+    ('kind = "line"\nstart = ["a", 0.1]\nend = [0.05, 0.12]\nmotion_time = 1\n', None,
+     r"trajectory.start\[0\]: expected a number"),
+    ('kind = "line"\nstart = [-0.05, 0.08]\nend = [0.4, 0.12]\nmotion_time = 1\n', None,
+     r"trajectory.end: unreachable point at P = \(0.4, 0.12\) m: out of reach of chain 1"),
+    ('kind = "line"\nstart = [0.0, 0.235]\nend = [0.05, 0.12]\nmotion_time = 1\n', None,
+     r"trajectory.start: too close to a parallel \(distal links aligned\) singularity at P = \(0, 0.235\) m"),
+    (LINE + "motion_time = 0\n", None, "trajectory.motion_time: must be positive, got 0.0"),
+    (LINE + "motion_time = 2.5\n", None,
+     "trajectory.motion_time: the motion must end by trajectory.duration = 2 s, got 2.5 s"),
+    (LINE + "motion_time = 1\nduration = 0.5\n", None,
+     "trajectory.motion_time: the motion must end by trajectory.duration = 0.5 s, got 1 s"),
+    (LINE + 'motion_time = 1\nprofile = "cubic"\n', None,
+     "trajectory.profile: expected one of 'quintic', 'trapezoidal', got 'cubic'"),
+    (LINE + "motion_time = 1\nprofile = 5\n", None, "trajectory.profile: expected a string"),
+    (LINE + 'motion_time = 1\nprofile = "trapezoidal"\nblend_time = 0.6\n', None,
+     r"trajectory.blend_time: must lie in \(0, motion_time / 2\] = \(0, 0.5\] s, got 0.6"),
+    (LINE + 'motion_time = 1\nprofile = "trapezoidal"\nblend_time = 0\n', None, "trajectory.blend_time: must lie in"),
+    (LINE + "motion_time = 1\nblend_time = 0.2\n", None,
+     'trajectory.blend_time: applies to profile = "trapezoidal" only'),
+    # A straight line between two reachable points through the parallel-singular band below the base.
+    ('kind = "line"\nstart = [0.0, -0.05]\nend = [0.0, -0.32]\nmotion_time = 1\n', None,
+     r"trajectory: too close to a parallel \(distal links aligned\) singularity at t = 0\.\d+ s, P = \(0, -0\.1"),
+    (VIA + "times = [0, 0.5, 0.4]\n", None, r"trajectory.times\[2\]: times must be strictly increasing, got 0.4"),
+    (VIA + "times = [0, 0.5, 0.5]\n", None, r"trajectory.times\[2\]: times must be strictly increasing"),
+    (VIA + "times = [0.1, 0.5, 1]\n", None, r"trajectory.times\[0\]: the first time must be 0, got 0.1"),
+    (VIA + "times = [0, 1]\n", None, "trajectory.times: one time per point is needed: 3 points, 2 times"),
+    ('kind = "via_points"\npoints = [[0.0, 0.1]]\ntimes = [0]\n', None, "trajectory.points: at least 2 points"),
+    ('kind = "via_points"\npoints = 3\ntimes = [0]\n', None, r"trajectory.points: expected a list of points"),
+    ('kind = "via_points"\npoints = [[0.0, 0.1], [0.0, 0.12, 1]]\ntimes = [0, 1]\n', None,
+     r"trajectory.points\[1\]: expected a pair of numbers"),
+    ('kind = "via_points"\npoints = [[-0.05, 0.08], [0.0, 0.235], [0.05, 0.1]]\ntimes = [0, 0.5, 1]\n', None,
+     r"trajectory.points\[1\]: too close to a parallel \(distal links aligned\) singularity at P = \(0, 0.235\) m"),
+    ('kind = "via_points"\npoints = [[-0.05, 0.08], [0.4, 0.1]]\ntimes = [0, 1]\n', None,
+     r"trajectory.points\[1\]: unreachable point"),
+    (VIA + "times = [0, 1, 2.5]\n", None, r"trajectory.times\[2\]: the motion must end by trajectory.duration = 2 s"),
+    ('kind = "samples"\nfile = "none.csv"\n', None, r"trajectory.file: .*none.csv: no such file"),
+    ('kind = "samples"\nfile = 3\n', None, "trajectory.file: expected a file name"),
+    ('kind = "samples"\n', None, 'trajectory.file: missing; kind "samples" needs file'),
+    ('kind = "samples"\nfile = "path.csv"\n', SAMPLES_CSV.replace("1.0,0.0", "1.0,nan"),
+     r"trajectory.file: .*path.csv, row 4: x is not a finite number: 'nan'"),
+    ('kind = "samples"\nfile = "path.csv"\n', SAMPLES_CSV.replace("t,x,y", "t,x"), "trajectory.file: .*row 1: "),
+    ('kind = "samples"\nfile = "path.csv"\n', SAMPLES_CSV.replace("0.5,", "1.5,"),
+     "trajectory.file: .*path.csv, row 4: t must be strictly increasing"),
+    ('kind = "samples"\nfile = "path.csv"\n', "t,x,y\n0,0,0.1\n1,0,0.1\n", "trajectory.file: .*at least 4 samples"),
+    ('kind = "samples"\nfile = "path.csv"\nduration = 1\n', SAMPLES_CSV,
+     "trajectory.file: .*path.csv, row 5: the samples end at t = 1.5 s, after trajectory.duration = 1 s"),
+    ('kind = "samples"\nfile = "path.csv"\n', SAMPLES_CSV.replace("1.0,0.0,0.11", "1.0,0.4,0.11"),
+     r"trajectory.file: .*path.csv, row 4: unreachable point at P = \(0.4, 0.11\) m"),
+]
+
+
+@pytest.mark.parametrize("table, samples, message", TRAJECTORY_CASES)
+def test_bad_trajectories_name_the_key(tmp_path, table, samples, message):
+    if samples is not None:
+        (tmp_path / "path.csv").write_text(samples)
+    path = tmp_path / "bad.toml"
+    path.write_text("[trajectory]\n" + table)
+    with pytest.raises(scenarios.ScenarioError, match=f"^{message}"):
+        scenarios.load(path)
+
+
+def test_a_trajectory_that_is_not_a_table_is_refused():
+    with pytest.raises(scenarios.ScenarioError, match="^trajectory: expected a table"):
+        scenarios.from_dict({"trajectory": 3})
+
+
+def test_a_missing_scenario_file_is_refused(tmp_path):
+    with pytest.raises(scenarios.ScenarioError, match="none.toml: cannot be read"):
+        scenarios.load(tmp_path / "none.toml")
+
+
+def test_each_kind_is_read_with_what_it_names(tmp_path):
+    from uncertainty.trajectories import Line, Samples, ViaPoints
+    from uncertainty.trajectory import Circle
+
+    (tmp_path / "path.csv").write_text(SAMPLES_CSV)
+    tables = {
+        "circle": ('kind = "circle"\nradius = 0.04\ndirection = "clockwise"\n', Circle,
+                   {"kind": "circle", "centre": [0.0, 0.1], "radius": 0.04, "period": 2.0, "direction": -1,
+                    "start_angle": 0.0}),
+        "line": (LINE + 'motion_time = 1.5\nprofile = "trapezoidal"\n', Line,
+                 {"kind": "line", "start": [-0.05, 0.08], "end": [0.05, 0.12], "motion_time": 1.5,
+                  "profile": "trapezoidal", "blend_time": 0.5}),
+        "via_points": (VIA + "times = [0, 0.5, 1.25]\n", ViaPoints,
+                       {"kind": "via_points", "points": [[-0.05, 0.08], [0.0, 0.12], [0.05, 0.1]],
+                        "times": [0.0, 0.5, 1.25], "motion_time": 1.25}),
+        "samples": ('kind = "samples"\nfile = "path.csv"\n', Samples,
+                    {"kind": "samples", "file": str(tmp_path / "path.csv"), "n_samples": 4, "motion_time": 1.5}),
+    }
+    for name, (table, cls, described) in tables.items():
+        path = tmp_path / f"{name}.toml"
+        path.write_text("[trajectory]\n" + table + "duration = 2.0\ndt = 0.002\nsingularity_margin = 0.2\n")
+        loaded = scenarios.load(path)
+        assert type(loaded.trajectory) is cls
+        assert loaded.trajectory.describe() == described
+        assert loaded.to_dict()["trajectory"] == described
+        assert (loaded.simulation.duration, loaded.simulation.dt, loaded.simulation.singularity_margin) == \
+            (2.0, 0.002, 0.2)
+    assert scenarios.from_dict({"trajectory": {"kind": "circle"}}).trajectory == scenarios.preset().trajectory
+
+
+def test_a_samples_file_is_found_beside_the_scenario_or_in_the_current_directory(tmp_path, monkeypatch):
+    folder = tmp_path / "task"
+    folder.mkdir()
+    (folder / "path.csv").write_text(SAMPLES_CSV)
+    (folder / "task.toml").write_text('[trajectory]\nkind = "samples"\nfile = "path.csv"\n')
+    monkeypatch.chdir(tmp_path)
+    assert scenarios.load(folder / "task.toml").trajectory.source == str(folder / "path.csv")
+    settings = {"trajectory": {"kind": "samples", "file": "path.csv"}}
+    with pytest.raises(scenarios.ScenarioError, match="^trajectory.file: path.csv: no such file"):
+        scenarios.from_dict(settings)
+    assert scenarios.from_dict(settings, base_dir=folder).trajectory.source == str(folder / "path.csv")
+    monkeypatch.chdir(folder)
+    assert scenarios.from_dict(settings).trajectory.source == "path.csv"
+
+
+def test_an_unreachable_line_fails_without_writing(tmp_path):
+    path = tmp_path / "far.toml"
+    path.write_text('[trajectory]\nkind = "line"\nstart = [-0.05, 0.08]\nend = [0.4, 0.12]\nmotion_time = 1\n')
+    out = tmp_path / "out"
+    done = run_cli("analyze", str(path), "--out", str(out))
+    assert done.returncode == 2 and "trajectory.end: unreachable point" in done.stderr
+    assert not out.exists()

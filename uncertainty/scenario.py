@@ -7,14 +7,17 @@ value raises ``ScenarioError`` naming the key.
 """
 
 import math
+import pathlib
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 import tomllib
 
+from uncertainty import trajectory_settings
 from uncertainty.parameters import INDEX, PARAMETERS, paper_vector
 from uncertainty.simulate import ControllerSettings, SimulationSettings, Simulator
-from uncertainty.trajectory import Circle
+from uncertainty.trajectories import TrajectorySettingError
+from uncertainty.trajectory import Circle, Trajectory
 
 OUTPUTS = ("e1", "e2", "e_sum", "xp", "yp")
 PRESETS = ("paper",)
@@ -49,7 +52,8 @@ class Scenario:
     robot : numpy.ndarray
         Nominal parameters (order of ``PARAMETERS``), used by the controller and
         as the centre of every fuzzy parameter.
-    trajectory : Circle
+    trajectory : uncertainty.trajectory.Trajectory
+        Any kind (``uncertainty.trajectory_settings.KINDS``); the paper's circle by default.
     controller : ControllerSettings
     simulation : SimulationSettings
     alpha_levels : tuple of float
@@ -60,7 +64,7 @@ class Scenario:
     """
 
     robot: np.ndarray = field(default_factory=paper_vector)
-    trajectory: Circle = field(default_factory=Circle)
+    trajectory: Trajectory = field(default_factory=Circle)
     controller: ControllerSettings = field(default_factory=ControllerSettings)
     simulation: SimulationSettings = field(default_factory=SimulationSettings)
     alpha_levels: tuple = (0.0, 0.5, 1.0)
@@ -145,8 +149,6 @@ def _table(key, value, allowed):
 
 
 TOP_LEVEL = ("preset", "robot", "trajectory", "controller", "friction", "fuzzy", "analysis")
-TRAJECTORY_KEYS = ("centre", "radius", "period", "duration", "dt", "direction", "start_angle",
-                   "singularity_margin")
 CONTROLLER_KEYS = ("omega_r", "xi", "acceleration_feedforward")
 FRICTION_KEYS = ("v", "d", "coulomb_smoothing")
 FUZZY_KEYS = ("alpha_levels", "dispersion")
@@ -154,7 +156,12 @@ ANALYSIS_KEYS = ("outputs", "seed", "population_per_variable", "generations", "s
                  "mutation", "polish")
 
 
-def from_dict(settings):
+def _trajectory_error(error):
+    """The ``ScenarioError`` of a trajectory setting error (its key is relative to ``[trajectory]``)."""
+    return ScenarioError(f"trajectory.{error.key}: {error.reason}" if error.key else f"trajectory: {error.reason}")
+
+
+def from_dict(settings, base_dir=None):
     """Build a scenario from nested settings (the structure of the TOML file).
 
     Parameters
@@ -163,10 +170,19 @@ def from_dict(settings):
         ``preset`` (default ``"paper"``) and any of the tables ``robot``,
         ``trajectory``, ``controller``, ``friction``, ``fuzzy`` (with
         ``dispersion``) and ``analysis``.
+    base_dir : str or pathlib.Path, optional
+        Directory that relative file names (``trajectory.file``) start from;
+        default the current directory.
 
     Returns
     -------
     Scenario
+
+    Raises
+    ------
+    ScenarioError
+        Naming the key; the trajectory is checked point by point (at every
+        RK4 stage time) against the workspace and the singularity margin.
     """
     _table("scenario", settings, TOP_LEVEL)
     name = settings.get("preset", "paper")
@@ -195,31 +211,19 @@ def from_dict(settings):
         if robot[INDEX[key]] < 0:
             raise ScenarioError(f"friction {key}: must not be negative, got {robot[INDEX[key]]!r}")
 
-    trajectory_settings = _table("trajectory", settings.get("trajectory", {}), TRAJECTORY_KEYS)
-    circle = scenario.trajectory
-    circle_changes = {}
-    if "centre" in trajectory_settings:
-        circle_changes["centre"] = _pair("trajectory.centre", trajectory_settings["centre"])
-    for key in ("radius", "period"):
-        if key in trajectory_settings:
-            circle_changes[key] = _number(f"trajectory.{key}", trajectory_settings[key], positive=True)
-    if "direction" in trajectory_settings:
-        direction = trajectory_settings["direction"]
-        if direction not in ("counter-clockwise", "clockwise"):
-            raise ScenarioError(f"trajectory.direction: expected \"counter-clockwise\" or \"clockwise\", "
-                                f"got {direction!r}")
-        circle_changes["direction"] = 1 if direction == "counter-clockwise" else -1
-    if "start_angle" in trajectory_settings:
-        circle_changes["start_angle"] = _number("trajectory.start_angle", trajectory_settings["start_angle"])
-    circle = replace(circle, **circle_changes)
+    trajectory_table = settings.get("trajectory", {})
+    try:
+        trajectory_settings.kind_of(trajectory_table)
+    except TrajectorySettingError as error:
+        raise _trajectory_error(error) from None
 
     simulation = scenario.simulation
     simulation_changes = {}
     for key in ("duration", "dt"):
-        if key in trajectory_settings:
-            simulation_changes[key] = _number(f"trajectory.{key}", trajectory_settings[key], positive=True)
-    if "singularity_margin" in trajectory_settings:
-        margin = _number("trajectory.singularity_margin", trajectory_settings["singularity_margin"],
+        if key in trajectory_table:
+            simulation_changes[key] = _number(f"trajectory.{key}", trajectory_table[key], positive=True)
+    if "singularity_margin" in trajectory_table:
+        margin = _number("trajectory.singularity_margin", trajectory_table["singularity_margin"],
                          nonnegative=True)
         if margin >= 1:
             raise ScenarioError(f"trajectory.singularity_margin: must be below 1 (a sine), got {margin!r}")
@@ -231,6 +235,14 @@ def from_dict(settings):
         simulation = replace(simulation, **simulation_changes)
     except ValueError as error:
         raise ScenarioError(f"trajectory.duration: {error}") from None
+    default_circle = scenario.trajectory if isinstance(scenario.trajectory, Circle) else Circle()
+    context = trajectory_settings.Context(robot, simulation.duration, simulation.singularity_margin,
+                                          None if base_dir is None else pathlib.Path(base_dir), default_circle)
+    try:
+        trajectory = trajectory_settings.parse(trajectory_table, context)
+        trajectory_settings.check_path(trajectory, robot, simulation)
+    except TrajectorySettingError as error:
+        raise _trajectory_error(error) from None
 
     controller_settings = _table("controller", settings.get("controller", {}), CONTROLLER_KEYS)
     controller_changes = {}
@@ -301,15 +313,21 @@ def from_dict(settings):
         analysis_changes["polish"] = _boolean("analysis.polish", analysis_settings["polish"])
     analysis = replace(scenario.analysis, **analysis_changes)
 
-    return Scenario(robot=robot, trajectory=circle, controller=controller, simulation=simulation,
+    return Scenario(robot=robot, trajectory=trajectory, controller=controller, simulation=simulation,
                     alpha_levels=alpha_levels, dispersion=dispersion, analysis=analysis)
 
 
 def load(path):
-    """Read a scenario TOML file; syntax errors and bad keys raise ``ScenarioError``."""
+    """Read a scenario TOML file; syntax errors and bad keys raise ``ScenarioError``.
+
+    Relative file names in it (``trajectory.file``) start from the file's directory.
+    """
+    path = pathlib.Path(path)
     try:
         with open(path, "rb") as handle:
             settings = tomllib.load(handle)
     except tomllib.TOMLDecodeError as error:
         raise ScenarioError(f"{path}: not valid TOML: {error}") from None
-    return from_dict(settings)
+    except OSError as error:
+        raise ScenarioError(f"{path}: cannot be read: {error.strerror or error}") from None
+    return from_dict(settings, base_dir=path.parent)

@@ -1,10 +1,13 @@
 """Reference trajectories: a path of P in time, and the joint references it implies.
 
 A trajectory is anything with ``position(t)`` returning P(t) as a CasADi
-expression of the symbol t (a 2-vector), plus ``period``-free metadata used for
-reporting.  The joint references theta_a^d(t) follow from the inverse
-kinematics of the MODEL geometry, with exact first and second derivatives by
-CasADi's automatic differentiation.
+expression of the symbol t (a 2-vector), and ``describe()`` returning its
+settings (with ``"kind"``) for reporting.  The joint references theta_a^d(t)
+follow from the inverse kinematics of the MODEL geometry, with exact first and
+second derivatives by CasADi's automatic differentiation.  The paper's
+`Circle` lives here; the other kinds (line, via points, samples) in
+``uncertainty.trajectories``, their scenario parsers in
+``uncertainty.trajectory_settings``.
 """
 
 import abc
@@ -121,8 +124,8 @@ def check_reachable(times, xy, model_parameters, singularity_margin):
         try:
             workspace.inverse_kinematics(xy[k], model_parameters, singularity_margin, f"at t = {times[k]:.6g} s")
         except workspace.WorkspaceError as error:
-            raise TrajectoryError(f"trajectory refused: {error}") from None
-        raise TrajectoryError(f"trajectory refused at t = {times[k]:.6g} s")  # pragma: no cover
+            raise TrajectoryError(f"trajectory: {error}") from None
+        raise TrajectoryError(f"trajectory: refused at t = {times[k]:.6g} s")  # pragma: no cover
 
 
 def sample_reference(trajectory, model_parameters, stage_times, singularity_margin):
@@ -139,5 +142,5 @@ def sample_reference(trajectory, model_parameters, stage_times, singularity_marg
     check_reachable(stage_times, xy.T, model_parameters, singularity_margin)
     if not np.all(np.isfinite(r)):
         k = int(np.argmax(~np.all(np.isfinite(r), axis=0)))
-        raise TrajectoryError(f"non-finite joint reference at t = {stage_times[k]:.6g} s")
+        raise TrajectoryError(f"trajectory: non-finite joint reference at t = {stage_times[k]:.6g} s")
     return r, xy
