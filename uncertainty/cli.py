@@ -51,7 +51,11 @@ def simulate(args):
 def write_simulation(result, summary, scenario, directory):
     """The files of ``fivebar simulate``: simulation.csv, simulation.json, Figs. 6-7."""
     result.to_csv(directory / "simulation.csv")
-    save_figure(plots.workspace(result.xy_reference, scenario.robot, result.qd[0]), directory / "fig6_workspace.png")
+    path = scenario.trajectory.describe()
+    via = path.get("kind") == "via_points"
+    save_figure(plots.workspace(result.xy_reference, scenario.robot, result.qd[0], kind=path.get("kind"),
+                                via_points=path.get("points") if via else None,
+                                via_times=path.get("times") if via else None), directory / "fig6_workspace.png")
     save_figure(plots.joint_reference(result.t, result.qd), directory / "fig7_joint_reference.png")
     (directory / "simulation.json").write_text(json.dumps({**summary, "settings": scenario.to_dict()}, indent=2)
                                                + "\n")
