@@ -17,6 +17,7 @@ import tomllib
 
 from uncertainty import trajectory_settings
 from uncertainty.fuzzy import FuzzyNumber
+from uncertainty.fuzzy_settings import parse_fuzzy_parameters
 from uncertainty.parameters import INDEX, PARAMETERS, as_parameter_vector, paper_vector
 from uncertainty.simulate import ControllerSettings, SimulationSettings, Simulator
 from uncertainty.trajectories import TrajectorySettingError
@@ -348,7 +349,7 @@ def _table(key, value, allowed):
 TOP_LEVEL = ("preset", "robot", "trajectory", "controller", "friction", "fuzzy", "analysis")
 CONTROLLER_KEYS = ("omega_r", "xi", "acceleration_feedforward")
 FRICTION_KEYS = ("v", "d", "coulomb_smoothing")
-FUZZY_KEYS = ("alpha_levels", "dispersion")
+FUZZY_KEYS = ("alpha_levels", "dispersion", "parameters")
 ANALYSIS_KEYS = ("outputs", "seed", "population_per_variable", "generations", "stall_generations", "crossover",
                  "mutation", "polish")
 
@@ -366,7 +367,10 @@ def from_dict(settings, base_dir=None):
     settings : dict
         ``preset`` (default ``"paper"``) and any of the tables ``robot``,
         ``trajectory``, ``controller``, ``friction``, ``fuzzy`` (with
-        ``dispersion``) and ``analysis``.
+        ``dispersion`` and ``parameters``) and ``analysis``.  A parameter given
+        a fuzzy number in ``fuzzy.parameters`` takes the number's nominal (the
+        midpoint of its core) as its model value unless ``robot`` or
+        ``friction`` sets it (then that value must lie in the number's support).
     base_dir : str or pathlib.Path, optional
         Directory that relative file names (``trajectory.file``) start from;
         default the current directory.
@@ -401,9 +405,21 @@ def from_dict(settings, base_dir=None):
                 if name_i in set_by:
                     raise ScenarioError(f"friction.{group}: {name_i} is also set by {set_by[name_i]}")
                 robot[INDEX[name_i]] = value
+                set_by[name_i] = f"friction.{group}"
+    fuzzy = _table("fuzzy", settings.get("fuzzy", {}), FUZZY_KEYS)
+    fuzzy_numbers = dict(scenario.fuzzy_parameters)
+    if "parameters" in fuzzy:
+        fuzzy_numbers = parse_fuzzy_parameters(fuzzy["parameters"], PARAMETERS)
+        for name, number in fuzzy_numbers.items():
+            # The controller's model takes the number's nominal (its core's midpoint) unless set.
+            if name not in set_by:
+                robot[INDEX[name]] = number.nominal
     for key in ("l1_1", "l1_2", "l2_1", "l2_2", "m1_1", "m1_2", "m2_1", "m2_2", "I1_1", "I1_2", "I2_1", "I2_2"):
         if robot[INDEX[key]] <= 0:
             raise ScenarioError(f"robot.{key}: must be positive, got {robot[INDEX[key]]!r}")
+    for key in ("m_payload",):  # a parameter of the model with a payload
+        if key in INDEX and robot[INDEX[key]] < 0:
+            raise ScenarioError(f"{set_by.get(key, 'robot.' + key)}: must not be negative, got {robot[INDEX[key]]!r}")
     for key in ("v1", "v2", "d1", "d2"):
         if robot[INDEX[key]] < 0:
             raise ScenarioError(f"friction {key}: must not be negative, got {robot[INDEX[key]]!r}")
@@ -451,7 +467,6 @@ def from_dict(settings, base_dir=None):
             "controller.acceleration_feedforward", controller_settings["acceleration_feedforward"])
     controller = replace(scenario.controller, **controller_changes)
 
-    fuzzy = _table("fuzzy", settings.get("fuzzy", {}), FUZZY_KEYS)
     alpha_levels = scenario.alpha_levels
     if "alpha_levels" in fuzzy:
         levels = fuzzy["alpha_levels"]
@@ -464,12 +479,17 @@ def from_dict(settings, base_dir=None):
         if any(b <= a for a, b in zip(levels, levels[1:])):
             raise ScenarioError(f"fuzzy.alpha_levels: must be strictly increasing, got {levels!r}")
         alpha_levels = tuple(levels)
-    dispersion = dict(scenario.dispersion)
+    # The preset's dispersions stay unless the file gives its own; those of parameters
+    # given a fuzzy number in the file give way to it.
+    dispersion = {name: percent for name, percent in scenario.dispersion.items() if name not in fuzzy_numbers}
     if "dispersion" in fuzzy:
         table = _table("fuzzy.dispersion", fuzzy["dispersion"], PARAMETERS)
         dispersion = {}
         for key, value in table.items():
             dispersion[key] = _percent(f"fuzzy.dispersion.{key}", value)
+            if key in fuzzy_numbers:
+                raise ScenarioError(f"fuzzy.parameters.{key}: also given by fuzzy.dispersion.{key}; give each "
+                                    f"parameter one fuzzy number")
 
     analysis_settings = _table("analysis", settings.get("analysis", {}), ANALYSIS_KEYS)
     analysis_changes = {}
@@ -507,7 +527,7 @@ def from_dict(settings, base_dir=None):
 
     return Scenario(robot=robot, trajectory=trajectory, controller=controller, simulation=simulation,
                     alpha_levels=alpha_levels, dispersion=dispersion, analysis=analysis,
-                    fuzzy_parameters=dict(scenario.fuzzy_parameters))
+                    fuzzy_parameters=fuzzy_numbers)
 
 
 def load(path):
