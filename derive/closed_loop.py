@@ -1,12 +1,15 @@
 """Computed-torque control with a PID outer loop (Eqs. 15-17).
 
-The inner loop uses the MODEL's reduced dynamics (M_t, C_t and friction
-evaluated with the model parameter vector, e.g. the nominal one); the plant
-runs on its own parameter vector.  The outer loop (Eq. 17) is
+The inner loop uses the MODEL's reduced dynamics (M_t, C_t, G_t and friction
+evaluated with the model parameter vector, e.g. the nominal one, its payload
+and its gravity); the plant runs on its own parameter vector.  The outer loop
+(Eq. 17) is
 
     w = K_P e + K_D e' + K_I int(e) dt  [+ theta_a^d'' with acceleration feed-forward],
 
-and the torque is tau_a = M_t_hat w + C_t_hat theta_a' + f_a_hat.
+and the torque is tau_a = M_t_hat w + C_t_hat theta_a' + G_t_hat + f_a_hat
+(Eq. 15 with gravity compensation).  Where the plant equals the model, the
+plant's M_t theta_a'' + C_t theta_a' + G_t + f_a = tau_a gives theta_a'' = w.
 """
 
 import sympy as sp
@@ -15,6 +18,7 @@ import sympy as sp
 mass_model = sp.Matrix(2, 2, sp.symbols("Mh11 Mh12 Mh21 Mh22", real=True))
 coriolis_model = sp.Matrix(2, 2, sp.symbols("Ch11 Ch12 Ch21 Ch22", real=True))
 friction_model = sp.Matrix(sp.symbols("fh1 fh2", real=True))
+gravity_model = sp.Matrix(sp.symbols("Gh1 Gh2", real=True))
 
 error = sp.Matrix(sp.symbols("e1 e2", real=True))
 error_rate = sp.Matrix(sp.symbols("de1 de2", real=True))
@@ -46,5 +50,5 @@ def outer_loop():
 
 
 def control_torque():
-    """tau_a = M_t_hat w_c + C_t_hat theta_a' + f_a_hat (Eq. 15)."""
-    return mass_model * outer_loop() + coriolis_model * velocity + friction_model
+    """tau_a = M_t_hat w_c + C_t_hat theta_a' + G_t_hat + f_a_hat (Eq. 15 with gravity compensation)."""
+    return mass_model * outer_loop() + coriolis_model * velocity + gravity_model + friction_model

@@ -6,7 +6,11 @@ units and their paper values.
 
 Naming: quantity, link (1 = proximal, driven at A_i; 2 = distal, joined at P),
 then ``_`` and the chain i.  ``I1_2`` is the paper's I_z12 read as link 1 of
-chain 2.  Friction keeps the paper's names ``v1 v2 d1 d2``.
+chain 2.  Friction keeps the paper's names ``v1 v2 d1 d2``.  Past the paper:
+a point mass ``m_payload`` carried at P and the gravity vector ``(g_x, g_y)``
+in the plane of the robot; their paper values are 0 (a horizontal robot with
+nothing in its hand), and they come last so that the first 22 entries keep
+the paper's order.
 """
 
 from collections import OrderedDict
@@ -37,6 +41,9 @@ TABLE_I = (
     ("v2", 100.0, "N m s/rad", "viscous friction of active joint 2"),
     ("d1", 50.0, "N m", "Coulomb friction of active joint 1"),
     ("d2", 50.0, "N m", "Coulomb friction of active joint 2"),
+    ("m_payload", 0.0, "kg", "point mass carried at the end effector P"),
+    ("g_x", 0.0, "m/s^2", "gravity in the plane of the robot, x component"),
+    ("g_y", 0.0, "m/s^2", "gravity in the plane of the robot, y component (-9.81 in a vertical plane)"),
 )
 
 PARAMETERS = tuple(row[0] for row in TABLE_I)
@@ -72,3 +79,14 @@ def chain_symbols(chain):
     out["v"] = s[f"v{chain}"]
     out["d"] = s[f"d{chain}"]
     return out
+
+
+def payload_symbols():
+    """Return the symbols of the payload and of gravity.
+
+    Returns
+    -------
+    dict
+        ``m_payload`` (kg) and ``g`` (the 2-vector (g_x, g_y), m/s^2, a ``sympy.Matrix``).
+    """
+    return {"m_payload": SYMBOLS["m_payload"], "g": sp.Matrix([SYMBOLS["g_x"], SYMBOLS["g_y"]])}

@@ -160,7 +160,7 @@ def singularity_measures(cq, sq):
 
 
 def coupled_dynamics(cq, sq, dq, p):
-    """The 4x4 M and C of Eq. 7, order (qa1, qa2, qp1, qp2)."""
+    """The 4x4 M and C of Eq. 7, order (qa1, qa2, qp1, qp2), payload in chain 1's block."""
     c_qa1 = cq[0]
     c_qa2 = cq[1]
     c_qp1 = cq[2]
@@ -175,6 +175,7 @@ def coupled_dynamics(cq, sq, dq, p):
     dqp2 = dq[3]
     l1_1 = p[0]
     l1_2 = p[1]
+    l2_1 = p[2]
     m1_1 = p[4]
     m1_2 = p[5]
     m2_1 = p[6]
@@ -187,13 +188,75 @@ def coupled_dynamics(cq, sq, dq, p):
     I1_2 = p[13]
     I2_1 = p[14]
     I2_2 = p[15]
-    x0 = l1_1*m2_1*r2_1
-    x1 = x0*(c_qa1*c_qp1 + s_qa1*s_qp1)
-    x2 = l1_2*m2_2*r2_2
-    x3 = x2*(c_qa2*c_qp2 + s_qa2*s_qp2)
-    x4 = x0*(-c_qa1*s_qp1 + c_qp1*s_qa1)
-    x5 = x2*(-c_qa2*s_qp2 + c_qp2*s_qa2)
-    return (blockcat([[I1_1 + l1_1**2*m2_1 + m1_1*r1_1**2, 0, x1, 0], [0, I1_2 + l1_2**2*m2_2 + m1_2*r1_2**2, 0, x3], [x1, 0, I2_1 + m2_1*r2_1**2, 0], [0, x3, 0, I2_2 + m2_2*r2_2**2]]), blockcat([[0, 0, dqp1*x4, 0], [0, 0, 0, dqp2*x5], [-dqa1*x4, 0, 0, 0], [0, -dqa2*x5, 0, 0]]))
+    m_payload = p[22]
+    x0 = l1_1**2
+    x1 = l1_1*(l2_1*m_payload + m2_1*r2_1)
+    x2 = x1*(c_qa1*c_qp1 + s_qa1*s_qp1)
+    x3 = l1_2*m2_2*r2_2
+    x4 = x3*(c_qa2*c_qp2 + s_qa2*s_qp2)
+    x5 = x1*(-c_qa1*s_qp1 + c_qp1*s_qa1)
+    x6 = x3*(-c_qa2*s_qp2 + c_qp2*s_qa2)
+    return (blockcat([[I1_1 + m1_1*r1_1**2 + m2_1*x0 + m_payload*x0, 0, x2, 0], [0, I1_2 + l1_2**2*m2_2 + m1_2*r1_2**2, 0, x4], [x2, 0, I2_1 + l2_1**2*m_payload + m2_1*r2_1**2, 0], [0, x4, 0, I2_2 + m2_2*r2_2**2]]), blockcat([[0, 0, dqp1*x5, 0], [0, 0, 0, dqp2*x6], [-dqa1*x5, 0, 0, 0], [0, -dqa2*x6, 0, 0]]))
+
+
+def coupled_gravity(cq, sq, p):
+    """The 4-vector G = dV/dtheta, order (qa1, qa2, qp1, qp2), payload on chain 1."""
+    c_qa1 = cq[0]
+    c_qa2 = cq[1]
+    c_qp1 = cq[2]
+    c_qp2 = cq[3]
+    s_qa1 = sq[0]
+    s_qa2 = sq[1]
+    s_qp1 = sq[2]
+    s_qp2 = sq[3]
+    l1_1 = p[0]
+    l1_2 = p[1]
+    l2_1 = p[2]
+    m1_1 = p[4]
+    m1_2 = p[5]
+    m2_1 = p[6]
+    m2_2 = p[7]
+    r1_1 = p[8]
+    r1_2 = p[9]
+    r2_1 = p[10]
+    r2_2 = p[11]
+    m_payload = p[22]
+    g_x = p[23]
+    g_y = p[24]
+    return vertcat(-(c_qa1*g_y - g_x*s_qa1)*(l1_1*m2_1 + l1_1*m_payload + m1_1*r1_1), -(c_qa2*g_y - g_x*s_qa2)*(l1_2*m2_2 + m1_2*r1_2), -(c_qp1*g_y - g_x*s_qp1)*(l2_1*m_payload + m2_1*r2_1), -m2_2*r2_2*(c_qp2*g_y - g_x*s_qp2))
+
+
+def reduced_gravity(cq, sq, jac, p):
+    """G_t = Psi^T G (Eq. 14 extended) for a given J."""
+    c_qa1 = cq[0]
+    c_qa2 = cq[1]
+    c_qp1 = cq[2]
+    c_qp2 = cq[3]
+    s_qa1 = sq[0]
+    s_qa2 = sq[1]
+    s_qp1 = sq[2]
+    s_qp2 = sq[3]
+    J11 = jac[0]
+    J12 = jac[1]
+    J21 = jac[2]
+    J22 = jac[3]
+    l1_1 = p[0]
+    l1_2 = p[1]
+    l2_1 = p[2]
+    m1_1 = p[4]
+    m1_2 = p[5]
+    m2_1 = p[6]
+    m2_2 = p[7]
+    r1_1 = p[8]
+    r1_2 = p[9]
+    r2_1 = p[10]
+    r2_2 = p[11]
+    m_payload = p[22]
+    g_x = p[23]
+    g_y = p[24]
+    x0 = m2_2*r2_2*(c_qp2*g_y - g_x*s_qp2)
+    x1 = (c_qp1*g_y - g_x*s_qp1)*(l2_1*m_payload + m2_1*r2_1)
+    return vertcat(-J11*x1 - J21*x0 - (c_qa1*g_y - g_x*s_qa1)*(l1_1*m2_1 + l1_1*m_payload + m1_1*r1_1), -J12*x1 - J22*x0 - (c_qa2*g_y - g_x*s_qa2)*(l1_2*m2_2 + m1_2*r1_2))
 
 
 def reduced_dynamics(cq, sq, dq, jac, jac_rate, p):
@@ -220,6 +283,7 @@ def reduced_dynamics(cq, sq, dq, jac, jac_rate, p):
     dJ22 = jac_rate[3]
     l1_1 = p[0]
     l1_2 = p[1]
+    l2_1 = p[2]
     m1_1 = p[4]
     m1_2 = p[5]
     m2_1 = p[6]
@@ -232,32 +296,47 @@ def reduced_dynamics(cq, sq, dq, jac, jac_rate, p):
     I1_2 = p[13]
     I2_1 = p[14]
     I2_2 = p[15]
+    m_payload = p[22]
     x0 = J11**2
     x1 = J21**2
-    x2 = m2_1*r2_1**2
-    x3 = m2_2*r2_2**2
-    x4 = l1_1*m2_1*r2_1
-    x5 = x4*(c_qa1*c_qp1 + s_qa1*s_qp1)
-    x6 = I2_1*J11
-    x7 = I2_2*J21
-    x8 = J11*x2
-    x9 = J21*x3
-    x10 = l1_2*m2_2*r2_2
-    x11 = x10*(c_qa2*c_qp2 + s_qa2*s_qp2)
-    x12 = J12*x5 + J12*x6 + J12*x8 + J21*x11 + J22*x7 + J22*x9
-    x13 = J12**2
-    x14 = J22**2
-    x15 = x4*(-c_qa1*s_qp1 + c_qp1*s_qa1)
-    x16 = J11*x15
-    x17 = J12*x15
-    x18 = x10*(-c_qa2*s_qp2 + c_qp2*s_qa2)
-    x19 = J21*x18
-    x20 = I2_1*J12
-    x21 = I2_2*J22
-    x22 = J12*x2
-    x23 = J22*x3
-    x24 = J22*x18
-    return (blockcat([[I1_1 + I2_1*x0 + I2_2*x1 + 2*J11*x5 + l1_1**2*m2_1 + m1_1*r1_1**2 + x0*x2 + x1*x3, x12], [x12, I1_2 + I2_1*x13 + I2_2*x14 + 2*J22*x11 + l1_2**2*m2_2 + m1_2*r1_2**2 + x13*x2 + x14*x3]]), blockcat([[dJ11*x5 + dJ11*x6 + dJ11*x8 + dJ21*x7 + dJ21*x9 - dqa1*x16 + dqp1*x16, dJ12*x5 + dJ12*x6 + dJ12*x8 + dJ22*x7 + dJ22*x9 - dqa2*x19 + dqp1*x17], [dJ11*x20 + dJ11*x22 + dJ21*x11 + dJ21*x21 + dJ21*x23 - dqa1*x17 + dqp2*x19, dJ12*x20 + dJ12*x22 + dJ22*x11 + dJ22*x21 + dJ22*x23 - dqa2*x24 + dqp2*x24]]))
+    x2 = l1_1**2
+    x3 = l2_1**2*m_payload
+    x4 = m2_1*r2_1**2
+    x5 = m2_2*r2_2**2
+    x6 = l2_1*m_payload
+    x7 = J11*x6
+    x8 = l1_1*(c_qa1*c_qp1 + s_qa1*s_qp1)
+    x9 = 2*x8
+    x10 = m2_1*r2_1
+    x11 = J11*x10
+    x12 = I2_1*J11
+    x13 = I2_2*J21
+    x14 = J11*J12
+    x15 = J21*x5
+    x16 = J12*x8
+    x17 = l1_2*m2_2*r2_2
+    x18 = x17*(c_qa2*c_qp2 + s_qa2*s_qp2)
+    x19 = J12*x12 + J21*x18 + J22*x13 + J22*x15 + x10*x16 + x14*x3 + x14*x4 + x16*x6
+    x20 = J12**2
+    x21 = J22**2
+    x22 = J11*dJ11
+    x23 = dJ11*x8
+    x24 = l1_1*(-c_qa1*s_qp1 + c_qp1*s_qa1)
+    x25 = dqp1*x24
+    x26 = dqa1*x24
+    x27 = J11*dJ12
+    x28 = dJ12*x8
+    x29 = J12*x25
+    x30 = x17*(-c_qa2*s_qp2 + c_qp2*s_qa2)
+    x31 = J21*x30
+    x32 = I2_1*J12
+    x33 = I2_2*J22
+    x34 = J12*dJ11
+    x35 = J22*x5
+    x36 = J12*x26
+    x37 = J12*dJ12
+    x38 = J22*x30
+    return (blockcat([[I1_1 + I2_1*x0 + I2_2*x1 + m1_1*r1_1**2 + m2_1*x2 + m_payload*x2 + x0*x3 + x0*x4 + x1*x5 + x11*x9 + x7*x9, x19], [x19, I1_2 + I2_1*x20 + I2_2*x21 + 2*J22*x18 + l1_2**2*m2_2 + m1_2*r1_2**2 + x20*x3 + x20*x4 + x21*x5]]), blockcat([[dJ11*x12 + dJ21*x13 + dJ21*x15 + x10*x23 + x11*x25 - x11*x26 + x22*x3 + x22*x4 + x23*x6 + x25*x7 - x26*x7, dJ12*x12 + dJ22*x13 + dJ22*x15 - dqa2*x31 + x10*x28 + x10*x29 + x27*x3 + x27*x4 + x28*x6 + x29*x6], [dJ11*x32 + dJ21*x18 + dJ21*x33 + dJ21*x35 + dqp2*x31 - x10*x36 + x3*x34 + x34*x4 - x36*x6, dJ12*x32 + dJ22*x18 + dJ22*x33 + dJ22*x35 - dqa2*x38 + dqp2*x38 + x3*x37 + x37*x4]]))
 
 
 def constraint_bias(cq, sq, dq, p):
@@ -285,8 +364,18 @@ def constraint_bias(cq, sq, dq, p):
     return vertcat(-c_qa1*x0 + c_qa2*l1_2*x2 - c_qp1*x1 + c_qp2*l2_2*x3, l1_2*s_qa2*x2 + l2_2*s_qp2*x3 - s_qa1*x0 - s_qp1*x1)
 
 
-def reduced_mass(cq, sq, jac, p):
-    """M_t = Psi^T M Psi (Eq. 14) for a given J."""
+def payload_chain_constants(p):
+    """Chain 1's gamma of Eq. 6 with the payload, and m_payload l1_1^2."""
+    l1_1 = p[0]
+    l2_1 = p[2]
+    m2_1 = p[6]
+    r2_1 = p[10]
+    m_payload = p[22]
+    return vertcat(l1_1*l2_1*m_payload + l1_1*m2_1*r2_1, l1_1**2*m_payload)
+
+
+def reduced_mass(cq, sq, jac, coupling, p):
+    """M_t = Psi^T M Psi (Eq. 14) for a given J and chain 1's constants."""
     c_qa1 = cq[0]
     c_qa2 = cq[1]
     c_qp1 = cq[2]
@@ -299,8 +388,11 @@ def reduced_mass(cq, sq, jac, p):
     J12 = jac[1]
     J21 = jac[2]
     J22 = jac[3]
+    gamma_c = coupling[0]
+    alpha_c = coupling[1]
     l1_1 = p[0]
     l1_2 = p[1]
+    l2_1 = p[2]
     m1_1 = p[4]
     m1_2 = p[5]
     m2_1 = p[6]
@@ -313,19 +405,20 @@ def reduced_mass(cq, sq, jac, p):
     I1_2 = p[13]
     I2_1 = p[14]
     I2_2 = p[15]
-    x0 = I2_2 + m2_2*r2_2**2
-    x1 = l1_1*m2_1*r2_1*(c_qa1*c_qp1 + s_qa1*s_qp1)
-    x2 = I2_1 + m2_1*r2_1**2
+    m_payload = p[22]
+    x0 = gamma_c*(c_qa1*c_qp1 + s_qa1*s_qp1)
+    x1 = I2_2 + m2_2*r2_2**2
+    x2 = I2_1 + l2_1**2*m_payload + m2_1*r2_1**2
     x3 = J11*x2
-    x4 = x1 + x3
-    x5 = J22*x0
+    x4 = x0 + x3
+    x5 = J22*x1
     x6 = l1_2*m2_2*r2_2*(c_qa2*c_qp2 + s_qa2*s_qp2)
     x7 = x5 + x6
-    return blockcat([[I1_1 + J11*x1 + J11*x4 + J21**2*x0 + l1_1**2*m2_1 + m1_1*r1_1**2, J12*x4 + J21*x5 + J21*x6], [J12*x1 + J12*x3 + J21*x7, I1_2 + J12**2*x2 + J22*x6 + J22*x7 + l1_2**2*m2_2 + m1_2*r1_2**2]])
+    return blockcat([[I1_1 + J11*x0 + J11*x4 + J21**2*x1 + alpha_c + l1_1**2*m2_1 + m1_1*r1_1**2, J12*x4 + J21*x5 + J21*x6], [J12*x0 + J12*x3 + J21*x7, I1_2 + J12**2*x2 + J22*x6 + J22*x7 + l1_2**2*m2_2 + m1_2*r1_2**2]])
 
 
-def reduced_velocity_terms(cq, sq, dq, jac, gamma, p):
-    """C_t dqa = Psi^T (M [0; gamma] + C dq) with gamma = (dJ/dt) dqa."""
+def reduced_bias_terms(cq, sq, dq, jac, gamma, coupling, p):
+    """C_t dqa + G_t = Psi^T (M [0; gamma] + C dq + G), gamma = (dJ/dt) dqa."""
     c_qa1 = cq[0]
     c_qa2 = cq[1]
     c_qp1 = cq[2]
@@ -344,21 +437,30 @@ def reduced_velocity_terms(cq, sq, dq, jac, gamma, p):
     J22 = jac[3]
     gamma1 = gamma[0]
     gamma2 = gamma[1]
+    gamma_c = coupling[0]
     l1_1 = p[0]
     l1_2 = p[1]
+    l2_1 = p[2]
+    m1_1 = p[4]
+    m1_2 = p[5]
     m2_1 = p[6]
     m2_2 = p[7]
+    r1_1 = p[8]
+    r1_2 = p[9]
     r2_1 = p[10]
     r2_2 = p[11]
     I2_1 = p[14]
     I2_2 = p[15]
-    x0 = l1_1*m2_1*r2_1
-    x1 = x0*(-c_qa1*s_qp1 + c_qp1*s_qa1)
-    x2 = -dqa1**2*x1 + gamma1*(I2_1 + m2_1*r2_1**2)
-    x3 = l1_2*m2_2*r2_2
-    x4 = x3*(-c_qa2*s_qp2 + c_qp2*s_qa2)
-    x5 = -dqa2**2*x4 + gamma2*(I2_2 + m2_2*r2_2**2)
-    return vertcat(J11*x2 + J21*x5 + dqp1**2*x1 + gamma1*x0*(c_qa1*c_qp1 + s_qa1*s_qp1), J12*x2 + J22*x5 + dqp2**2*x4 + gamma2*x3*(c_qa2*c_qp2 + s_qa2*s_qp2))
+    m_payload = p[22]
+    g_x = p[23]
+    g_y = p[24]
+    x0 = gamma_c*(-c_qa1*s_qp1 + c_qp1*s_qa1)
+    x1 = l1_2*m2_2
+    x2 = r2_2*x1
+    x3 = x2*(-c_qa2*s_qp2 + c_qp2*s_qa2)
+    x4 = -dqa2**2*x3 + gamma2*(I2_2 + m2_2*r2_2**2) - m2_2*r2_2*(c_qp2*g_y - g_x*s_qp2)
+    x5 = -dqa1**2*x0 + gamma1*(I2_1 + l2_1**2*m_payload + m2_1*r2_1**2) - (c_qp1*g_y - g_x*s_qp1)*(l2_1*m_payload + m2_1*r2_1)
+    return vertcat(J11*x5 + J21*x4 + dqp1**2*x0 + gamma1*gamma_c*(c_qa1*c_qp1 + s_qa1*s_qp1) - (c_qa1*g_y - g_x*s_qa1)*(l1_1*m2_1 + l1_1*m_payload + m1_1*r1_1), J12*x5 + J22*x4 + dqp2**2*x3 + gamma2*x2*(c_qa2*c_qp2 + s_qa2*s_qp2) - (c_qa2*g_y - g_x*s_qa2)*(m1_2*r1_2 + x1))
 
 
 def active_friction(dqa, p, eps):
@@ -373,8 +475,8 @@ def active_friction(dqa, p, eps):
     return vertcat(d1*_coulomb_sign(dqa1, eps) + dqa1*v1, d2*_coulomb_sign(dqa2, eps) + dqa2*v2)
 
 
-def control_torque(mass_model, coriolis_model, friction_model, e, de, ie, ddqd, dqa, gains):
-    """Computed torque + PID (Eqs. 15-17) from the model's M_t, C_t and f_a."""
+def control_torque(mass_model, coriolis_model, gravity_model, friction_model, e, de, ie, ddqd, dqa, gains):
+    """Computed torque + PID (Eqs. 15-17) from the model's M_t, C_t, G_t and f_a."""
     Mh11 = mass_model[0]
     Mh12 = mass_model[1]
     Mh21 = mass_model[2]
@@ -383,6 +485,8 @@ def control_torque(mass_model, coriolis_model, friction_model, e, de, ie, ddqd, 
     Ch12 = coriolis_model[1]
     Ch21 = coriolis_model[2]
     Ch22 = coriolis_model[3]
+    Gh1 = gravity_model[0]
+    Gh2 = gravity_model[1]
     fh1 = friction_model[0]
     fh2 = friction_model[1]
     e1 = e[0]
@@ -401,7 +505,7 @@ def control_torque(mass_model, coriolis_model, friction_model, e, de, ie, ddqd, 
     feedforward = gains[3]
     x0 = ddqd1*feedforward + de1*k_d + e1*k_p + ie1*k_i
     x1 = ddqd2*feedforward + de2*k_d + e2*k_p + ie2*k_i
-    return vertcat(Ch11*dqa1 + Ch12*dqa2 + Mh11*x0 + Mh12*x1 + fh1, Ch21*dqa1 + Ch22*dqa2 + Mh21*x0 + Mh22*x1 + fh2)
+    return vertcat(Ch11*dqa1 + Ch12*dqa2 + Gh1 + Mh11*x0 + Mh12*x1 + fh1, Ch21*dqa1 + Ch22*dqa2 + Gh2 + Mh21*x0 + Mh22*x1 + fh2)
 
 
 def pid_gains(omega_r, xi):

@@ -1,4 +1,9 @@
-"""The symbolic model and its generated code against Eq. 6 and independent formulations."""
+"""The symbolic model and its generated code against Eq. 6 and independent formulations.
+
+The independent formulations here (Eq. 7 typed from the paper, the loop
+closure's Jacobians by hand, and the multiplier formulation) carry the payload
+and gravity as well; ``tests/test_payload_gravity.py`` uses them.
+"""
 
 import casadi as ca
 import numpy as np
@@ -7,29 +12,63 @@ import sympy as sp
 
 from derive import dynamics as dyn
 from derive import kinematics as kin
-from derive.parameters import chain_symbols
+from derive.parameters import chain_symbols, payload_symbols
 from generated import fivebar
 from tests.conftest import random_configurations
 from uncertainty.parameters import INDEX
 
 
-@pytest.mark.parametrize("chain", [1, 2])
-def test_chain_matrices_equal_eq6(chain):
+def eq6_matrices(chain, payload=0):
+    """M_i and C_i of Eq. 6 for chain i, a point mass ``payload`` at the end of its distal link."""
     s = chain_symbols(chain)
     i = chain - 1
-    alpha = s["I1"] + s["m1"] * s["r1"] ** 2 + s["m2"] * s["l1"] ** 2
-    beta = s["I2"] + s["m2"] * s["r2"] ** 2
-    gamma = s["m2"] * s["l1"] * s["r2"]
+    alpha = s["I1"] + s["m1"] * s["r1"] ** 2 + (s["m2"] + payload) * s["l1"] ** 2
+    beta = s["I2"] + s["m2"] * s["r2"] ** 2 + payload * s["l2"] ** 2
+    gamma = s["l1"] * (s["m2"] * s["r2"] + payload * s["l2"])
     c, sn = sp.cos(kin.qa[i] - kin.qp[i]), sp.sin(kin.qa[i] - kin.qp[i])
-    mass_eq6 = sp.Matrix([[alpha, gamma * c], [gamma * c, beta]])
-    coriolis_eq6 = sp.Matrix([[0, gamma * kin.dqp[i] * sn], [-gamma * kin.dqa[i] * sn, 0]])
+    mass = sp.Matrix([[alpha, gamma * c], [gamma * c, beta]])
+    coriolis = sp.Matrix([[0, gamma * kin.dqp[i] * sn], [-gamma * kin.dqa[i] * sn, 0]])
+    return mass, coriolis
+
+
+def chain_gravity(chain, payload=0):
+    """G_i = dV_i/d(theta_ai, theta_pi), V_i = -g . (m1 r_c1 + m2 r_c2 + payload P), typed by hand."""
+    s = chain_symbols(chain)
+    g = payload_symbols()["g"]
+    i = chain - 1
+    # d/dtheta of (cos, sin) is (-sin, cos): G = -(moment) g . (-sin, cos).
+    def lever(angle):
+        return -(-g[0] * sp.sin(angle) + g[1] * sp.cos(angle))
+    return sp.Matrix([(s["m1"] * s["r1"] + (s["m2"] + payload) * s["l1"]) * lever(kin.qa[i]),
+                      (s["m2"] * s["r2"] + payload * s["l2"]) * lever(kin.qp[i])])
+
+
+@pytest.mark.parametrize("chain", [1, 2])
+def test_chain_matrices_equal_eq6_without_payload(chain):
+    no_payload = {payload_symbols()["m_payload"]: 0}
+    mass_eq6, coriolis_eq6 = eq6_matrices(chain)
     derived = dyn.chain_dynamics(chain)
-    assert sp.simplify(derived["mass"] - mass_eq6) == sp.zeros(2, 2)
-    assert sp.simplify(derived["coriolis"] - coriolis_eq6) == sp.zeros(2, 2)
-    # M_i theta'' + C_i theta' is the Euler-Lagrange left-hand side of LagrangesMethod.
+    assert sp.simplify(derived["mass"].subs(no_payload) - mass_eq6) == sp.zeros(2, 2)
+    assert sp.simplify(derived["coriolis"].subs(no_payload) - coriolis_eq6) == sp.zeros(2, 2)
+
+
+@pytest.mark.parametrize("chain", [1, 2])
+def test_chain_equations_with_payload_and_gravity(chain):
+    # The payload sits at the end of chain 1's distal link (dynamics.PAYLOAD_CHAIN): Eq. 6 with
+    # alpha_1 + m_P l1_1^2, beta_1 + m_P l2_1^2, gamma_1 + m_P l1_1 l2_1; chain 2 as printed.
+    assert dyn.PAYLOAD_CHAIN == 1
+    i = chain - 1
+    payload = payload_symbols()["m_payload"] if chain == dyn.PAYLOAD_CHAIN else 0
+    mass, coriolis = eq6_matrices(chain, payload)
+    gravity = chain_gravity(chain, payload)
+    derived = dyn.chain_dynamics(chain)
+    assert sp.simplify(derived["mass"] - mass) == sp.zeros(2, 2)
+    assert sp.simplify(derived["coriolis"] - coriolis) == sp.zeros(2, 2)
+    assert sp.simplify(derived["gravity"] - gravity) == sp.zeros(2, 1)
+    # M_i theta'' + C_i theta' + G_i is the Euler-Lagrange left-hand side of LagrangesMethod.
     acc = sp.Matrix(derived["accelerations"])
     rates = sp.Matrix([kin.dqa[i], kin.dqp[i]])
-    residual = mass_eq6 * acc + coriolis_eq6 * rates - derived["lagrange_rhs"]
+    residual = mass * acc + coriolis * rates + gravity - derived["lagrange_rhs"]
     assert sp.simplify(residual) == sp.zeros(2, 1)
 
 
@@ -43,6 +82,22 @@ def test_reduced_velocity_terms_equal_ct_times_rate():
     lhs = dyn.reduced_velocity_terms(dyn.J, gamma).subs(subs)
     rhs = (coriolis_t * kin.dqa).subs(subs)
     assert sp.expand(lhs - rhs) == sp.zeros(2, 1)
+    assert sp.expand(dyn.reduced_gravity() - kin.psi(dyn.J).T * dyn.coupled_gravity()) == sp.zeros(2, 1)
+
+
+def test_integrator_blocks_with_chain_1_constants_as_symbols_are_the_model():
+    # The integrators' blocks take chain 1's gamma and the payload's share of alpha as inputs.
+    values = dict(zip(dyn.coupling, dyn.payload_chain_constants()))
+    assert sp.expand(values[dyn.coupling[0]] - dyn.chain_dynamics(1)["mass"][0, 1]
+                     / sp.cos(kin.qa[0] - kin.qp[0])) == 0
+    mass_t = dyn.reduced_mass(coupling_symbol=True)
+    bias = dyn.reduced_bias_terms(coupling_symbol=True)
+    assert sp.expand(mass_t.subs(values) - dyn.reduced_mass()) == sp.zeros(2, 2)
+    assert sp.expand(bias.subs(values) - dyn.reduced_velocity_terms() - dyn.reduced_gravity()) == sp.zeros(2, 1)
+    # No product l1_1 m2_1 r2_1 is left outside the symbol.
+    s = chain_symbols(1)
+    for entry in list(mass_t) + list(bias):
+        assert sp.expand(entry).coeff(s["l1"] * s["m2"] * s["r2"]) == 0
 
 
 def mass_matrix_eq7(q, p):
@@ -87,14 +142,80 @@ def constraint_bias(q, dq, p):
                      -np.sum(signs * lengths * np.sin(q) * dq ** 2)])
 
 
-def lagrange_multiplier_accelerations(q, dq, tau, p, eps):
-    """theta'' of the closed chain from 4 coordinates and 2 multipliers in one linear solve."""
-    m = mass_matrix_eq7(q, p)
+def unit(angle):
+    return np.array([np.cos(angle), np.sin(angle)])
+
+
+def unit_rate(angle):
+    """d/dangle of unit(angle)."""
+    return np.array([-np.sin(angle), np.cos(angle)])
+
+
+def body_points(q, p, payload_chain):
+    """(mass, position, 2x4 Jacobian of the position in theta) of every point mass, typed by hand.
+
+    The links' centres of mass of both chains and the payload at P, computed
+    along ``payload_chain`` (P is the same along either chain where h = 0).
+    """
+    points = []
+    for i in range(2):
+        c = i + 1
+        a, th_a, th_p = np.array([p[INDEX[f"xa_{c}"]], 0.0]), q[i], q[i + 2]
+        l1, l2, r1, r2 = (p[INDEX[f"{k}_{c}"]] for k in ("l1", "l2", "r1", "r2"))
+        for mass, along_a, along_p in ((p[INDEX[f"m1_{c}"]], r1, 0.0), (p[INDEX[f"m2_{c}"]], l1, r2)):
+            jac = np.zeros((2, 4))
+            jac[:, i], jac[:, i + 2] = along_a * unit_rate(th_a), along_p * unit_rate(th_p)
+            points.append((mass, a + along_a * unit(th_a) + along_p * unit(th_p), jac))
+        if c == payload_chain:
+            jac = np.zeros((2, 4))
+            jac[:, i], jac[:, i + 2] = l1 * unit_rate(th_a), l2 * unit_rate(th_p)
+            points.append((p[INDEX["m_payload"]], a + l1 * unit(th_a) + l2 * unit(th_p), jac))
+    return points
+
+
+def payload_terms(q, dq, p, payload_chain):
+    """The payload's 4x4 mass matrix m J^T J and velocity force m J^T (dJ/dt theta') at P."""
+    i = payload_chain - 1
+    c = payload_chain
+    l1, l2, m = p[INDEX[f"l1_{c}"]], p[INDEX[f"l2_{c}"]], p[INDEX["m_payload"]]
+    jac = np.zeros((2, 4))
+    jac[:, i], jac[:, i + 2] = l1 * unit_rate(q[i]), l2 * unit_rate(q[i + 2])
+    centripetal = -l1 * unit(q[i]) * dq[i] ** 2 - l2 * unit(q[i + 2]) * dq[i + 2] ** 2
+    return m * jac.T @ jac, m * jac.T @ centripetal
+
+
+def gravity_forces(q, p, payload_chain):
+    """Generalised gravity forces Q = sum J_k^T m_k g on theta (= -G), typed by hand."""
+    g = np.array([p[INDEX["g_x"]], p[INDEX["g_y"]]])
+    return sum(jac.T @ (mass * g) for mass, _, jac in body_points(q, p, payload_chain))
+
+
+def potential_energy(q, p, payload_chain=2):
+    """V = -sum m_k g . r_k over the links and the payload, typed by hand."""
+    g = np.array([p[INDEX["g_x"]], p[INDEX["g_y"]]])
+    return -sum(mass * g @ position for mass, position, _ in body_points(q, p, payload_chain))
+
+
+def mass_matrix_with_payload(q, p, payload_chain=2):
+    """Eq. 7's M plus the payload's m J^T J (in the 4 coordinates)."""
+    return mass_matrix_eq7(q, p) + payload_terms(q, np.zeros(4), p, payload_chain)[0]
+
+
+def lagrange_multiplier_accelerations(q, dq, tau, p, eps, payload_chain=2):
+    """theta'' of the closed chain from 4 coordinates and 2 multipliers in one linear solve.
+
+    Eq. 7's M and C, the payload as a point mass at the end of ``payload_chain``'s
+    distal link (by default chain 2, the other chain than the derivation's) and
+    gravity as generalised forces, all typed here.
+    """
+    payload_mass, payload_force = payload_terms(q, dq, p, payload_chain)
+    m = mass_matrix_eq7(q, p) + payload_mass
     a = constraint_jacobian(q, p)
     v = np.array([p[INDEX["v1"]], p[INDEX["v2"]]])
     d = np.array([p[INDEX["d1"]], p[INDEX["d2"]]])
     friction = v * dq[:2] + d * (np.tanh(dq[:2] / eps) if eps > 0 else np.sign(dq[:2]))
-    force = np.concatenate([tau - friction, [0.0, 0.0]]) - coriolis_eq7(q, dq, p) @ dq
+    force = (np.concatenate([tau - friction, [0.0, 0.0]]) - coriolis_eq7(q, dq, p) @ dq - payload_force
+             + gravity_forces(q, p, payload_chain))
     kkt = np.block([[m, a.T], [a, np.zeros((2, 2))]])
     solution = np.linalg.solve(kkt, np.concatenate([force, -constraint_bias(q, dq, p)]))
     return solution[:4]

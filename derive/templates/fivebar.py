@@ -2,10 +2,12 @@
 
 Every function takes the physical parameters as one vector ``p`` in the order
 of ``PARAMETERS``; ``PAPER`` holds their values in the paper preset.  The
-contract names are ``PARAMETERS``, ``PAPER``, ``forward_kinematics``,
-``inverse_kinematics`` and ``reduced_dynamics``; all functions are
-``casadi.Function`` objects, callable with numpy arrays (results convert with
-``numpy.asarray``) and with CasADi symbols.
+last three, ``m_payload g_x g_y``, are a point mass carried at P and gravity
+in the plane of the robot (0 in the paper preset).  The contract names are
+``PARAMETERS``, ``PAPER``, ``forward_kinematics``, ``inverse_kinematics``,
+``reduced_dynamics`` (M_t and C_t, payload included) and ``reduced_gravity``
+(G_t); all functions are ``casadi.Function`` objects, callable with numpy
+arrays (results convert with ``numpy.asarray``) and with CasADi symbols.
 
 Closed-loop state x = (qa1, qa2, dqa1, dqa2, ie1, ie2), ie the integral of the
 joint error e = qd - qa.  Reference r = (qd1, qd2, dqd1, dqd2, ddqd1, ddqd2).
@@ -70,33 +72,43 @@ def reduced_matrices(qa, dqa, p):
     return ex.reduced_dynamics(cq, sq, dq, ca.vec(jac.T), ca.vec(jac_rate.T), p)
 
 
-def reduced_terms(qa, dqa, p):
-    """M_t and C_t theta_a' (Eq. 14) by the cheaper route of the integrators.
+def reduced_gravity_terms(qa, p):
+    """G_t = Psi^T G (Eq. 14 extended) as an expression."""
+    cq, sq, _, jac, _, _ = closed_chain(qa, ca.DM.zeros(2), p)
+    return ex.reduced_gravity(cq, sq, ca.vec(jac.T), p)
 
-    C_t theta_a' is formed as Psi^T (M [0; gamma] + C theta') with
+
+def reduced_terms(qa, dqa, p):
+    """M_t and C_t theta_a' + G_t (Eq. 14 extended) by the cheaper route of the integrators.
+
+    C_t theta_a' + G_t is formed as Psi^T (M [0; gamma] + C theta' + G) with
     gamma = (dJ/dt) theta_a' from one 2x2 solve, never forming dJ/dt itself.
+    Chain 1's gamma of Eq. 6 and the payload's share of its alpha are computed
+    once per parameter vector; with m_payload = 0 and g = 0 the results are, to
+    the bit, those of the model before the payload and gravity existed.
     """
     cq, sq, dq, jac, hp, _ = closed_chain(qa, dqa, p)
     gamma = solve2(hp, -ex.constraint_bias(cq, sq, dq, p))
     jac_rows = ca.vec(jac.T)
-    return (ex.reduced_mass(cq, sq, jac_rows, p),
-            ex.reduced_velocity_terms(cq, sq, dq, jac_rows, gamma, p))
+    coupling = ex.payload_chain_constants(p)
+    mass_t = ex.reduced_mass(cq, sq, jac_rows, coupling, p)
+    return mass_t, ex.reduced_bias_terms(cq, sq, dq, jac_rows, gamma, coupling, p)
 
 
 def accelerations(qa, dqa, tau, p, eps):
-    """theta_a'' = M_t^-1 (tau_a - C_t theta_a' - f_a) as an expression."""
-    mass_t, velocity_terms = reduced_terms(qa, dqa, p)
-    return solve2(mass_t, tau - velocity_terms - ex.active_friction(dqa, p, eps))
+    """theta_a'' = M_t^-1 (tau_a - C_t theta_a' - G_t - f_a) as an expression."""
+    mass_t, bias_terms = reduced_terms(qa, dqa, p)
+    return solve2(mass_t, tau - bias_terms - ex.active_friction(dqa, p, eps))
 
 
 def control_torque(x, r, p_model, s):
-    """Computed torque + PID (Eqs. 15-17) with the model parameters."""
+    """Computed torque + PID (Eqs. 15-17) with the model parameters, its payload and gravity."""
     qa, dqa, ie = x[0:2], x[2:4], x[4:6]
-    mass_t, velocity_terms = reduced_terms(qa, dqa, p_model)
-    friction = ex.active_friction(dqa, p_model, s[4]) + velocity_terms
+    mass_t, bias_terms = reduced_terms(qa, dqa, p_model)
+    friction = ex.active_friction(dqa, p_model, s[4]) + bias_terms
     e, de = r[0:2] - qa, r[2:4] - dqa
-    # C_t theta_a' enters Eq. 15 through the friction slot with C_t_hat = 0.
-    return ex.control_torque(ca.vec(mass_t.T), ca.DM.zeros(4), friction,
+    # C_t theta_a' + G_t enter Eq. 15 through the friction slot with C_t_hat = 0 and G_t_hat = 0.
+    return ex.control_torque(ca.vec(mass_t.T), ca.DM.zeros(4), ca.DM.zeros(2), friction,
                              e, de, ie, r[4:6], dqa, s[0:4])
 
 
@@ -110,20 +122,20 @@ def closed_loop_derivative(x, r, p_plant, p_model, s):
 
 FRICTION = ("v1", "v2", "d1", "d2")
 FRICTION_INDICES = tuple(PARAMETERS.index(name) for name in FRICTION)
-if FRICTION_INDICES != tuple(range(N_PARAMETERS - len(FRICTION), N_PARAMETERS)):
-    raise RuntimeError("friction_only_derivative expects v1 v2 d1 d2 last in PARAMETERS")
 
 
 def friction_only_derivative(x, r, p_plant, p_model, s):
     """dx/dt when the plant differs from the model in friction only (v1 v2 d1 d2).
 
-    With M_t and C_t of the model equal to the plant's, Eq. 15 cancels them
-    exactly: theta_a'' = w_c + M_t^-1 (f_a_hat - f_a), half the work of
+    With M_t, C_t and G_t of the model equal to the plant's (payload and
+    gravity included), Eq. 15 cancels them exactly:
+    M_t theta_a'' + C_t theta_a' + G_t + f_a = M_t w_c + C_t theta_a' + G_t + f_a_hat,
+    so theta_a'' = w_c + M_t^-1 (f_a_hat - f_a), half the work of
     ``closed_loop_derivative``.  Only the friction entries of ``p_plant`` are read.
     """
     qa, dqa, ie = x[0:2], x[2:4], x[4:6]
     mass_t, _ = reduced_terms(qa, dqa, p_model)
-    p_friction = ca.vertcat(p_model[:FRICTION_INDICES[0]], p_plant[FRICTION_INDICES[0]:])
+    p_friction = ca.vertcat(*[p_plant[i] if i in FRICTION_INDICES else p_model[i] for i in range(N_PARAMETERS)])
     mismatch = ex.active_friction(dqa, p_model, s[4]) - ex.active_friction(dqa, p_friction, s[4])
     e, de = r[0:2] - qa, r[2:4] - dqa
     w = s[0] * e + s[1] * de + s[2] * ie + s[3] * r[4:6]
@@ -155,6 +167,8 @@ constraint_jacobians = ca.Function("constraint_jacobians", [_q, _p], [_hp, _ha],
 coupled_dynamics = ca.Function("coupled_dynamics", [_q, _dq, _p],
                                list(ex.coupled_dynamics(ca.cos(_q), ca.sin(_q), _dq, _p)),
                                ["q", "dq", "p"], ["M", "C"], _cse)
+coupled_gravity = ca.Function("coupled_gravity", [_q, _p], [ex.coupled_gravity(ca.cos(_q), ca.sin(_q), _p)],
+                              ["q", "p"], ["G"], _cse)
 
 _state = passive_state(_qa, _dqa, _p)
 passive_jacobian = ca.Function("passive_jacobian", [_qa, _p], [_state[3]], ["qa", "p"], ["J"], _cse)
@@ -169,6 +183,8 @@ singularity_measures = ca.Function("singularity_measures", [_qa, _p],
 _mass_t, _coriolis_t = reduced_matrices(_qa, _dqa, _p)
 reduced_dynamics = ca.Function("reduced_dynamics", [_qa, _dqa, _p], [_mass_t, _coriolis_t],
                                ["qa", "dqa", "p"], ["Mt", "Ct"], _cse)
+_gravity_t = reduced_gravity_terms(_qa, _p)
+reduced_gravity = ca.Function("reduced_gravity", [_qa, _p], [_gravity_t], ["qa", "p"], ["Gt"], _cse)
 active_friction = ca.Function("active_friction", [_dqa, _p, _eps], [ex.active_friction(_dqa, _p, _eps)],
                               ["dqa", "p", "eps"], ["f"], _cse)
 forward_dynamics = ca.Function("forward_dynamics", [_qa, _dqa, _tau, _p, _eps],
@@ -176,7 +192,7 @@ forward_dynamics = ca.Function("forward_dynamics", [_qa, _dqa, _tau, _p, _eps],
                                ["qa", "dqa", "tau", "p", "eps"], ["ddqa"], _cse)
 inverse_dynamics = ca.Function(
     "inverse_dynamics", [_qa, _dqa, _ddqa, _p, _eps],
-    [ca.mtimes(_mass_t, _ddqa) + ca.mtimes(_coriolis_t, _dqa) + ex.active_friction(_dqa, _p, _eps)],
+    [ca.mtimes(_mass_t, _ddqa) + ca.mtimes(_coriolis_t, _dqa) + _gravity_t + ex.active_friction(_dqa, _p, _eps)],
     ["qa", "dqa", "ddqa", "p", "eps"], ["tau"], _cse)
 
 _omega, _xi = ca.SX.sym("omega_r"), ca.SX.sym("xi")
