@@ -34,7 +34,7 @@ import time
 
 import numpy as np
 
-from uncertainty import de
+from uncertainty import de, validity
 from uncertainty.certify import CERTIFY_TOLERANCE, BoundCertifier
 from uncertainty.envelope import Envelope, output_values
 from uncertainty.fuzzy import FuzzyNumber, alpha_cut_box
@@ -45,6 +45,7 @@ from uncertainty.polish import BoundPolisher
 from uncertainty.progress import Progress
 from uncertainty.refine import refine, refine_zero_errors
 from uncertainty.result import FuzzyResult
+from uncertainty.scenario import ScenarioError
 from uncertainty.seeds import corners
 from uncertainty.sensitivity import output_sensitivities
 
@@ -337,6 +338,16 @@ def analyze(scenario, progress=None, polish_budget=20):
     Returns
     -------
     uncertainty.result.FuzzyResult
+
+    Raises
+    ------
+    uncertainty.scenario.ScenarioError
+        Before any simulation, when the box of the uncertain parameters holds
+        a plant that is not physically admissible (``uncertainty.validity.check_box``),
+        naming the parameter, the end of its interval and the instant.
+    uncertainty.validity.NonFiniteError
+        When a simulation produces a NaN or an infinite number (the plant's
+        loop closure failed on the way, say), naming the plant and the instant.
     """
     start_time = time.perf_counter()
     report = progress if callable(progress) else Progress(progress)
@@ -346,6 +357,11 @@ def analyze(scenario, progress=None, polish_budget=20):
     numbers = fuzzy_parameters(scenario)
     alpha_levels = np.asarray(scenario.alpha_levels, dtype=float)
     boxes = np.array([alpha_cut_box(numbers, level) for level in alpha_levels])
+    try:  # before any simulation: the widest box (alpha = 0's) holds every plant the analysis simulates
+        validity.check_box(scenario.uncertain, boxes[:, :, 0].min(axis=0), boxes[:, :, 1].max(axis=0), scenario.robot,
+                           simulator.reference[0:2], simulator.stage_times, scenario.simulation.singularity_margin)
+    except validity.BoxError as error:
+        raise ScenarioError(str(error)) from None
     indices = [INDEX[name] for name in scenario.uncertain]
     envelope = Envelope(boxes, len(scenario.analysis.outputs), scenario.simulation.n_steps + 1)
     study = Study(scenario, simulator, envelope, indices)

@@ -12,7 +12,7 @@ from functools import lru_cache
 import numpy as np
 
 from generated import fivebar
-from uncertainty import lanes
+from uncertainty import lanes, validity
 from uncertainty.compiled import NativeFunction
 
 
@@ -40,8 +40,17 @@ def output_sensitivities(simulator, plants, indices):
     (numpy.ndarray, numpy.ndarray)
         y of shape (n_points, n_instants, 6) and dy/dx of shape
         (n_points, n_instants, 6, len(indices)).
+
+    Raises
+    ------
+    uncertainty.validity.PlantError
+        Before any run, for a plant that is not physically admissible
+        (``Simulator.check_plants``); after the runs, as
+        ``uncertainty.validity.NonFiniteError``, for one whose outputs or
+        sensitivities hold a NaN or an infinite number.
     """
     plants = np.ascontiguousarray(np.atleast_2d(np.asarray(plants, dtype=float)))
+    simulator.check_plants(plants)
     n, m = simulator.settings.n_steps, len(indices)
     directions = np.zeros((fivebar.N_PARAMETERS, m), order="F")
     for j, index in enumerate(indices):
@@ -58,6 +67,11 @@ def output_sensitivities(simulator, plants, indices):
             calls += lanes.sensitivity_kernel(m, variant).blocks(rows, x0, r, plants, p_model, s, dt, directions,
                                                                   None, y_all, dy_rows)
     lanes.run_blocks(calls, simulator.n_threads)
+    derivatives = tuple(f"d{output}/d{fivebar.PARAMETERS[index]}" for output in fivebar.OUTPUTS for index in indices)
+    qd = simulator.reference[0:2, ::2]
+    validity.check_finite(plants, simulator.times, simulator.model_parameters,
+                          ((fivebar.OUTPUTS, y_all),) + (((derivatives, dy_rows),) if m else ()),
+                          joint_angles=lambda i: qd - y_all[i, 0:2], margin=simulator.settings.singularity_margin)
     dy_all = dy_rows.reshape(len(plants), 6, m, n + 1).transpose(0, 3, 1, 2) if m else \
         np.empty((len(plants), n + 1, 6, 0))
     return y_all.transpose(0, 2, 1), dy_all

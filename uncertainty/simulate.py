@@ -4,7 +4,10 @@
 parameters, controller, time grid) and runs the RK4 roll-out of
 ``generated.fivebar`` for one plant parameter vector or a batch of them, as
 the lane-vectorised native code of ``uncertainty.lanes`` (several plants per
-SIMD instruction).  ``_native_rollout`` keeps the scalar compiled roll-out of
+SIMD instruction).  Every batch is checked before its runs (the physical
+admissibility of each plant, ``uncertainty.validity.check_plants``) and after
+them (no NaN or infinite number, ``uncertainty.validity.check_finite``).
+``_native_rollout`` keeps the scalar compiled roll-out of
 ``generated.fivebar.rk4_rollout`` for comparisons.
 """
 
@@ -16,7 +19,7 @@ from functools import lru_cache
 import numpy as np
 
 from generated import fivebar
-from uncertainty import lanes
+from uncertainty import lanes, validity
 from uncertainty.compiled import NativeFunction
 from uncertainty.parameters import PARAMETERS, as_parameter_vector
 from uncertainty.trajectory import sample_reference
@@ -208,9 +211,10 @@ class Simulator:
         self.controller = controller or ControllerSettings()
         self.settings = settings or SimulationSettings()
         n = self.settings.n_steps
-        stage_times = np.arange(2 * n + 1) * (self.settings.dt / 2)
+        #: The RK4 stage times t_k = k dt / 2, k = 0..2 n_steps, of ``reference``.
+        self.stage_times = np.arange(2 * n + 1) * (self.settings.dt / 2)
         self.reference, self.xy_reference_stages = sample_reference(
-            trajectory, self.model_parameters, stage_times, self.settings.singularity_margin)
+            trajectory, self.model_parameters, self.stage_times, self.settings.singularity_margin)
         self.times = self.settings.times
         k_p, k_d, k_i = self.controller.gains()
         self.control_vector = np.array([k_p, k_d, k_i, float(self.controller.acceleration_feedforward),
@@ -232,12 +236,34 @@ class Simulator:
         others[list(fivebar.FRICTION_INDICES)] = False
         return np.all(plants[:, others] == self.model_parameters[others], axis=1)
 
+    def check_plants(self, plants):
+        """Refuse the first plant that is not physically admissible (``uncertainty.validity.check_plants``).
+
+        Signs of every parameter, and where a plant's geometry differs from the
+        model's, the closure of its loop beyond the singularity margin at the
+        reference joint angles of every RK4 stage time.
+
+        Raises
+        ------
+        uncertainty.validity.PlantError
+            Naming the plant (its row in the batch), the parameter values at
+            fault and the instant.
+        """
+        validity.check_plants(plants, self.reference[0:2], self.stage_times, self.model_parameters,
+                              self.settings.singularity_margin)
+
     def run(self, plant=None):
         """One run; ``plant`` defaults to the model parameters.
 
         The same code as a batch's (``outputs``), so the same numbers, bit for
         bit; it fills a whole block of lanes, costing about as much as
         `uncertainty.lanes.WIDTH` runs in a batch.
+
+        Raises
+        ------
+        uncertainty.validity.PlantError
+            For a plant that is not physically admissible (``check_plants``), or
+            whose roll-out produced a non-finite number (``NonFiniteError``).
         """
         plant = self.model_parameters if plant is None else as_parameter_vector(plant, "plant parameters")
         states, outputs = self.outputs(plant[None])
@@ -259,12 +285,20 @@ class Simulator:
             differs from the model in friction only runs the friction-only
             roll-out, any other the general one, in blocks of
             `uncertainty.lanes.WIDTH` spread over ``n_threads`` threads.
+
+        Raises
+        ------
+        uncertainty.validity.PlantError
+            Before any run, for the first plant that is not physically
+            admissible (``check_plants``).
+        uncertainty.validity.NonFiniteError
+            After the runs, for the first plant whose states or outputs hold a
+            NaN or an infinite number, naming it and the first such instant.
         """
         plants = np.ascontiguousarray(np.atleast_2d(np.asarray(plants, dtype=float)))
         if plants.ndim != 2 or plants.shape[1] != len(PARAMETERS):
             raise ValueError(f"plants must have shape (n_samples, {len(PARAMETERS)}), got {plants.shape}")
-        if not np.all(np.isfinite(plants)):
-            raise ValueError("plants has non-finite entries")
+        self.check_plants(plants)
         n_samples, n_instants = plants.shape[0], self.settings.n_steps + 1
         # The kernels write each time series contiguously; the arrays returned are views of them.
         states = np.empty((n_samples, 6, n_instants))
@@ -278,10 +312,13 @@ class Simulator:
                 calls += lanes.rollout_kernel(variant).blocks(rows, x0, r, plants, p_model, s, dt, None,
                                                               states, outputs)
         lanes.run_blocks(calls, self.n_threads)
+        validity.check_finite(plants, self.times, self.model_parameters,
+                              ((fivebar.STATE, states), (fivebar.OUTPUTS, outputs)),
+                              joint_angles=lambda i: states[i, 0:2], margin=self.settings.singularity_margin)
         return states.transpose(0, 2, 1), outputs.transpose(0, 2, 1)
 
     def run_batch(self, plants):
-        """Runs for every row of ``plants`` (n_samples x n_parameters)."""
+        """Runs for every row of ``plants`` (n_samples x n_parameters); checked as in ``outputs``."""
         plants = np.atleast_2d(np.asarray(plants, dtype=float))
         states, outputs = self.outputs(plants)
         return BatchResult(self.times, states[:, :, 0:2], states[:, :, 2:4], outputs[:, :, 0:2],
