@@ -2,7 +2,7 @@
 
 The figures are built from small synthetic results (made-up bounds about a
 path through via points that ends at rest, no analysis), for 2, 3 and 7
-alpha-levels and 1, 4 and 22 uncertain parameters.  What is checked is read
+alpha-levels and 1, 4 and all uncertain parameters.  What is checked is read
 back from the returned figures: titles, legend handles against the drawn
 artists, window extents after drawing, and the vertices of the drawn boxes
 against P_ref + M (P_bound - P_ref) computed here from the bounds.
@@ -107,7 +107,7 @@ def close_figures():
     plt.close("all")
 
 
-@pytest.mark.parametrize("uncertain", [("m2_1",), FRICTION, PARAMETERS], ids=["1", "4", "22"])
+@pytest.mark.parametrize("uncertain", [("m2_1",), FRICTION, PARAMETERS], ids=["1", "4", "all"])
 def test_titles_name_the_uncertain_parameters(uncertain):
     result = synthetic_result(uncertain=uncertain)
     for name, fig in envelope_figures(result).items():
@@ -117,7 +117,7 @@ def test_titles_name_the_uncertain_parameters(uncertain):
             assert all(parameter in text for parameter in uncertain), (name, text)
             assert "±5 %" in text
         else:
-            assert "22 fuzzy parameters: l1_1, l1_2" in text and "see meta.json" in text and "±5 %" in text
+            assert f"{len(PARAMETERS)} fuzzy parameters: l1_1, l1_2" in text and "see meta.json" in text and "±5 %" in text
         for title in titles(fig):
             lines = title.split("\n")
             assert len(lines) <= 2 and max(len(line) for line in lines) <= 80, (name, title)
@@ -131,7 +131,7 @@ def test_description_of_mixed_dispersions_and_shapes():
     assert plots.fuzzy_description(("m2_1", "l2_1")) == "fuzzy: m2_1, l2_1"
     assert plots.fuzzy_description(()) == ""
     short = plots.fuzzy_description(PARAMETERS, {"dispersion": {"v1": 5.0}}, width=55)
-    assert short.startswith("22 fuzzy parameters: l1_1") and short.endswith(", ... (see meta.json)")
+    assert short.startswith(f"{len(PARAMETERS)} fuzzy parameters: l1_1") and short.endswith(", ... (see meta.json)")
     assert len(short) <= 55 and "l1_1, l1_2, ..." in short
 
 
