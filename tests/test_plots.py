@@ -117,7 +117,8 @@ def test_titles_name_the_uncertain_parameters(uncertain):
             assert all(parameter in text for parameter in uncertain), (name, text)
             assert "±5 %" in text
         else:
-            assert f"{len(PARAMETERS)} fuzzy parameters: l1_1, l1_2" in text and "see meta.json" in text and "±5 %" in text
+            assert f"{len(PARAMETERS)} fuzzy parameters: l1_1, l1_2" in text
+            assert "see meta.json" in text and "±5 %" in text
         for title in titles(fig):
             lines = title.split("\n")
             assert len(lines) <= 2 and max(len(line) for line in lines) <= 80, (name, title)

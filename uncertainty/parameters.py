@@ -71,6 +71,8 @@ def parse_assignments(text, what="plant parameter"):
         if not sep:
             raise ValueError(f"{what} assignment {item!r} must look like name=value")
         parameter_index(name, what)
+        if name in values:
+            raise ValueError(f"{what} {name!r} is given twice")
         try:
             values[name] = float(value)
         except ValueError:
