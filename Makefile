@@ -25,7 +25,14 @@ test-all: setup
 paper: setup
 	$(VENV)/bin/fivebar analyze --preset paper --out results/paper
 
-bench: setup
+# The benchmarks also need the `bench` extra (pyfuzzy-toolbox), installed once beside the dev one.
+BENCH_STAMP := $(VENV)/.installed-bench
+
+$(BENCH_STAMP): $(STAMP)
+	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[dev,bench]'
+	touch $(BENCH_STAMP)
+
+bench: $(BENCH_STAMP)
 	$(PY) -m bench
 
 lint: setup

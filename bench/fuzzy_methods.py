@@ -2,7 +2,8 @@
 
 Every method runs in this process on the same closed loop (the paper preset:
 v1, v2, d1, d2 triangular +-5 %, alpha = 0, 0.5, 1, 2001 instants, five outputs)
-and is compared with ``bench/reference_envelope.npz`` (``python -m bench.reference``):
+and is compared with ``bench/reference_envelope.npz`` (``python -m bench.reference``,
+rebuilt first when it is missing or stale: ``bench.reference.load_or_build``):
 
 a) the paper's protocol: Differential Evolution (DE/rand/1/bin, population 40,
    100 generations, CR = F = 0.8; ``uncertainty.de``, one batched simulation per
@@ -17,17 +18,22 @@ e) Hanss's transformation method, reduced form (and, as an extra row, its genera
 f) pyfuzzy-toolbox's ``FuzzyODESolver`` on the same closed loop, when it is installed;
 g) ours: ``uncertainty.analyze``.
 
-The error of a method is the largest |bound - reference| over outputs, the
-non-degenerate alpha-levels (0 and 0.5) and instants, relative to the
-reference envelope's peak width for that output and level; its bounds are
-"inner" when they all lie inside the reference envelope, "outer" when they all
-contain it, "mixed" otherwise.
+The reference shares nothing with the analysis but the simulator (none of the
+analysis' points is among its sources).  Ours (g) is rated against it: its
+error is how far the reference beats it (how much it missed), relative to the
+reference envelope's peak width for that output and level, the largest over
+outputs, the non-degenerate alpha-levels (0 and 0.5) and instants.  Every other
+method is rated against the best known value: elementwise the better of the
+reference and this run's analysis (both values actually simulated, so both
+attained); its error is the largest |bound - best known|.  Bounds are "inner"
+when they all lie inside the envelope they are rated against, "outer" when they
+all contain it, "mixed" otherwise.
 """
 
 import contextlib
+import importlib.metadata
 import io
 import itertools
-import resource
 import time
 from dataclasses import dataclass
 
@@ -37,7 +43,7 @@ from scipy.optimize import differential_evolution as scipy_differential_evolutio
 import uncertainty
 from bench import Table
 from bench.reference import COMMAND as REFERENCE_COMMAND
-from bench.reference import load as load_reference
+from bench.reference import load_or_build as load_reference
 from bench.simulation import IVP_OPTIONS, NumpyClosedLoop, solve_ivp_errors
 from uncertainty import de
 from uncertainty.analysis import corners, fuzzy_parameters
@@ -58,6 +64,9 @@ MONTE_CARLO_SAMPLES = 10_000
 CHUNK = 500
 #: A bound within this fraction of the peak width of the reference counts as equal to it.
 INSIDE_TOLERANCE = 1e-9
+#: An instant's e_sum maximum is "off the corners" when it exceeds every corner by more than this
+#: fraction of the peak width.
+OFF_CORNER = 1e-3
 #: pyfuzzy-toolbox: points per uncertain variable of its grid (2 = the corners, its smallest),
 #: and the default of ``FuzzyODESolver.solve`` (for the extrapolation).
 PYFUZZY_GRID_POINTS = 2
@@ -89,9 +98,7 @@ class Problem:
         self.stale = []
         if reference["outputs"] != self.outputs:
             self.stale.append(f"outputs {reference['outputs']} != {self.outputs}")
-        if reference["settings"]["scenario"] != self.scenario.to_dict():
-            self.stale.append("the preset's settings changed since the reference was built")
-        if not np.allclose(reference["boxes"], self.boxes):
+        if not np.allclose(reference["boxes"], self.boxes, rtol=1e-14, atol=0):
             self.stale.append("the alpha-cut boxes differ")
 
     def plants(self, points):
@@ -130,29 +137,41 @@ class Problem:
                     bounds[:, a, :, 1] = np.maximum(bounds[:, a, :, 1], values[mine].max(axis=0))
         return np.where(np.isfinite(bounds), bounds, np.nan)
 
-    def compare(self, bounds, outputs=None):
+    def best_known(self, analysis_bounds):
+        """Elementwise the better of the reference and ``analysis_bounds`` (both simulated values)."""
+        return np.stack([np.minimum(self.reference[..., 0], analysis_bounds[..., 0]),
+                         np.maximum(self.reference[..., 1], analysis_bounds[..., 1])], axis=-1)
+
+    def compare(self, bounds, against=None, outputs=None, missed_only=False):
         """Errors relative to the reference's peak width, and whether the bounds are inner or outer.
 
         Parameters
         ----------
         bounds : numpy.ndarray, shape (n_outputs, n_alpha, n_instants, 2)
             NaN where the method gives no bound (those are skipped).
+        against : numpy.ndarray, optional
+            The envelope to rate against (default: the reference).
         outputs : sequence of str, optional
             Compare only these outputs (default: all).
+        missed_only : bool
+            The error is how far ``against`` beats ``bounds`` (what they missed), not
+            |bounds - against|.
 
         Returns
         -------
         Comparison
         """
+        against = self.reference if against is None else against
         rows = [self.outputs.index(name) for name in (outputs or self.outputs)]
         mine = bounds[rows][:, self.levels]
-        reference = self.reference[rows][:, self.levels]
+        target = against[rows][:, self.levels]
         scale = self.peaks[rows][:, self.levels][:, :, None, None]
         known = np.isfinite(mine)
-        difference = np.where(known, (mine - reference) / scale, 0.0)
-        error = np.abs(difference)
-        beyond = np.maximum(np.maximum(-difference[..., 0], 0.0), np.maximum(difference[..., 1], 0.0))
-        short = np.maximum(np.maximum(difference[..., 0], 0.0), np.maximum(-difference[..., 1], 0.0))
+        difference = np.where(known, (mine - target) / scale, 0.0)
+        # Per bound: how far it lies outside the envelope rated against, and how far inside.
+        beyond = np.maximum(np.stack([-difference[..., 0], difference[..., 1]], axis=-1), 0.0)
+        short = np.maximum(np.stack([difference[..., 0], -difference[..., 1]], axis=-1), 0.0)
+        error = short if missed_only else np.abs(difference)
         tolerance = INSIDE_TOLERANCE
         inside, outside = beyond.max() <= tolerance, short.max() <= tolerance
         kind = "equal" if inside and outside else "inner" if inside else "outer" if outside else "mixed"
@@ -165,20 +184,20 @@ class Problem:
 
 @dataclass(frozen=True)
 class Comparison:
-    """A method's bounds against the reference (errors relative to the reference's peak width).
+    """A method's bounds against an envelope (errors relative to the reference's peak width).
 
     Attributes
     ----------
     worst : float
-        Largest |bound - reference|.
+        Largest error: |bound - envelope|, or how far the envelope beats the bound.
     kind : str
         "equal", "inner", "outer" or "mixed".
     beyond : float
-        Largest amount by which a bound lies outside the reference envelope.
+        Largest amount by which a bound lies outside the envelope.
     n_above_1e3, n_above_1e4 : int
         Bounds whose error exceeds 1e-3 and 1e-4.
     n_beyond : int
-        Bounds outside the reference envelope.
+        Bounds outside the envelope.
     n_bounds : int
         Bounds compared.
     location : tuple
@@ -201,12 +220,10 @@ class Comparison:
 
 
 def ours(problem):
-    """g) ``uncertainty.analyze`` on the preset: (result, measured seconds, peak RSS in MiB after it)."""
+    """g) ``uncertainty.analyze`` on the preset: (result, measured seconds)."""
     start = time.perf_counter()
     result = uncertainty.analyze(problem.scenario, progress=False)
-    seconds = time.perf_counter() - start
-    peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    return result, seconds, peak_mib
+    return result, time.perf_counter() - start
 
 
 def paper_protocol(problem):
@@ -430,6 +447,7 @@ def pyfuzzy(problem):
             bounds[o, a, :, 1] = qd[joint] - solution.y_min[row, joint]
     cuts = {name: tuple(float(v) for v in number.alpha_cut(0.5)) for name, number in params.items()}
     return {"bounds": bounds, "seconds": seconds, "simulations": current["runs"],
+            "version": importlib.metadata.version("pyfuzzy-toolbox"),
             "per_run": seconds / current["runs"],
             "cuts": cuts, "alphas": tuple(float(a) for a in solution.alphas)}
 
@@ -465,7 +483,7 @@ def run():
     bench.Table
     """
     started = time.perf_counter()
-    reference = load_reference()
+    reference, rebuilt_because = load_reference()
     problem = Problem(reference)
     problem.raw(problem.nominal)  # load the compiled roll-out before anything is timed
     n_outputs, n_instants = len(problem.outputs), problem.n_instants
@@ -475,8 +493,9 @@ def run():
                   f"outputs {', '.join(problem.outputs)})",
                   ("method", "simulations", "wall s", "ratio to ours", "worst error / peak", "bounds"))
 
-    result, ours_s, peak_mib = ours(problem)
-    ours_error = problem.compare(result.bounds)
+    result, ours_s = ours(problem)
+    ours_error = problem.compare(result.bounds, missed_only=True)
+    best = problem.best_known(result.bounds)
 
     def add(method, simulations, seconds, error, extrapolated=False):
         table.add_row(method, simulations, _seconds(seconds, extrapolated), _ratio(seconds / ours_s), *error)
@@ -487,7 +506,7 @@ def run():
     paper_runs = 2 * n_levels * n_instants * n_outputs
     paper_simulations = paper["simulations"] // paper["runs"] * paper_runs
     add("a) paper protocol: DE 40 x 100 per instant, bound, level", _count(paper_simulations, True), paper_s,
-        problem.compare(paper["bounds"], (PAPER_OUTPUT,)).cells(f" ({len(paper['instants'])} t)"), True)
+        problem.compare(paper["bounds"], best, (PAPER_OUTPUT,)).cells(f" ({len(paper['instants'])} t)"), True)
 
     ivp = scipy_protocol(problem)
     per_evaluation = ivp["seconds"] / ivp["evaluations"]
@@ -498,30 +517,35 @@ def run():
 
     mc_bounds, mc_simulations, mc_s = monte_carlo(problem)
     add(f"c) Monte Carlo, {MONTE_CARLO_SAMPLES:,} uniform samples per box", _count(mc_simulations), mc_s,
-        problem.compare(mc_bounds).cells())
+        problem.compare(mc_bounds, best).cells())
     vertex_bounds, vertex_simulations, vertex_s = vertex_method(problem)
     add("d) vertex method: 2^n corners per level", _count(vertex_simulations), vertex_s,
-        problem.compare(vertex_bounds).cells())
+        problem.compare(vertex_bounds, best).cells())
     reduced_bounds, reduced_simulations, reduced_s = transformation_reduced(problem)
     add("e) transformation method (Hanss), reduced form", _count(reduced_simulations), reduced_s,
-        problem.compare(reduced_bounds).cells())
+        problem.compare(reduced_bounds, best).cells())
     general_bounds, general_simulations, general_s = transformation_general(problem)
     add("e') transformation method (Hanss), general form", _count(general_simulations), general_s,
-        problem.compare(general_bounds).cells())
+        problem.compare(general_bounds, best).cells())
 
     fuzzy_ode = pyfuzzy(problem)
     if fuzzy_ode is None:
         table.add_row("f) pyfuzzy-toolbox FuzzyODESolver", "-", "-", "-", "not run", "not installed")
     else:
         add(f"f) pyfuzzy-toolbox FuzzyODESolver, {PYFUZZY_GRID_POINTS} grid points", _count(fuzzy_ode["simulations"]),
-            fuzzy_ode["seconds"], problem.compare(fuzzy_ode["bounds"], ("e1", "e2")).cells(" (e1, e2)"))
+            fuzzy_ode["seconds"], problem.compare(fuzzy_ode["bounds"], best, ("e1", "e2")).cells(" (e1, e2)"))
     add("g) ours: uncertainty.analyze", _count(result.n_simulations), ours_s, ours_error.cells())
 
     ivp_ours = output_values(problem.raw(ivp["points"])[:, ivp["instant"]:ivp["instant"] + 1],
                              (PAPER_OUTPUT,))[:, 0, 0]
     o_paper = problem.outputs.index(PAPER_OUTPUT)
     ivp_difference = np.abs(ivp["values"] - ivp_ours).max() / problem.peaks[o_paper, problem.levels[0]]
-    build_s = reference["settings"].get("build_s", float("nan"))
+    settings = reference["settings"]
+    build_s = settings.get("build_s", float("nan"))
+    reference_bounds_refined = settings.get("bounds_searched_locally", 0)
+    o_sum, a_outer = problem.outputs.index("e_sum"), problem.levels[0]
+    corner_excess = (best[o_sum, a_outer, :, 1] - vertex_bounds[o_sum, a_outer, :, 1]) / problem.peaks[o_sum, a_outer]
+    off_corner = int(np.sum(corner_excess > OFF_CORNER))
     generations = problem.scenario.analysis.generations
     population = problem.scenario.analysis.population_per_variable * len(problem.indices)
     notes = [
@@ -546,40 +570,48 @@ def run():
         f"c) seed {SEED}; each level's bounds from its own samples. d), e), e') alpha = 1 is the nominal run; "
         f"e) reuses the corners of alpha = 0.5 and the nominal at alpha = 0; e') at alpha = 0 combines 5 values per "
         f"variable (both cuts' endpoints and the nominal), 5^{len(problem.indices)} points.",
-        "error: max over outputs, alpha = 0 and 0.5, instants of |bound - reference| / (peak width of the "
-        "reference for that output and level); inner = every bound inside the reference envelope, outer = every "
-        f"bound containing it, mixed = some of each, equal = all within {INSIDE_TOLERANCE:g}.",
-        f"reference: bench/reference_envelope.npz, rebuilt by `{REFERENCE_COMMAND}` "
-        f"({reference['settings'].get('n_simulations', 0):,} simulations in {build_s:.0f} s): union of a "
-        f"{reference['settings'].get('grid_points_per_variable')}^4 grid, "
-        f"{reference['settings'].get('edge_points')} points on every edge with "
-        f"{reference['settings'].get('jumps_bisected', 0)} jumps between them bisected "
-        f"{reference['settings'].get('jump_bisections', 0)} times, ours' bound arguments (so ours' error is how "
-        f"far the independent sources beat it) and Nelder-Mead on the "
-        f"{reference['settings'].get('refined_per_output_and_level')} most disputed bounds per output and level.",
+        "error, relative to the reference's peak width for the output and level, max over outputs, alpha = 0 "
+        "and 0.5 and instants: for g) (ours) how far the independent reference beats it (what it missed); for "
+        "every other method |bound - best known|, the best known value being elementwise the better of the "
+        "reference and this run's g) (both simulated values, so both attained). inner = every bound inside the "
+        f"envelope rated against, outer = every bound containing it, mixed = some of each, equal = all within "
+        f"{INSIDE_TOLERANCE:g}.",
+        "reference: bench/reference_envelope.npz, "
+        + (f"REBUILT in this run ({'; '.join(rebuilt_because)}): " if rebuilt_because else
+           "stored (the scenario and the simulator fingerprint match): ")
+        + f"{settings.get('n_simulations', 0):,} simulations in {build_s:.0f} s by `{REFERENCE_COMMAND}`; "
+        f"union of a {settings.get('grid_points_per_variable')}^{len(problem.indices)} grid, "
+        f"{settings.get('sobol_points_per_level', 0):,} Sobol points per level, {settings.get('edge_points')} "
+        f"points on every edge with {settings.get('jumps_bisected', 0)} jumps between them bisected "
+        f"{settings.get('jump_bisections', 0)} times, and local searches (Nelder-Mead; a kink search for the e_sum "
+        f"minima) on {reference_bounds_refined:,} bounds. None of the analysis' points is among its sources.",
         f"g) result.wall_s = {result.wall_s:.1f} s, measured {ours_s:.1f} s (the ratio column uses the measured); "
-        f"counts: {result.counts.get('certified')} of {result.counts.get('bounds')} bounds certified; peak memory "
-        f"of the process after ours (ru_maxrss): {peak_mib:.0f} MiB. Against the reference: "
-        f"{ours_error.n_above_1e3} of {ours_error.n_bounds} bounds off by more than 1e-3 of the peak, "
-        f"{ours_error.n_above_1e4} by more than 1e-4; worst: {ours_error.location[0]} alpha = "
+        f"{result.n_simulations:,} simulations, {result.counts.get('sensitivity_runs', 0):,} of them with forward "
+        f"sensitivities; {result.counts.get('certified')} of {result.counts.get('bounds')} bounds certified. "
+        f"Against the reference: {ours_error.n_above_1e3} of {ours_error.n_bounds} bounds missed by more than 1e-3 "
+        f"of the peak, {ours_error.n_above_1e4} by more than 1e-4; worst: {ours_error.location[0]} alpha = "
         f"{ours_error.location[1]:g} t = {ours_error.location[2]:.3f} s {ours_error.location[3]}"
-        + (f"; {ours_error.n_beyond} bounds lie outside the reference (by up to {ours_error.beyond:.1e}), "
-           f"i.e. the reference is not exhaustive there (rebuild it)." if ours_error.n_beyond else "."),
+        + (f"; {ours_error.n_beyond} bounds beat the reference (by up to {ours_error.beyond:.1e}), where "
+           f"the reference is not exhaustive." if ours_error.n_beyond else "."),
+        f"off the corners: at {off_corner} of the {n_instants} instants the best known e_sum maximum at alpha = "
+        f"{problem.alpha_levels[problem.levels[0]]:g} exceeds every corner of the box by more than {OFF_CORNER:g} of "
+        f"the peak, by up to {corner_excess.max():.3f} of it.",
     ]
     if fuzzy_ode is None:
-        notes.append("f) pyfuzzy-toolbox is not installed (`pip install pyfuzzy-toolbox` to include it; it is not a "
-                     "dependency of this project).")
+        notes.append("f) pyfuzzy-toolbox is not installed (`pip install -e '.[bench]'`, which `make bench` does, "
+                     "includes it; it is not a dependency of the toolkit).")
     else:
         default_runs = n_levels * PYFUZZY_DEFAULT_GRID_POINTS ** len(problem.indices) + 1
         cut = next(iter(fuzzy_ode["cuts"].items()))
         notes.append(
-            f"f) FuzzyODESolver(n_alpha_cuts=3, t_eval = the {n_instants} instants, RK45 rtol 1e-6 (its default), "
+            f"f) pyfuzzy-toolbox {fuzzy_ode['version']}: FuzzyODESolver(n_alpha_cuts=3, t_eval = the {n_instants} "
+            f"instants, RK45 rtol 1e-6 (its default), "
             f"n_jobs=1).solve('standard', n_grid_points={PYFUZZY_GRID_POINTS}): {fuzzy_ode['simulations']} solve_ivp "
             f"runs, {fuzzy_ode['per_run']:.2f} s each; it bounds each state separately, so only e1 and e2 "
             f"(= reference - joint angle) follow, not e_sum, xp, yp. Its alpha-cuts come from a 100-point grid of "
             f"the support: the 0.5-cut of {cut[0]} is [{cut[1][0]:.4f}, {cut[1][1]:.4f}]. With its default "
             f"n_grid_points = {PYFUZZY_DEFAULT_GRID_POINTS}: {default_runs:,} runs, about "
-            f"{_duration(default_runs * fuzzy_ode['per_run'])}. Where its bounds lie outside the reference, the "
+            f"{_duration(default_runs * fuzzy_ode['per_run'])}. Where its bounds lie outside the best known, the "
             f"difference is the integrator (its adaptive RK45 against the preset's fixed-step RK4, dt = 1 ms, "
             f"near the joint-velocity reversals), not its search.")
     if problem.stale:

@@ -20,12 +20,14 @@ Compares, on the same plant vectors (friction v1 v2 d1 d2 within +-5 %):
 - the generated friction-only roll-out in CasADi's virtual machine (no native code);
 - the obvious Python approach: ``scipy.integrate.solve_ivp`` on a closed loop
   written here in numpy, independently of derive/ and generated/ (circle
-  intersection, Eq. 7 M and C, constraint Jacobian and bias).  Being adaptive
-  and tight it is also a check of ours: its tracking error must agree.
+  intersection, Eq. 7 M and C, constraint Jacobian and bias), at rtol 1e-8 and
+  at rtol 1e-6 (pyfuzzy-toolbox's default).  Being adaptive and tight it is also
+  a check of ours: its tracking error must agree.
 
-The slow methods run on a sample and are extrapolated linearly (marked ``*``).
-The notes add the cost of a forward-sensitivity run (``output_sensitivities``)
-per plant, lanes against the scalar ``sensitivity_function``.
+Every method runs on all the plants (nothing is extrapolated).  The notes add
+the cost of a forward-sensitivity run (``output_sensitivities``) per plant,
+lanes against the scalar ``sensitivity_function``, and the difference from
+solve_ivp of our RK4 at half the step (its convergence).
 """
 
 import time
@@ -40,11 +42,10 @@ from uncertainty import lanes
 from uncertainty.compiled import compile_function
 from uncertainty.parameters import INDEX, paper_vector
 from uncertainty.sensitivity import output_sensitivities, sensitivity_function
-from uncertainty.simulate import Simulator, _native_rollout
+from uncertainty.simulate import SimulationSettings, Simulator, _native_rollout
 from uncertainty.trajectory import Circle, reference_function
 
 N_TRAJECTORIES = 64
-N_SAMPLE = 4
 REPEATS = 10
 SEED = 20261213
 DISPERSION = 0.05
@@ -58,6 +59,10 @@ GENERAL_THREADS = 2
 SENSITIVITY_CASES = (("friction-only", ("v1", "v2", "d1", "d2")), ("general", ("m2_1", "v1", "d1")))
 N_SENSITIVITY = 16
 IVP_OPTIONS = {"method": "RK45", "rtol": 1e-8, "atol": 1e-10, "dense_output": False}
+#: The defaults of pyfuzzy-toolbox's ``FuzzyODESolver`` (RK45, rtol 1e-6, atol 1e-9).
+PYFUZZY_IVP_OPTIONS = {"method": "RK45", "rtol": 1e-6, "atol": 1e-9, "dense_output": False}
+#: RK4 step of the convergence check (half the preset's).
+HALF_STEP = 5e-4
 
 
 def plant_vectors(n, seed=SEED, dispersion=DISPERSION):
@@ -242,7 +247,7 @@ class NumpyClosedLoop:
         return np.array([self.joint_reference(t)[0] - state[0:2] for t, state in zip(times, x.T, strict=True)])
 
 
-def solve_ivp_errors(simulator, plant):
+def solve_ivp_errors(simulator, plant, options=None):
     """Tracking error of one plant by ``solve_ivp`` on `NumpyClosedLoop`, at the simulator's instants.
 
     Parameters
@@ -250,6 +255,8 @@ def solve_ivp_errors(simulator, plant):
     simulator : uncertainty.simulate.Simulator
         Gives the trajectory, the model parameters, the initial state and the instants.
     plant : numpy.ndarray, shape (n_parameters,)
+    options : dict, optional
+        Keywords of ``solve_ivp`` (default `IVP_OPTIONS`).
 
     Returns
     -------
@@ -258,7 +265,8 @@ def solve_ivp_errors(simulator, plant):
     """
     loop = NumpyClosedLoop(plant, simulator.model_parameters, simulator.trajectory)
     times = simulator.times
-    solution = solve_ivp(loop, (times[0], times[-1]), simulator.initial_state, t_eval=times, **IVP_OPTIONS)
+    solution = solve_ivp(loop, (times[0], times[-1]), simulator.initial_state, t_eval=times,
+                         **(IVP_OPTIONS if options is None else options))
     if not solution.success:
         raise RuntimeError(f"solve_ivp failed: {solution.message}")
     return loop.tracking_error(solution.y, solution.t), solution.nfev
@@ -417,10 +425,13 @@ def time_casadi_vm(simulator, plants):
     return time.perf_counter() - start, np.stack(errors)
 
 
-def time_solve_ivp(simulator, plants):
-    """``solve_ivp`` on the numpy closed loop, once per plant; returns (seconds, e, mean evaluations)."""
+def time_solve_ivp(simulator, plants, options=None):
+    """``solve_ivp`` (``options``, default `IVP_OPTIONS`) on the numpy closed loop, once per plant.
+
+    Returns (seconds, e, mean right-hand-side evaluations).
+    """
     start = time.perf_counter()
-    runs = [solve_ivp_errors(simulator, plant) for plant in plants]
+    runs = [solve_ivp_errors(simulator, plant, options) for plant in plants]
     seconds = time.perf_counter() - start
     return seconds, np.stack([e for e, _ in runs]), float(np.mean([n for _, n in runs]))
 
@@ -455,7 +466,6 @@ def run():
     """
     started = time.perf_counter()
     plants = plant_vectors(N_TRAJECTORIES)
-    sample = np.arange(N_SAMPLE)
     all_rows = np.arange(N_TRAJECTORIES)
     simulator = Simulator(Circle(), paper_vector())
     single = Simulator(Circle(), paper_vector(), n_threads=1)
@@ -472,8 +482,11 @@ def run():
     _, scalar_general_1_s, scalar_general_1_errors = time_forced(scalar_outputs, simulator, plants, False, 1)
     loop_s, loop_errors = time_run_loop(simulator, plants)
     external_s, external_errors = time_casadi_external(simulator, plants)
-    vm_s, vm_errors = time_casadi_vm(simulator, plants[sample])
-    ivp_s, ivp_errors, ivp_evaluations = time_solve_ivp(simulator, plants[sample])
+    vm_s, vm_errors = time_casadi_vm(simulator, plants)
+    ivp_s, ivp_errors, ivp_evaluations = time_solve_ivp(simulator, plants)
+    loose_s, loose_errors, loose_evaluations = time_solve_ivp(simulator, plants, PYFUZZY_IVP_OPTIONS)
+    half_step = Simulator(Circle(), paper_vector(), settings=SimulationSettings(dt=HALF_STEP))
+    half_step_errors = half_step.outputs(plants)[1][:, ::round(simulator.settings.dt / HALF_STEP), 0:2]
     sensitivities = [(label, names, time_sensitivities(simulator, plants[:N_SENSITIVITY], names))
                      for label, names in SENSITIVITY_CASES]
 
@@ -501,14 +514,18 @@ def run():
                                    N_TRAJECTORIES, scalar_general_1_errors, all_rows)
     rows.add("ours unbatched: loop of Simulator.run", loop_s, N_TRAJECTORIES, loop_errors, all_rows)
     rows.add("casadi.external roll-out, CasADi call, numpy in", external_s, N_TRAJECTORIES, external_errors, all_rows)
-    rows.add("CasADi VM: generated rk4_rollout, not compiled", vm_s, N_SAMPLE, vm_errors, sample)
-    rows.add("scipy solve_ivp RK45 (rtol 1e-8) + numpy RHS", ivp_s, N_SAMPLE, ivp_errors, sample)
+    rows.add("CasADi VM: generated rk4_rollout, not compiled", vm_s, N_TRAJECTORIES, vm_errors, all_rows)
+    rows.add(f"scipy solve_ivp RK45 (rtol {IVP_OPTIONS['rtol']:g}) + numpy RHS", ivp_s, N_TRAJECTORIES, ivp_errors,
+             all_rows)
+    rows.add(f"scipy solve_ivp RK45 (rtol {PYFUZZY_IVP_OPTIONS['rtol']:g}, pyfuzzy-toolbox's default) + numpy RHS",
+             loose_s, N_TRAJECTORIES, loose_errors, all_rows)
     kernel = lanes.rollout_kernel(True)
+    full_step_difference = np.abs(reference_errors - ivp_errors).max()
+    half_step_difference = np.abs(half_step_errors - ivp_errors).max()
 
     table.notes.extend([
-        f"* measured on {N_SAMPLE} plants and extrapolated linearly to {N_TRAJECTORIES}.",
-        f"ours, before lanes and casadi.external: warm-up call first, then best of {REPEATS}; "
-        f"the VM and solve_ivp: one pass over the sample.",
+        f"every row measured on all {N_TRAJECTORIES} plants. Ours, before lanes and casadi.external: warm-up call "
+        f"first, then best of {REPEATS}; the VM and solve_ivp: one pass.",
         "friction-only rows: Simulator picks rk4_rollout(n, friction_only=True) itself (every plant equals the "
         "model but for v1 v2 d1 d2); casadi.external and the VM run that roll-out too.",
         f"lanes: {lanes.WIDTH} plants per block, {'vectorised (libmvec)' if kernel.vectorised else 'PORTABLE scalar'}"
@@ -526,9 +543,16 @@ def run():
           f"lanes {lanes_ms:.2f} ms per plant, scalar {scalar_sens_ms:.2f} ms ({scalar_sens_ms / lanes_ms:.2f}x); "
           f"max |dy| difference {difference:.1e} of the peak."
           for label, names, (lanes_ms, scalar_sens_ms, difference) in sensitivities),
-        f"solve_ivp: {ivp_evaluations:.0f} right-hand-side evaluations per trajectory on average; largest |e| "
-        f"difference at t = {worst_instant(ivp_errors, reference_errors[sample], simulator.times):.3f} s "
-        f"(peak |e| of ours on the sample: {np.abs(reference_errors[sample]).max():.2e} rad).",
+        f"solve_ivp rtol {IVP_OPTIONS['rtol']:g} (atol {IVP_OPTIONS['atol']:g}): {ivp_evaluations:.0f} "
+        f"right-hand-side evaluations per trajectory on average, largest |e| difference from ours at "
+        f"t = {worst_instant(ivp_errors, reference_errors, simulator.times):.3f} s; rtol "
+        f"{PYFUZZY_IVP_OPTIONS['rtol']:g} (atol {PYFUZZY_IVP_OPTIONS['atol']:g}): {loose_evaluations:.0f} "
+        f"evaluations, {np.abs(loose_errors - ivp_errors).max():.1e} rad from rtol {IVP_OPTIONS['rtol']:g} "
+        f"(peak |e| of ours: {np.abs(reference_errors).max():.2e} rad).",
+        f"convergence of our RK4: at dt = {1e3 * HALF_STEP:g} ms its |e| is {half_step_difference:.1e} rad from "
+        f"solve_ivp rtol {IVP_OPTIONS['rtol']:g} ({full_step_difference:.1e} rad at dt = "
+        f"{1e3 * simulator.settings.dt:g} ms; ratio {full_step_difference / half_step_difference:.1f}, "
+        f"16 for fourth order).",
         f"whole benchmark: {time.perf_counter() - started:.1f} s.",
     ])
     return table

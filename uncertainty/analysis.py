@@ -70,6 +70,8 @@ POINTS_PER_EDGE = 9
 CHUNK = 256
 #: Sensitivity runs per batch (about 0.5 MB each).
 SENSITIVITY_CHUNK = 128
+#: The stages after the seeds, in their order; ``analyze(stages=...)`` runs a subset (ablation studies).
+STAGES = ("segments", "zero_error", "differential_evolution", "certification")
 
 
 def fuzzy_parameters(scenario):
@@ -321,7 +323,7 @@ def _certify_and_polish(study, boxes, levels, budget, progress, timer):
             "certify_tolerance": CERTIFY_TOLERANCE}
 
 
-def analyze(scenario, progress=None, polish_budget=20):
+def analyze(scenario, progress=None, polish_budget=20, stages=STAGES):
     """Fuzzy response of a scenario: bounds of every output at every alpha-level and instant.
 
     Parameters
@@ -333,6 +335,11 @@ def analyze(scenario, progress=None, polish_budget=20):
         At most this many uncertified bounds are polished by IPOPT (largest
         predicted gain first, stopping after ``MAX_FAILED_POLISHES`` failures
         in a row); the others are reported in ``counts``.
+    stages : collection of str
+        Internal, for ablation studies (``python -m bench ablations``): the stages
+        of `STAGES` to run after the seeds; default all of them.
+        "certification" stands for certification, refinement and polish, which
+        also need ``[analysis] polish``.
 
     Returns
     -------
@@ -351,6 +358,9 @@ def analyze(scenario, progress=None, polish_budget=20):
     study = Study(scenario, simulator, envelope, indices)
     rng = de.make_rng(scenario.analysis.seed)
 
+    unknown_stages = sorted(set(stages) - set(STAGES))
+    if unknown_stages:
+        raise ValueError(f"stages: unknown {', '.join(map(repr, unknown_stages))}; known: {', '.join(STAGES)}")
     timer = StageTimer()
     nominal = np.array([number.nominal for number in numbers])
     with timer("seeds"):
@@ -364,8 +374,9 @@ def analyze(scenario, progress=None, polish_budget=20):
     starts = start_values = None
     if lattice is not None:
         lower_outputs = np.array([name != "e_sum" for name in scenario.analysis.outputs])
-        with timer("segments"):
-            segments = refine_segments(study, lattice, values, lower_outputs=lower_outputs, progress=report)
+        if "segments" in stages:
+            with timer("segments"):
+                segments = refine_segments(study, lattice, values, lower_outputs=lower_outputs, progress=report)
         # The lattice and its e_sum at every instant: starting points of the zero-error search.
         starts, first = np.unique(lattice.reshape(-1, lattice.shape[2]), axis=0, return_index=True)
         if "e_sum" in scenario.analysis.outputs:
@@ -375,13 +386,16 @@ def analyze(scenario, progress=None, polish_budget=20):
         starts = np.unique(np.vstack([corners(box) for box in boxes]), axis=0)
 
     levels = [a for a in range(len(alpha_levels)) if np.any(boxes[a][:, 1] > boxes[a][:, 0])]
-    with timer("zero_error"):
-        zero_errors = refine_zero_errors(study, boxes, levels, starts=starts, start_values=start_values,
-                                         alpha_levels=alpha_levels, progress=report)
-    with timer("differential_evolution"):
-        n_de_runs, n_de_generations = _global_search(study, boxes, alpha_levels, scenario.analysis, rng, report)
+    zero_errors, n_de_runs, n_de_generations = {"simulations": 0}, 0, 0
+    if "zero_error" in stages:
+        with timer("zero_error"):
+            zero_errors = refine_zero_errors(study, boxes, levels, starts=starts, start_values=start_values,
+                                             alpha_levels=alpha_levels, progress=report)
+    if "differential_evolution" in stages:
+        with timer("differential_evolution"):
+            n_de_runs, n_de_generations = _global_search(study, boxes, alpha_levels, scenario.analysis, rng, report)
     counts = {"bounds": 0, "certified": 0, "polished": 0, "improved_by_polish": 0, "uncertified_left": None}
-    if scenario.analysis.polish:
+    if scenario.analysis.polish and "certification" in stages:
         counts = _certify_and_polish(study, boxes, levels, polish_budget, report, timer)
     counts["zero_error_simulations"] = zero_errors["simulations"]
     counts["sensitivity_runs"] = study.n_sensitivity_runs
