@@ -17,7 +17,6 @@ two checks of the switching surface that shapes the e_sum maximum at t = 0.948 s
 lies along v1 when the RK4 step is halved and quartered).
 """
 
-import json
 import subprocess
 import sys
 import time
@@ -53,8 +52,10 @@ SWITCH_SCAN_POINTS = 257
 SWITCH_BISECTIONS = 48
 SWITCH_STEPS = (1e-3, 5e-4, 2.5e-4)
 #: A process that only runs the analysis, and one that only loads it and simulates once (the baseline).
+#: It prints VmHWM, the peak resident set of its own address space (ru_maxrss would count the memory of
+#: the benchmark process it was forked from).
 MEMORY_SCRIPT = """
-import json, resource, sys
+import pathlib, re, sys
 import numpy as np
 import uncertainty
 from uncertainty.scenario import preset
@@ -63,7 +64,7 @@ if sys.argv[1] == "analyze":
     uncertainty.analyze(scenario, progress=False)
 else:
     scenario.simulator().outputs(np.asarray(scenario.robot, dtype=float)[None])
-print(json.dumps(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss))
+print(re.search(r"VmHWM:\\s*(\\d+) kB", pathlib.Path("/proc/self/status").read_text()).group(1))
 """
 
 
@@ -89,9 +90,12 @@ def missed(bounds, reference, levels):
 
 
 def peak_memory_mib(mode):
-    """ru_maxrss (MiB) of a fresh process running `MEMORY_SCRIPT` in ``mode`` ("analyze" or "baseline")."""
+    """Peak resident memory (MiB) of a fresh process running `MEMORY_SCRIPT` in ``mode`` ("analyze" or "baseline").
+
+    Linux only (``/proc/self/status``).
+    """
     done = subprocess.run([sys.executable, "-c", MEMORY_SCRIPT, mode], capture_output=True, text=True, check=True)
-    return json.loads(done.stdout.strip().splitlines()[-1]) / 1024
+    return int(done.stdout.strip().splitlines()[-1]) / 1024
 
 
 def e_sum_at(simulator, robot, names, points, k):
@@ -204,9 +208,7 @@ def run():
 
     default = results[VARIANTS[0][0]]
     one, hundred = (results[label]["result"] for label, *_ in VARIANTS[4:6])
-    peaks = np.max(reference[..., 1] - reference[..., 0], axis=2)[:, :, None]
-    hundred_beats = np.stack([(one.bounds[..., 0] - hundred.bounds[..., 0]) / peaks,
-                              (hundred.bounds[..., 1] - one.bounds[..., 1]) / peaks], axis=-1)[:, default["levels"]]
+    hundred_beats = -missed(hundred.bounds, one.bounds, default["levels"])  # relative to the 1-generation peaks
     counts = default["result"].counts
     memory, baseline = peak_memory_mib("analyze"), peak_memory_mib("baseline")
     perturbed = perturbations(default["result"])
@@ -228,7 +230,7 @@ def run():
         f"{BEATS:g} of the peak: {int(np.sum(hundred_beats > BEATS))}, where 1 beat 100: "
         f"{int(np.sum(hundred_beats < -BEATS))}; largest gain of 100 over 1: {max(hundred_beats.max(), 0.0):.1e} of "
         f"the peak.",
-        f"peak memory (ru_maxrss) of a fresh process running only the analysis: {memory:.0f} MiB; of one that "
+        f"peak memory (VmHWM) of a fresh process running only the analysis: {memory:.0f} MiB; of one that "
         f"only loads the toolkit and simulates once: {baseline:.0f} MiB.",
         f"switching surface at t = {SWITCH_INSTANT_S:g} s: the default's e_sum maximum at alpha = 0 lies at "
         f"{', '.join(f'{name} = {value:.8g}' for name, value in zip(names, perturbed['point']))}; "
