@@ -5,10 +5,12 @@ The usual entry points::
     import uncertainty
     scenario = uncertainty.scenario.preset("paper")
     result = uncertainty.analyze(scenario)
+    dataset = uncertainty.study("study.toml", "results/study")   # many analyses: an xarray.Dataset
 """
 
 from uncertainty import scenario
 from uncertainty.analysis import analyze
 from uncertainty.result import FuzzyResult
+from uncertainty.study_run import study
 
-__all__ = ["analyze", "scenario", "FuzzyResult"]
+__all__ = ["analyze", "scenario", "study", "FuzzyResult"]

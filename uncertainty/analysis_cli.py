@@ -1,6 +1,6 @@
 """``fivebar analyze``: the fuzzy analysis of a preset or scenario file, with Figs. 6-9."""
 
-from uncertainty import plots
+from uncertainty import plots, xarray_io
 from uncertainty.analysis import analyze
 from uncertainty.cli_output import StagedOutput, add_run_arguments, non_negative_int, save_figure, select_scenario
 from uncertainty.progress import Progress
@@ -36,9 +36,15 @@ def summary_table(result):
     return "\n".join(lines)
 
 
-def write_result(result, directory, magnification=None):
-    """The contract files of an analysis: ``FuzzyResult.save`` and the figures its outputs allow."""
+def write_result(result, directory, magnification=None, figures=True):
+    """The contract files of an analysis: ``FuzzyResult.save``, ``envelope.nc`` and the figures its outputs allow.
+
+    ``figures=False`` writes the files without the figures (a study's cases, on request).
+    """
     result.save(directory)
+    xarray_io.write_netcdf(result.to_xarray(), directory / "envelope.nc")
+    if not figures:
+        return
     save_figure(result.plot_workspace(), directory / "fig6_workspace.png")
     save_figure(result.plot_joint_reference(), directory / "fig7_joint_reference.png")
     if {"e1", "e2"} <= set(result.outputs):

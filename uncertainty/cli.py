@@ -1,8 +1,9 @@
-"""Command line ``fivebar``: ``simulate`` (one closed-loop run) and ``analyze`` (the fuzzy analysis).
+"""Command line ``fivebar``: ``simulate`` (one closed-loop run), ``analyze`` (the fuzzy analysis), ``study``.
 
 ``fivebar simulate --preset paper --out DIR`` or ``fivebar simulate SCENARIO.toml --out DIR``
 writes ``DIR/simulation.csv``, ``DIR/simulation.json`` and Figs. 6-7; ``--plant v1=105,d2=47.5``
-sets plant values while the controller keeps the scenario's nominal model.
+sets plant values while the controller keeps the scenario's nominal model.  ``fivebar study
+STUDY.toml --out DIR`` runs many analyses (``uncertainty.study_cli``).
 
 A bad input (scenario, plant values, output directory) is one line on stderr and exit
 code 2, and nothing is written; Ctrl-C is one line and exit code 130.  Any other
@@ -13,7 +14,7 @@ import argparse
 import json
 import sys
 
-from uncertainty import analysis_cli, plots
+from uncertainty import analysis_cli, plots, study_cli
 from uncertainty.cli_output import OutputError, StagedOutput, add_run_arguments, save_figure, select_scenario
 from uncertainty.parameters import parse_assignments, with_values
 from uncertainty.result import versions
@@ -25,6 +26,7 @@ EPILOG = """examples:
   fivebar analyze --preset paper --out results/paper
   fivebar analyze my_robot.toml --out results/mine --overwrite
   fivebar simulate --preset paper --out run --plant v1=105,d2=47.5
+  fivebar study examples/study_omega_friction.toml --out results/study
 
 An output directory is written whole or not at all: a failed or interrupted run
 leaves it as it was. Exit codes: 0 done, 2 bad input, 130 interrupted (Ctrl-C)."""
@@ -85,6 +87,7 @@ def build_parser():
                           "nominal model)")
     sim.set_defaults(run=simulate)
     analysis_cli.add_parser(commands)
+    study_cli.add_parser(commands)
     return parser
 
 

@@ -5,8 +5,15 @@ generated/ run several times faster as C.  ``compile_function`` writes the
 function's C code, builds it with the system C compiler into a cache directory
 keyed by a hash of that code and the flags, and loads it with
 ``casadi.external``.  A second process finds the library already built.
+
+The cache is safe for several processes (a study's workers, say) that need
+the same library at once: a library is compiled into a private partial file
+and renamed into place whole, so none is ever read half-written, and its
+build holds an exclusive lock (``build_lock``), so the others wait for it and
+load the one library instead of compiling it again.
 """
 
+import contextlib
 import ctypes
 import hashlib
 import os
@@ -28,6 +35,40 @@ def cache_directory():
     if root:
         return pathlib.Path(root)
     return pathlib.Path(os.environ.get("XDG_CACHE_HOME", pathlib.Path.home() / ".cache")) / "fivebar-fuzzy"
+
+
+@contextlib.contextmanager
+def build_lock(library):
+    """Hold the exclusive lock for building ``library``: a ``flock`` on ``<library>.lock`` beside it.
+
+    The kernel releases the lock when its holder exits, even when killed, so a
+    crashed build never blocks another.  Where ``fcntl`` is missing (not POSIX)
+    there is no lock: concurrent builds then compile twice, which the private
+    partial files and the atomic rename keep harmless.
+
+    Parameters
+    ----------
+    library : pathlib.Path
+        The library to be built; its directory must exist.
+    """
+    try:
+        import fcntl
+    except ImportError:
+        yield
+        return
+    # "a": create the lock file if needed, never truncate one that another process holds.
+    with open(library.with_suffix(".lock"), "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def remove_quietly(path):
+    """Delete a file if it exists (a partial build left by an error)."""
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(path)
 
 
 def compiler():
@@ -72,25 +113,30 @@ def build_library(function, name=None, with_jacobian=False):
     library = directory / f"{name}_{key}.so"
     if library.exists():
         return library
-    with tempfile.TemporaryDirectory() as tmp:
-        source = pathlib.Path(tmp) / f"{name}.c"
-        generator = ca.CodeGenerator(source.name, {"with_header": False})
-        generator.add(function)
-        if with_jacobian:
-            generator.add(function.jacobian())  # named jac_<name>: casadi.external finds it
-        generator.generate(tmp + os.sep)
-        directory.mkdir(parents=True, exist_ok=True)
-        # A private partial file: other threads or processes may build the same library at once.
-        handle, partial = tempfile.mkstemp(prefix=f".{name}_", suffix=".so", dir=directory)
-        os.close(handle)
-        result = subprocess.run([cc, *CFLAGS, str(source), "-o", partial, "-lm"],
-                                capture_output=True, text=True)
-        if result.returncode != 0:
-            os.unlink(partial)
-            warnings.warn(f"compiling {name} failed; running CasADi's virtual machine:\n{result.stderr[-2000:]}",
-                          stacklevel=3)
-            return None
-        os.replace(partial, library)
+    directory.mkdir(parents=True, exist_ok=True)
+    with build_lock(library):
+        if library.exists():  # built by another process while this one waited for the lock
+            return library
+        with tempfile.TemporaryDirectory() as tmp:
+            source = pathlib.Path(tmp) / f"{name}.c"
+            generator = ca.CodeGenerator(source.name, {"with_header": False})
+            generator.add(function)
+            if with_jacobian:
+                generator.add(function.jacobian())  # named jac_<name>: casadi.external finds it
+            generator.generate(tmp + os.sep)
+            # A private partial file, renamed into place only once complete.
+            handle, partial = tempfile.mkstemp(prefix=f".{name}_", suffix=".so", dir=directory)
+            os.close(handle)
+            try:
+                result = subprocess.run([cc, *CFLAGS, str(source), "-o", partial, "-lm"],
+                                        capture_output=True, text=True)
+                if result.returncode != 0:
+                    warnings.warn(f"compiling {name} failed; running CasADi's virtual machine:\n"
+                                  f"{result.stderr[-2000:]}", stacklevel=3)
+                    return None
+                os.replace(partial, library)
+            finally:
+                remove_quietly(partial)
     return library
 
 

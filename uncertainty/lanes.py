@@ -40,7 +40,7 @@ import casadi as ca
 import numpy as np
 
 from generated import fivebar
-from uncertainty.compiled import cache_directory, compiler
+from uncertainty.compiled import build_lock, cache_directory, compiler, remove_quietly
 
 #: Plants per block (doubles per 512-bit vector).
 WIDTH = 8
@@ -269,7 +269,19 @@ def math_imports(library):
 
 
 def _compile(name, source, flags, libraries, check):
-    """Build ``source`` into the cache (or find it there); returns (path or None, error text)."""
+    """Build ``source`` into the cache (or find it there); returns (path or None, error text).
+
+    Several processes may need the same library at once: one builds it under
+    ``build_lock`` into a private partial file renamed into place whole, and
+    the others wait and load it.  A build that fails is recorded in a
+    ``.failed`` marker (written whole, like the library), so that other
+    processes do not retry it, only when the failure is a property of the
+    source and the toolchain: the compiler failed twice in a row with a
+    diagnostic, or the built library failed ``check``.  A compiler killed by a
+    signal (the out-of-memory killer, Ctrl-C) records nothing, so a passing
+    accident never turns into a slower (and bitwise different) portable
+    build for every later process.
+    """
     cc = compiler()
     if cc is None:
         return None, "no C compiler found"
@@ -277,26 +289,76 @@ def _compile(name, source, flags, libraries, check):
     directory = cache_directory()
     library = directory / f"{name}_{key.hexdigest()[:20]}.so"
     failed = library.with_suffix(".failed")
-    if library.exists():  # checked again: the cache may hold a build of an older check
-        error = check(library) if check else ""
-        return (None, error) if error else (library, "")
-    if failed.exists():  # this very build failed before: do not try again in every process
-        return None, failed.read_text()
+
+    def cached():
+        if library.exists():  # checked again: the cache may hold a build of an older check
+            error = check(library) if check else ""
+            return (None, error) if error else (library, "")
+        if failed.exists():  # this very build failed before: do not try again in every process
+            return None, failed.read_text()
+        return None
+
+    found = cached()
+    if found is not None:
+        return found
     directory.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory() as tmp:
-        path = pathlib.Path(tmp) / f"{name}.c"
-        path.write_text(source)
-        # A private partial file: other threads or processes may build the same library at once.
-        handle, partial = tempfile.mkstemp(prefix=f".{name}_", suffix=".so", dir=directory)
-        os.close(handle)
-        done = subprocess.run([cc, *flags, str(path), "-o", partial, *libraries], capture_output=True, text=True)
-        error = done.stderr[-2000:] if done.returncode != 0 else check(partial) if check else ""
+    with build_lock(library):
+        found = cached()  # another process may have built it while this one waited
+        if found is not None:
+            return found
+        with tempfile.TemporaryDirectory() as tmp:
+            path = pathlib.Path(tmp) / f"{name}.c"
+            path.write_text(source)
+            error, lasting = _build(cc, path, flags, libraries, check, directory, name, library)
+            if error and lasting and not error.startswith(_CHECK_FAILED):
+                # A diagnostic is confirmed by a second attempt before it is recorded.
+                error, lasting = _build(cc, path, flags, libraries, check, directory, name, library)
+        if not error:
+            return library, ""
+        if lasting:
+            _write_whole(failed, error, directory)
+        return None, error
+
+
+#: Prefix of the error of a library that was built but failed its check (a property of the code).
+_CHECK_FAILED = "built, but "
+
+
+def _build(cc, source, flags, libraries, check, directory, name, library):
+    """One compilation of ``source`` into ``library``; returns (error text or "", whether the error lasts).
+
+    An error "lasts" when the compiler exited with a diagnostic or the library
+    failed ``check``; not when the compiler could not run or was killed by a signal.
+    """
+    handle, partial = tempfile.mkstemp(prefix=f".{name}_", suffix=".so", dir=directory)
+    os.close(handle)
+    try:
+        try:
+            done = subprocess.run([cc, *flags, str(source), "-o", partial, *libraries], capture_output=True,
+                                  text=True)
+        except OSError as error:
+            return f"cannot run {cc}: {error}", False
+        if done.returncode != 0:
+            reason = done.stderr[-2000:] or f"{cc} exited with status {done.returncode}"
+            return reason, done.returncode > 0
+        error = check(partial) if check else ""
         if error:
-            os.unlink(partial)
-            failed.write_text(error)
-            return None, error
+            return _CHECK_FAILED + error, True
         os.replace(partial, library)
-    return library, ""
+        return "", False
+    finally:
+        remove_quietly(partial)
+
+
+def _write_whole(path, text, directory):
+    """Write a small text file so that no reader ever sees part of it (private file, then rename)."""
+    handle, partial = tempfile.mkstemp(prefix=f".{path.name}_", dir=directory)
+    try:
+        with os.fdopen(handle, "w") as stream:
+            stream.write(text)
+        os.replace(partial, path)
+    finally:
+        remove_quietly(partial)
 
 
 def _vectorised(library):

@@ -105,6 +105,19 @@ class FuzzyResult:
             for output, alpha_level, t, lower, upper in self.envelope_rows():
                 handle.write(f"{output},{alpha_level:.17g},{t:.17g},{lower:.17g},{upper:.17g}\n")
 
+    def to_xarray(self):
+        """The bounds as a labelled dataset (``envelope.nc``; see ``uncertainty.xarray_io.result_dataset``).
+
+        Returns
+        -------
+        xarray.Dataset
+            ``bounds`` with dimensions ``output, alpha, t, bound`` (``bound`` = lower,
+            upper), ``nominal`` (output, t), ``n_simulations`` and ``wall_s``.
+        """
+        from uncertainty import xarray_io
+
+        return xarray_io.result_dataset(self)
+
     def save(self, directory):
         """Write envelope.csv, meta.json and arrays.npz into ``directory``."""
         directory = pathlib.Path(directory)

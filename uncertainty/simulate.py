@@ -165,8 +165,18 @@ def _native_rollout(n_steps, friction_only):
     return NativeFunction(fivebar.rk4_rollout(n_steps, friction_only))
 
 
+#: Environment variable that fixes the threads of every `Simulator` built without ``n_threads``
+#: (e.g. 1 in each worker process of a study, whose workers already occupy the cores).
+THREADS_VARIABLE = "FIVEBAR_THREADS"
+
+
 def default_threads():
-    """Threads for batches: the CPUs this process may use."""
+    """Threads for batches: ``$FIVEBAR_THREADS`` when set, else the CPUs this process may use."""
+    text = os.environ.get(THREADS_VARIABLE, "").strip()
+    if text:
+        if not text.isdigit() or int(text) < 1:
+            raise ValueError(f"{THREADS_VARIABLE}: expected a positive integer, got {text!r}")
+        return int(text)
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not on Linux
