@@ -2,7 +2,8 @@
 
 The study sweeps the controller's bandwidth omega_r (6 values) against the
 dispersion of the four friction parameters (4 values, linked) on the paper's
-circle shortened to 0.5 s: 24 cases of a few seconds each.  Every run is the
+circle shortened to 0.3 s: 24 cases of a few seconds each (their cost varies
+several times over with the number of simulations the segment search needs).  Every run is the
 same ``uncertainty.study`` call, in memory (no case directories, so no figures),
 with another executor:
 
@@ -29,8 +30,8 @@ from uncertainty.study_run import study
 
 N_WORKERS = 2
 STUDY = {
-    "base": {"trajectory": {"duration": 0.5}},
-    "sweep": {"controller.omega_r": [40, 55, 70, 85, 100, 130], "fuzzy.dispersion.v1": [2, 5, 10, 15]},
+    "base": {"trajectory": {"duration": 0.3}},
+    "sweep": {"controller.omega_r": [40, 55, 70, 85, 100, 130], "fuzzy.dispersion.v1": [4, 5, 6, 8]},
     "linked": {"fuzzy.dispersion.v2": "fuzzy.dispersion.v1", "fuzzy.dispersion.d1": "fuzzy.dispersion.v1",
                "fuzzy.dispersion.d2": "fuzzy.dispersion.v1"},
 }
@@ -82,7 +83,7 @@ def run():
     processes_s, processes = _on_processes(description)
     dask_s, dask = _on_dask(description)
     case_s = serial.wall_s.values
-    table = Table(f"A study of {len(description)} analyses (omega_r x friction dispersion, 0.5 s of the paper's "
+    table = Table(f"A study of {len(description)} analyses (omega_r x friction dispersion, 0.3 s of the paper's "
                   f"circle), serial and on {N_WORKERS} workers",
                   ("run", "wall s", "cases / min", "serial / this", "serial 1 thread / this", "numbers"))
     for name, seconds, dataset in (("serial, in this process (default threads)", serial_s, serial),

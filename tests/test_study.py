@@ -69,7 +69,7 @@ def hand_built_scenario(omega_r, v1_percent):
 def serial(tmp_path_factory):
     """The six-case study run serially in this process into a directory: (dataset, directory)."""
     directory = tmp_path_factory.mktemp("serial") / "study"
-    dataset = uncertainty.study(six_cases(), directory, case_figures=False, progress=False)
+    dataset = uncertainty.study(six_cases(), directory=directory, case_figures=False, progress=False)
     return dataset, directory
 
 
@@ -120,7 +120,7 @@ def test_cases_that_do_not_set_a_key_take_the_base_value_as_coordinate():
 def test_the_example_study_is_valid():
     study = descriptions.load(ROOT / "examples" / "study_omega_friction.toml")
     assert len(study) == 12
-    assert {case.scenario.dispersion["d2"] for case in study.cases} == {2.0, 5.0, 10.0}
+    assert {case.scenario.dispersion["d2"] for case in study.cases} == {2.0, 3.5, 5.0}
 
 
 BAD_STUDIES = [
@@ -274,10 +274,10 @@ def test_fivebar_analyze_writes_envelope_nc_and_a_case_directory_is_an_analysis(
 def test_a_changed_case_is_computed_again_and_an_unmatched_directory_is_not_trusted(tmp_path):
     events = []
     first = {"base": SHORT_BASE, "sweep": {"controller.omega_r": [40, 70]}}
-    uncertainty.study(first, tmp_path / "out", case_figures=False, progress=events.append)
+    uncertainty.study(first, directory=tmp_path / "out", case_figures=False, progress=events.append)
     assert [event.status for event in events] == ["computed", "computed"]
     events.clear()
-    uncertainty.study(first, tmp_path / "out", case_figures=False, progress=events.append)
+    uncertainty.study(first, directory=tmp_path / "out", case_figures=False, progress=events.append)
     assert [event.status for event in events] == ["reused", "reused"]
     # A directory whose case.json names other settings is recomputed, not read.
     events.clear()
@@ -285,15 +285,39 @@ def test_a_changed_case_is_computed_again_and_an_unmatched_directory_is_not_trus
     victim = sorted(cases.iterdir())[0]
     record = json.loads((victim / "case.json").read_text())
     (victim / "case.json").write_text(json.dumps({**record, "key_sha256": "0" * 64}))
-    uncertainty.study(first, tmp_path / "out", case_figures=False, progress=events.append)
+    uncertainty.study(first, directory=tmp_path / "out", case_figures=False, progress=events.append)
     assert sorted(event.status for event in events) == ["computed", "reused"]
     assert json.loads((victim / "case.json").read_text())["key_sha256"] == record["key_sha256"]
     # Another base (more generations) changes every case's id: both are computed again.
     events.clear()
     changed = {"base": {**SHORT_BASE, "analysis": {"generations": 2}}, "sweep": {"controller.omega_r": [40, 70]}}
-    uncertainty.study(changed, tmp_path / "out", case_figures=False, progress=events.append)
+    uncertainty.study(changed, directory=tmp_path / "out", case_figures=False, progress=events.append)
     assert [event.status for event in events] == ["computed", "computed"]
     assert len(list(cases.iterdir())) == 4
+
+
+def test_a_failing_case_is_named_and_the_finished_ones_are_kept(tmp_path, capsys, monkeypatch):
+    real = study_run.run_case
+
+    def failing(scenario, *args, **kwargs):
+        if scenario.controller.omega_r == 70:
+            raise RuntimeError("boom")
+        return real(scenario, *args, **kwargs)
+
+    path = write_study(tmp_path, '[sweep]\n"controller.omega_r" = [40, 70]\n')
+    out = tmp_path / "out"
+    monkeypatch.setattr(study_run, "run_case", failing)
+    code = cli.main(["study", str(path), "--out", str(out), "--workers", "1", "--no-case-figures"])
+    err = capsys.readouterr().err.splitlines()
+    assert code == 1
+    assert err[-1] == (f"fivebar study: error: case 1 (controller.omega_r = 70): RuntimeError: boom; the 1 finished "
+                       f"case is kept in {out / 'cases'}")
+    assert len(case_dirs(out)) == 1 and not (out / "study.nc").exists()
+    monkeypatch.setattr(study_run, "run_case", real)
+    assert cli.main(["study", str(path), "--out", str(out), "--workers", "1", "--no-case-figures"]) == 0
+    err = capsys.readouterr().err
+    assert err.count("found done in its directory") == 1 and err.count("computed in") == 1
+    assert (out / "study.nc").exists()
 
 
 def case_dirs(directory):
@@ -301,8 +325,9 @@ def case_dirs(directory):
     return sorted(entry for entry in cases.iterdir() if not entry.name.startswith(".")) if cases.exists() else []
 
 
-def test_a_killed_study_resumes_without_computing_a_finished_case_again(tmp_path):
-    study_file = write_study(tmp_path, '[sweep]\n"controller.omega_r" = [40, 55, 70, 85, 100, 115]\n')
+def test_a_killed_study_resumes_without_computing_a_finished_case_again(tmp_path, serial):
+    study_file = write_study(tmp_path, '[sweep]\n"controller.omega_r" = [40, 70, 100]\n'
+                                       '"fuzzy.dispersion.v1" = [2, 5]\n')
     out = tmp_path / "out"
     command = [sys.executable, "-m", "uncertainty.cli", "study", str(study_file), "--out", str(out),
                "--workers", "1", "--no-case-figures"]
@@ -327,27 +352,21 @@ def test_a_killed_study_resumes_without_computing_a_finished_case_again(tmp_path
         entry = out / "cases" / name
         assert (entry.stat().st_ino, (entry / "envelope.nc").stat().st_mtime_ns) == stamp
     assert [entry.name for entry in (out / "cases").iterdir() if entry.name.startswith(".")] == []
-    uninterrupted = uncertainty.study(descriptions.load(study_file), progress=False)
     with xr.open_dataset(out / "study.nc") as resumed:
-        assert_same_numbers_of_sweep(resumed, uninterrupted)
-
-
-def assert_same_numbers_of_sweep(one, other):
-    for name in ("bounds", "nominal", "n_simulations", "case_id", "controller.omega_r"):
-        np.testing.assert_array_equal(one[name].values, other[name].values, err_msg=name)
+        assert_same_numbers(resumed, serial[0])  # the same six cases run at one go
 
 
 def test_progress_is_one_log_line_per_case_off_a_terminal(serial):
     import io
 
     stream = io.StringIO()
-    uncertainty.study(six_cases(), serial[1], progress=StudyProgress(stream))
+    uncertainty.study(six_cases(), directory=serial[1], progress=StudyProgress(stream))
     lines = stream.getvalue().splitlines()
     assert lines[0] == "study: 6 cases, 6 found done, 0 to compute on this process"
     assert len(lines) == 7 and all("found done in its directory" in line for line in lines[1:])
     assert lines[4].startswith("case 3 ") and "controller.omega_r = 70, fuzzy.dispersion.v1 = 5" in lines[4]
     terminal = io.StringIO()
-    uncertainty.study(six_cases(), serial[1], progress=StudyProgress(terminal, terminal=True))
+    uncertainty.study(six_cases(), directory=serial[1], progress=StudyProgress(terminal, terminal=True))
     assert terminal.getvalue().count("\r") == 7 and terminal.getvalue().endswith("\n")
     assert "study: 6/6 cases (6 found done)" in terminal.getvalue()
 

@@ -5,7 +5,7 @@ The usual entry points::
     import uncertainty
     scenario = uncertainty.scenario.preset("paper")
     result = uncertainty.analyze(scenario)
-    dataset = uncertainty.study("study.toml", "results/study")   # many analyses: an xarray.Dataset
+    dataset = uncertainty.study("study.toml", directory="results/study")   # many analyses: xarray
 """
 
 from uncertainty import scenario

@@ -29,7 +29,8 @@ EPILOG = """examples:
   fivebar study examples/study_omega_friction.toml --out results/study
 
 An output directory is written whole or not at all: a failed or interrupted run
-leaves it as it was. Exit codes: 0 done, 2 bad input, 130 interrupted (Ctrl-C)."""
+leaves it as it was (a study's keeps every case finished, each written whole).
+Exit codes: 0 done, 1 a case of a study failed, 2 bad input, 130 interrupted (Ctrl-C)."""
 
 
 def simulate(args):

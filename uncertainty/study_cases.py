@@ -27,8 +27,11 @@ from importlib import metadata
 from uncertainty.cli_output import OutputError
 from uncertainty.study_description import canonical
 
-#: Modules that only draw or print: their source does not change a number, so it is not part of a case's key.
-PRESENTATION_MODULES = ("plots.py", "progress.py", "study_plots.py", "study_progress.py")
+#: Modules whose source does not change a number, so it is not part of a case's key (every other file of
+#: uncertainty/ and generated/ is): those that draw, print or parse the command line, and those that run
+#: studies, whose every input to an analysis (the scenario, the polish budget) is itself part of the key.
+PRESENTATION_MODULES = ("plots.py", "progress.py", "study_plots.py", "study_progress.py", "cli.py", "cli_output.py",
+                        "study_cli.py", "study_run.py", "study_description.py", "study_cases.py")
 #: Packages whose versions are part of a case's key.
 COMPUTING_PACKAGES = ("casadi", "numpy", "scipy")
 #: Files a case directory must hold to be used (figures are optional).
@@ -41,7 +44,7 @@ _STAGING = re.compile(r"^\.(?P<name>.+)\.(?:partial|old)-(?P<pid>\d+)-[0-9a-f]+$
 
 @functools.lru_cache(maxsize=1)
 def source_fingerprint():
-    """SHA-256 (hex) of the toolkit's numeric sources: ``uncertainty/`` (but for drawing) and ``generated/``."""
+    """SHA-256 (hex) of the toolkit's numeric sources: ``generated/``, ``uncertainty/`` but ``PRESENTATION_MODULES``."""
     import generated
     import uncertainty
 

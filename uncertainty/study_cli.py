@@ -74,13 +74,42 @@ def ignore_interrupts():
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+@contextlib.contextmanager
+def _interrupts_ignored():
+    """Ignore Ctrl-C while the block starts processes, which keep ignoring it (it stays ignored across exec)."""
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _quiet_cancelled_futures():
+    """Python 3.11's pool manager thread raises ``InvalidStateError`` when it fails the futures we cancelled
+    (fixed in 3.12); keep that traceback off the terminal of a command that is stopping anyway."""
+    import threading
+    from concurrent.futures import InvalidStateError
+
+    previous = threading.excepthook
+
+    def hook(arguments):
+        if not issubclass(arguments.exc_type, InvalidStateError):
+            previous(arguments)
+
+    threading.excepthook = hook
+
+
 def _stop_pool(pool):
-    pool.shutdown(wait=False, cancel_futures=True)
+    """Stop a process pool now: cancel the cases not started, end the workers running the others."""
     terminate = getattr(pool, "terminate_workers", None)  # Python >= 3.14
     if terminate is not None:
         terminate()
         return
-    for process in list(getattr(pool, "_processes", {}).values()):
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    if sys.version_info < (3, 12):
+        _quiet_cancelled_futures()
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
         with contextlib.suppress(Exception):
             process.terminate()
 
@@ -97,8 +126,9 @@ def executor_of(args):
         if args.scheduler:
             client, cluster, threads = Client(args.scheduler), None, args.threads_per_case or 1
         else:
-            cluster = LocalCluster(n_workers=args.dask_local, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.ERROR)
+            with _interrupts_ignored():  # inherited by the worker processes: Ctrl-C goes to the command
+                cluster = LocalCluster(n_workers=args.dask_local, threads_per_worker=1, processes=True,
+                                       dashboard_address=None, silence_logs=logging.ERROR)
             client = Client(cluster)
             threads = args.threads_per_case or max(1, cores // args.dask_local)
         try:
@@ -159,7 +189,7 @@ def run(args):
     counting = _Counting(None if args.quiet or args.no_progress else StudyProgress())
     with executor_of(args) as (executor, threads):
         try:
-            dataset = study(description, args.out, executor, polish_budget=args.polish_budget,
+            dataset = study(description, executor, directory=args.out, polish_budget=args.polish_budget,
                             threads_per_case=threads, case_figures=not args.no_case_figures,
                             magnification=args.magnification, progress=counting)
         except CaseFailed as error:

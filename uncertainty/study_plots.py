@@ -4,7 +4,8 @@
 ``xarray.open_dataset("study.nc")``) and draws one panel per output (rows)
 and swept key (columns): the peak over time of upper - lower at the lowest
 alpha-level (alpha = 0, the support), one line per combination of the other
-keys' values (against the case index when no key is swept).  It computes nothing but what it draws and returns the figure.
+keys' values (against the case index when no key is swept).  It computes
+nothing but what it draws and returns the figure.
 """
 
 import json

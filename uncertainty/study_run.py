@@ -21,7 +21,7 @@ import os
 import pathlib
 import tempfile
 import time
-from concurrent.futures import as_completed
+from concurrent.futures import BrokenExecutor, as_completed
 
 from uncertainty import study_cases
 from uncertainty import study_description as descriptions
@@ -137,7 +137,7 @@ def _positive_int(name, value, minimum):
     return value
 
 
-def study(study, directory=None, executor=None, *, polish_budget=DEFAULT_POLISH_BUDGET, threads_per_case=None,
+def study(study, executor=None, *, directory=None, polish_budget=DEFAULT_POLISH_BUDGET, threads_per_case=None,
           case_figures=True, magnification=None, progress=None):
     """Run the analysis of every case of a study and stack the bounds in one labelled dataset.
 
@@ -147,15 +147,15 @@ def study(study, directory=None, executor=None, *, polish_budget=DEFAULT_POLISH_
         A study, a study file (TOML) or the settings of one
         (``uncertainty.study_description.from_dict``); every case is validated
         before any runs.
+    executor : concurrent.futures.Executor, optional
+        Runs the cases, e.g. a ``ProcessPoolExecutor`` or a Dask client's
+        ``get_executor()``; None runs them one after the other in this process.
+        It is not shut down.
     directory : str or os.PathLike, optional
         Where to keep the cases (``cases/<id>/``, each as ``fivebar analyze``
         writes it), ``study.nc`` and ``study_summary.png``: new, empty, or the
         directory of an earlier run, whose finished cases are used and not
         computed again.  Without it nothing is written.
-    executor : concurrent.futures.Executor, optional
-        Runs the cases, e.g. a ``ProcessPoolExecutor`` or a Dask client's
-        ``get_executor()``; None runs them one after the other in this process.
-        It is not shut down.
     polish_budget : int
         As in ``uncertainty.analyze``; part of every case's id.
     threads_per_case : int, optional
@@ -259,7 +259,12 @@ def _run(study, store, digests, identifiers, executor, polish_budget, threads, c
                              left_s=left, wall_s=outcome.wall_s, directory=path, note=notes.get(case.index, "")))
     if failure is not None:
         case, error = failure
-        kept = f"; the {done} cases finished are kept in {store.cases}" if store is not None and done else ""
+        kept = (f"; the {done} finished case{'s are' if done != 1 else ' is'} kept in {store.cases}"
+                if store is not None and done else "")
+        if isinstance(error, BrokenExecutor):
+            # The pool fails every case it holds; the one that died may be any that was running.
+            raise CaseFailed(f"{case.label} or a case running beside it: a worker process died abruptly (killed, "
+                             f"e.g. by the out-of-memory killer){kept}") from error
         raise CaseFailed(f"{case.label}: {type(error).__name__}: {error}{kept}") from error
     return outcomes
 
