@@ -43,11 +43,14 @@ search waits too, then all of them are simulated in one call of the lane roll-ou
 depends only on its start, which is fixed when its pass starts, so the build is
 deterministic.
 
-The cache is keyed on the scenario (`problem_key`) and on a numerical fingerprint of the simulator
-(`fingerprint`: the outputs of a few fixed plants): ``load`` reports it stale when
-either differs (the fingerprint by more than `FINGERPRINT_TOLERANCE` of its outputs'
-peaks), so a change of the code that keeps the numbers keeps the cache and one that
-changes them invalidates it; ``load_or_build`` rebuilds it then.
+The cache is keyed on the scenario (`problem_key`) and on a numerical fingerprint
+of the simulator (`fingerprint`: the outputs of a few fixed plants): `stale_reasons`
+reports it stale when either differs (the fingerprint by more than
+`FINGERPRINT_TOLERANCE` of its outputs' peaks), so a change of the code that keeps
+the numbers keeps the cache and one that changes them invalidates it;
+`load_or_build` (used by the benchmarks) rebuilds it then.  A build takes about a
+million simulations (17 minutes on this project's 2-core machine while it was
+shared with other work; the settings stored with it give its counts and time).
 """
 
 import contextlib
