@@ -65,11 +65,12 @@ import numpy as np
 from scipy.optimize import linprog, minimize
 from scipy.stats import qmc
 
+from generated.fivebar import PAPER
 from uncertainty.analysis import fuzzy_parameters
-from uncertainty.fuzzy import alpha_cut_box
-from uncertainty.parameters import INDEX
+from uncertainty.fuzzy import FuzzyNumber, alpha_cut_box
+from uncertainty.parameters import INDEX, PARAMETERS
 from uncertainty.result import versions
-from uncertainty.scenario import preset
+from uncertainty.scenario import describe_fuzzy_number, preset
 
 PATH = pathlib.Path(__file__).with_name("reference_envelope.npz")
 COMMAND = "python -m bench.reference"
@@ -478,11 +479,26 @@ def fingerprint(scenario):
 
 
 def problem_key(settings):
-    """The parts of a scenario's settings (``Scenario.to_dict()``) that the reference depends on.
+    """The problem a scenario's settings (``Scenario.to_dict()``) pose, in one canonical form.
 
-    All but the analysis' own settings (seed, DE, polish), of which only the outputs matter.
+    All but the analysis' own settings (seed, DE, polish), of which only the
+    outputs matter.  The robot is every parameter of ``PARAMETERS`` by name,
+    a name the settings lack taking its paper value (settings written before
+    that parameter existed describe the model without it, which is the model
+    at its paper value: a payload and gravity of 0); the fuzzy part is the
+    alpha-levels and every uncertain parameter's fuzzy number, whether the
+    settings gave it as a dispersion or as a number of any shape.
     """
-    key = {name: value for name, value in settings.items() if name != "analysis"}
+    key = {name: value for name, value in settings.items() if name not in ("analysis", "robot", "fuzzy")}
+    given = settings.get("robot", {})
+    robot = {name: float(given.get(name, PAPER[name])) for name in PARAMETERS}
+    fuzzy = settings.get("fuzzy", {})
+    numbers = fuzzy.get("numbers")
+    if numbers is None:  # settings from before fuzzy numbers of any shape: dispersions only
+        numbers = {name: describe_fuzzy_number(FuzzyNumber.from_dispersion(robot[name], percent))
+                   for name, percent in fuzzy.get("dispersion", {}).items() if percent > 0 and robot[name] != 0}
+    key["robot"] = robot
+    key["fuzzy"] = {"alpha_levels": list(fuzzy.get("alpha_levels", ())), "numbers": numbers}
     key["outputs"] = list(settings.get("analysis", {}).get("outputs", ()))
     return key
 

@@ -65,3 +65,18 @@ def test_a_stored_reference_is_stale_exactly_when_its_problem_or_numbers_change(
 def test_analyze_refuses_an_unknown_stage():
     with pytest.raises(ValueError, match="stages: unknown 'polishing'"):
         uncertainty.analyze(preset("paper"), progress=False, stages=("segments", "polishing"))
+
+
+def test_the_problem_key_reads_settings_written_before_payload_and_fuzzy_shapes():
+    from bench.reference import problem_key
+    from uncertainty.parameters import PARAMETERS
+    from uncertainty.scenario import preset
+
+    now = preset("paper").to_dict()
+    before = {**now, "robot": {name: now["robot"][name] for name in PARAMETERS[:22]},
+              "fuzzy": {"alpha_levels": now["fuzzy"]["alpha_levels"], "dispersion": now["fuzzy"]["dispersion"]}}
+    assert problem_key(before) == problem_key(now)
+    with_payload = {**before, "robot": {**before["robot"], "m_payload": 0.5}}
+    assert problem_key(with_payload) != problem_key(now)
+    other_dispersion = {**before, "fuzzy": {**before["fuzzy"], "dispersion": {**now["fuzzy"]["dispersion"], "v1": 6}}}
+    assert problem_key(other_dispersion) != problem_key(now)
