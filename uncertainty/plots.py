@@ -266,8 +266,20 @@ def draw_robot(ax, qa, p, label=None):
     return xy
 
 
+#: Length of the direction arrow of Fig. 6, in points: a little more than its head (6.4
+#: points), so that the arrow is its head on the path, fixed on the page whatever the
+#: path's length (a length in data units can be shorter than the head and the arrow's
+#: shrink margins, which then turn the head backwards).
+ARROW_POINTS = 8.0
+
+
 def _direction_arrow(ax, xy):
-    """An arrow along the path where it has covered about a sixth of its length."""
+    """An arrow along the path where it has covered about a sixth of its length, pointing along it.
+
+    Its tip lies on the path; its tail is ``ARROW_POINTS`` back along the
+    path's direction there (the axes have equal aspect, so the direction on
+    the page is the direction in the plane).
+    """
     steps = np.hypot(*np.diff(xy, axis=0).T)
     total = steps.sum()
     if total <= 0:
@@ -276,8 +288,13 @@ def _direction_arrow(ax, xy):
     i = int(np.searchsorted(covered, total / 6))
     j = int(np.searchsorted(covered, covered[i] + 0.02 * total))
     i, j = min(i, len(xy) - 2), min(max(j, i + 1), len(xy) - 1)
-    ax.annotate("", xy=xy[j], xytext=xy[i],
-                arrowprops={"arrowstyle": "-|>", "color": REFERENCE_COLOR, "lw": 1.5, "mutation_scale": 16})
+    direction = xy[j] - xy[i]
+    if not np.hypot(*direction) > 0:
+        return
+    tail = -ARROW_POINTS * direction / np.hypot(*direction)
+    ax.annotate("", xy=xy[j], xytext=(float(tail[0]), float(tail[1])), textcoords="offset points",
+                arrowprops={"arrowstyle": "-|>", "color": REFERENCE_COLOR, "lw": 1.5, "mutation_scale": 16,
+                            "shrinkA": 0.0, "shrinkB": 0.0})
 
 
 def workspace(xy_reference, p, qa_start, ax=None, kind=None, via_points=None, via_times=None):

@@ -1,0 +1,109 @@
+"""Benchmark of the analysis on the task examples against the paper preset (``python -m bench tasks``).
+
+Analyses, in one process and one after the other, the paper preset and every
+scenario file of ``examples/`` (but the ``study_*`` files, which are studies,
+not scenarios), each by ``uncertainty.analyze`` with the settings of the file
+(the command line's defaults otherwise), and prints per scenario its wall
+time, its simulations and the ratio of its wall time to the preset's.  Issue
+10 asks that the pick-and-place example analyse in at most twice the preset's
+time; the last note says whether it did in this run.
+
+The compiled roll-outs and sensitivity kernels every scenario needs are loaded
+(built once, if the cache lacks them) before anything is timed.  The machine's
+load average is printed before and after: the analyses use every usable CPU,
+so a busy machine stretches every time, and the ratios less than the times.
+"""
+
+import os
+import pathlib
+import time
+
+import numpy as np
+
+import uncertainty
+from bench import Table
+from uncertainty.parameters import INDEX
+from uncertainty.scenario import load, preset
+from uncertainty.sensitivity import output_sensitivities
+
+EXAMPLES = pathlib.Path(__file__).resolve().parent.parent / "examples"
+#: The scenario the acceptance ratio is about, and the ratio.
+ACCEPTANCE = ("pick_and_place", 2.0)
+STAGES = ("seeds", "segments", "zero_error", "differential_evolution", "certification", "refinement", "polish")
+STAGE_SIMULATIONS = (("segments", "segment_simulations"), ("zero_error", "zero_error_simulations"),
+                     ("refinement", "refinement_simulations"), ("sensitivity runs", "sensitivity_runs"))
+
+
+def scenarios():
+    """[(name, scenario)]: the paper preset, then every scenario file of ``examples/`` by name."""
+    files = sorted(path for path in EXAMPLES.glob("*.toml") if not path.name.startswith("study"))
+    return [("paper preset", preset("paper"))] + [(path.stem, load(path)) for path in files]
+
+
+def warm_up(scenario):
+    """Load (or build) the kernels an analysis of ``scenario`` runs, so that no timing includes a build."""
+    simulator = scenario.simulator()
+    names = scenario.uncertain
+    indices = [INDEX[name] for name in names]
+    plants = np.tile(scenario.robot, (len(names) + 1, 1))
+    for row, (name, number) in enumerate(scenario.fuzzy_numbers().items(), start=1):
+        plants[row, INDEX[name]] = number.support[1]  # one plant off the model in each uncertain parameter
+    simulator.outputs(plants)
+    output_sensitivities(simulator, plants, indices)
+
+
+def _load():
+    return "/".join(f"{value:.1f}" for value in os.getloadavg()) if hasattr(os, "getloadavg") else "n/a"
+
+
+def run():
+    """Analyse every scenario in this process and return the table.
+
+    Returns
+    -------
+    bench.Table
+    """
+    started = time.perf_counter()
+    cases = scenarios()
+    for _, scenario in cases:
+        warm_up(scenario)
+    load_before = _load()
+    table = Table("the analysis on the task examples against the paper preset (uncertainty.analyze, one run each)",
+                  ("scenario", "fuzzy parameters", "alpha-levels", "instants", "simulations", "sensitivity runs",
+                   "wall s", "ratio to the preset"))
+    measured = []
+    for name, scenario in cases:
+        start = time.perf_counter()
+        result = uncertainty.analyze(scenario, progress=False)
+        seconds = time.perf_counter() - start
+        measured.append((name, scenario, result, seconds))
+    paper_s = measured[0][3]
+    for name, _, result, seconds in measured:
+        table.add_row(name, f"{len(result.uncertain)}: {', '.join(result.uncertain)}", len(result.alpha_levels),
+                      len(result.t), f"{result.n_simulations:,}", f"{result.counts.get('sensitivity_runs', 0):,}",
+                      f"{seconds:.1f}", f"{seconds / paper_s:.2f}")
+    notes = []
+    for name, _, result, _ in measured:
+        stages = result.counts.get("stage_seconds", {})
+        counted = ", ".join(f"{stage} {result.counts[key]:,}" for stage, key in STAGE_SIMULATIONS
+                            if key in result.counts)
+        de = f"DE {result.counts.get('de_runs', 0)} runs, {result.counts.get('de_generations', 0)} generations"
+        notes.append(f"{name}: stage seconds " + ", ".join(f"{stage} {stages[stage]:.1f}" for stage in STAGES
+                                                          if stage in stages)
+                     + f"; simulations: {counted}; {de}; {result.counts.get('certified', 0):,} of "
+                       f"{result.counts.get('bounds', 0):,} bounds certified.")
+    notes.append(f"load average (1/5/15 min) before the analyses {load_before}, after {_load()}; "
+                 f"usable CPUs {len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else os.cpu_count()}.")
+    target, limit = ACCEPTANCE
+    ratios = {name: seconds / paper_s for name, _, _, seconds in measured}
+    if target in ratios:
+        verdict = "met" if ratios[target] <= limit else "NOT met"
+        notes.append(f"acceptance (issue 10): {target} analyses in at most {limit:g}x the preset's time: "
+                     f"{ratios[target]:.2f}x, {verdict}.")
+    notes.append(f"whole benchmark: {time.perf_counter() - started:.1f} s.")
+    table.notes.extend(notes)
+    return table
+
+
+if __name__ == "__main__":
+    print(run().render())

@@ -1,0 +1,155 @@
+"""The scenario files of ``examples/``: each loads, says what the README says, and one holds gravity exactly.
+
+The ``study_*.toml`` files are studies for ``fivebar study``, not scenarios,
+and are left to their own tests.
+"""
+
+import dataclasses
+import pathlib
+
+import matplotlib
+import tomllib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from matplotlib.path import Path  # noqa: E402
+from matplotlib.text import Annotation  # noqa: E402
+
+from tests.test_lanes import lane_run  # noqa: E402
+from uncertainty import plots  # noqa: E402
+from uncertainty.parameters import INDEX, with_values  # noqa: E402
+from uncertainty.scenario import from_dict, load, preset  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+EXAMPLES = ROOT / "examples"
+SCENARIO_FILES = sorted(path for path in EXAMPLES.glob("*.toml") if not path.name.startswith("study"))
+MASSES = ("m1_1", "m1_2", "m2_1", "m2_2")
+
+
+def test_the_examples_are_there():
+    assert {path.name for path in SCENARIO_FILES} >= {"pick_and_place.toml", "vertical_via_points.toml",
+                                                      "paper.toml"}
+
+
+@pytest.mark.parametrize("path", SCENARIO_FILES, ids=lambda path: path.name)
+def test_every_example_loads_and_has_something_fuzzy(path):
+    scenario = load(path)
+    assert scenario.require_uncertain()
+    scenario.simulator()  # the path is checked point by point against the workspace here
+    assert path.read_text().startswith("#"), f"{path.name}: starts with a comment header saying what it is"
+
+
+@pytest.mark.parametrize("path", SCENARIO_FILES, ids=lambda path: path.name)
+def test_the_readme_shows_how_to_run_every_example(path):
+    readme = (ROOT / "README.md").read_text()
+    section = readme.split("## Examples", 1)[1].split("\n## ", 1)[0]
+    assert f"fivebar analyze examples/{path.name}" in section
+
+
+def test_the_paper_example_is_the_preset():
+    settings = tomllib.loads((EXAMPLES / "paper.toml").read_text())
+    scenario, paper = from_dict(settings), preset("paper")
+    assert scenario.to_dict() == paper.to_dict()
+    np.testing.assert_array_equal(scenario.robot, paper.robot)
+    assert scenario.trajectory == paper.trajectory
+    # Written out: every table and every parameter is in the file, not taken from the preset.
+    assert set(settings) == {"preset", "robot", "trajectory", "controller", "friction", "fuzzy", "analysis"}
+    assert set(settings["robot"]) | {"v1", "v2", "d1", "d2"} == set(INDEX)
+
+
+def test_the_pick_and_place_example_is_the_issue_s_question():
+    scenario = load(EXAMPLES / "pick_and_place.toml")
+    numbers = scenario.fuzzy_numbers()
+    assert tuple(numbers) == ("v1", "v2", "d1", "d2", "m_payload")
+    assert numbers["m_payload"].points == (0.4, 0.5, 0.7)  # 0.5 kg, -20 % / +40 %
+    assert scenario.robot[INDEX["m_payload"]] == 0.5  # the controller's model carries the nominal payload
+    path = scenario.trajectory.describe()
+    assert path["kind"] == "line" and path["profile"] == "quintic"
+    assert path["motion_time"] < scenario.simulation.duration  # a rest phase after the move
+    assert scenario.alpha_levels == (0.0, 0.5, 1.0) and len(scenario.analysis.outputs) == 5
+
+
+def test_the_vertical_example_has_gravity_and_uncertain_masses_only():
+    scenario = load(EXAMPLES / "vertical_via_points.toml")
+    assert scenario.robot[INDEX["g_y"]] == -9.81 and scenario.robot[INDEX["g_x"]] == 0.0
+    assert scenario.uncertain == MASSES  # friction is crisp
+    for name, number in scenario.fuzzy_numbers().items():
+        value = scenario.robot[INDEX[name]]
+        np.testing.assert_allclose(number.points, (0.95 * value, value, 1.05 * value), rtol=1e-15)
+    path = scenario.trajectory.describe()
+    assert path["kind"] == "via_points" and len(path["points"]) == 5
+    assert path["times"][-1] < scenario.simulation.duration
+
+
+def feedforward(scenario, robot_changes=None):
+    robot = with_values(scenario.robot, robot_changes or {})
+    controller = dataclasses.replace(scenario.controller, acceleration_feedforward=True)
+    return dataclasses.replace(scenario, robot=robot, controller=controller)
+
+
+def test_gravity_is_compensated_exactly_on_the_vertical_example():
+    """Plant = model, feed-forward on: gravity changes the error by nothing; what error is left is RK4's.
+
+    The friction-only roll-out (which the nominal plant runs) cancels the plant's
+    and the controller's G_t symbolically; the general one computes both and
+    subtracts them.  Either way the error equals the horizontal robot's, and
+    that error is the integrator's truncation error on the reference: it falls
+    as dt^4 (a factor of 16 per halving of dt).
+    """
+    vertical = feedforward(load(EXAMPLES / "vertical_via_points.toml"))
+    horizontal = feedforward(vertical, {"g_y": 0.0})
+    simulator = vertical.simulator()
+    nominal = simulator.model_parameters[None]
+    assert simulator.friction_only(nominal)
+    error = simulator.run().e
+    _, general = lane_run(simulator, nominal, False)
+    flat = horizontal.simulator().run().e
+    print(f"\nmax |e| with gravity, feed-forward on: {np.abs(error).max():.3e} rad (friction-only roll-out), "
+          f"{np.abs(general[0, :, 0:2]).max():.3e} rad (general); without gravity {np.abs(flat).max():.3e} rad")
+    np.testing.assert_array_equal(error, flat)
+    assert np.abs(general[0, :, 0:2] - flat).max() <= 1e-14
+    # The residual is the integrator's: fourth order in dt, below 1e-9 rad from dt = 0.5 ms.
+    peaks = []
+    for dt in (1e-3, 5e-4, 2.5e-4):
+        refined = dataclasses.replace(vertical, simulation=dataclasses.replace(vertical.simulation, dt=dt))
+        peaks.append(np.abs(refined.simulator().run().e).max())
+    print("max |e| at dt = 1, 0.5, 0.25 ms: " + ", ".join(f"{peak:.3e}" for peak in peaks) + " rad")
+    assert peaks[0] == np.abs(error).max()
+    for coarse, fine in zip(peaks, peaks[1:]):
+        assert 12 < coarse / fine < 20
+    assert peaks[1] < 1e-9
+
+
+def test_without_feedforward_the_vertical_example_needs_no_gravity_model_error():
+    """Plant = model, no feed-forward: the nominal error does not depend on gravity (e'' = qd'' - w)."""
+    vertical = load(EXAMPLES / "vertical_via_points.toml")
+    horizontal = dataclasses.replace(vertical, robot=with_values(vertical.robot, {"g_y": 0.0}))
+    simulator = vertical.simulator()
+    _, upright = lane_run(simulator, simulator.model_parameters[None], False)
+    flat = horizontal.simulator().run().e
+    assert np.abs(flat).max() > 1e-5
+    assert np.abs(upright[0, :, 0:2] - flat).max() <= 1e-12
+
+
+
+@pytest.mark.parametrize("path", SCENARIO_FILES, ids=lambda path: path.name)
+def test_fig6_arrow_points_along_the_path(path):
+    """The drawn arrow of Fig. 6 runs forward along the path, however short the path is on the page."""
+    scenario = load(path)
+    simulator = scenario.simulator()
+    xy = simulator.xy_reference_stages[:, ::2].T
+    fig = plots.workspace(xy, scenario.robot, simulator.reference[0:2, 0])
+    fig.canvas.draw()
+    ax = fig.axes[0]
+    [arrow] = [child.arrow_patch for child in ax.get_children() if isinstance(child, Annotation)]
+    drawn = arrow.get_path()  # display coordinates: the shaft from tail to tip, then the head
+    moves = np.flatnonzero(drawn.codes == Path.MOVETO)
+    shaft = drawn.vertices[moves[0]:moves[1]]
+    tail, tip = shaft[0], shaft[-1]
+    near = np.argmin(np.hypot(*(ax.transData.transform(xy) - tip).T))
+    ahead = ax.transData.transform(xy[min(near + 20, len(xy) - 1)]) - ax.transData.transform(xy[max(near - 20, 0)])
+    along = np.dot(tip - tail, ahead) / (np.hypot(*(tip - tail)) * np.hypot(*ahead))
+    plt.close(fig)
+    assert along > 0.9, f"the arrow points {np.degrees(np.arccos(along)):.0f} degrees off the path's direction"
