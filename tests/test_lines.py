@@ -31,14 +31,15 @@ def response(points):
 
 
 class FunctionStudy:
-    """The part of ``uncertainty.analysis.Study`` the segment search uses, on ``response``."""
+    """The part of ``uncertainty.analysis.Study`` the segment search uses, on ``function``."""
 
-    def __init__(self, box):
+    def __init__(self, box, function=response):
         self.envelope = Envelope(box[None], 2, 3)
         self.n_simulations = 0
+        self.function = function
 
     def simulate(self, points):
-        values = response(np.atleast_2d(points))
+        values = self.function(np.atleast_2d(points))
         self.n_simulations += len(values)
         self.envelope.update(points, values)
         return values, None
@@ -66,7 +67,8 @@ def test_segments_find_the_switching_surface_and_an_edge_maximum():
     values, _ = study.simulate(lattice.reshape(-1, 2))
     values = values.reshape(lattice.shape[:2] + values.shape[1:])
     coarse = study.envelope.bounds.copy()
-    info = refine_segments(study, lattice, values)
+    base = values[0, 0].copy()
+    info = refine_segments(study, lattice, values - base, base)
     upper = study.envelope.bounds[:, 0, :, 1]
     # The supremum near the switch, approached from below, is 1 + 0.01 * 12 + 0.1
     # (the growth is capped at 1e-12 from the switch); the search ends within
@@ -79,6 +81,32 @@ def test_segments_find_the_switching_surface_and_an_edge_maximum():
     # The parabola's maximum on the edges x0 = 1: 1 + 0.05, at x1 = 0.7, to the linearity tolerance.
     np.testing.assert_allclose(upper[1], 1.05 * np.array([1.0, 0.5, 0.25]), rtol=1e-4)
     assert abs(study.envelope.arguments[1, 0, 0, 1][1] - 0.7) < 1e-2
+
+
+#: Instants of the far-from-zero response: many, as in a run, so that rounding at any one keeps an interval open.
+PATTERN = np.sin(np.linspace(0.0, 6.0, 400))
+
+
+def linear_far_from_zero(points):
+    """Like x_P: about 0.05 m with a variation of a micrometre, exactly linear along every edge."""
+    values = 0.05 + 1e-6 * (0.3 * points[:, 0] + 0.7 * points[:, 1])[:, None] * PATTERN[None, :]
+    return np.stack([values, -values], axis=1)
+
+
+def test_an_output_far_from_zero_closes_its_linear_intervals():
+    # Single precision of 0.05 is 4e-9, far above 2e-5 of this envelope's width: on the
+    # outputs themselves every interval looks non-linear at some instant and the search
+    # doubles them round after round (23,922 simulations in 20 rounds, measured); on
+    # deviations from a point of the box the linear response closes at once.
+    box = np.array([[0.0, 1.0], [0.0, 1.0]])
+    study = FunctionStudy(box, linear_far_from_zero)
+    study.envelope = Envelope(box[None], 2, len(PATTERN))
+    lattice = segment_lattice(*box_edges(box), 5)
+    values, _ = study.simulate(lattice.reshape(-1, 2))
+    values = values.reshape(lattice.shape[:2] + values.shape[1:])
+    base = values[0, 0].copy()
+    info = refine_segments(study, lattice, values - base, base, max_rounds=20)
+    assert info["rounds"] <= 2 and info["simulations"] <= 16
 
 
 @pytest.mark.parametrize("n", [1, 2, 4])

@@ -197,12 +197,15 @@ class StageTimer:
             self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
 
 
-def _edge_lattice(study, boxes):
+def _edge_lattice(study, boxes, base):
     """Simulate ``POINTS_PER_EDGE`` points on every edge of every box.
 
-    Returns the lattice (n_edges, POINTS_PER_EDGE, n_vars) and its outputs in
-    single precision (n_edges, POINTS_PER_EDGE, n_outputs, n_t), or (None, None)
-    when there are too many uncertain parameters for edges.
+    Returns the lattice (n_edges, POINTS_PER_EDGE, n_vars) and its outputs as
+    deviations from ``base`` (n_outputs, n_t), in single precision
+    (n_edges, POINTS_PER_EDGE, n_outputs, n_t), or (None, None) when there are
+    too many uncertain parameters for edges.  Deviations, not the outputs
+    themselves: single precision of an output far from 0 (x_P about 0.05 m)
+    would not resolve an envelope of micrometres.
     """
     if len(study.indices) > MAX_EDGE_VARIABLES:
         return None, None
@@ -216,7 +219,7 @@ def _edge_lattice(study, boxes):
     values = np.empty((len(unique), len(study.outputs), study.envelope.bounds.shape[2]), dtype=np.float32)
     starts = range(0, len(unique), CHUNK)
     for start, (_, chunk_values, _) in zip(starts, study.simulate_batches(unique[s:s + CHUNK] for s in starts)):
-        values[start:start + len(chunk_values)] = chunk_values
+        values[start:start + len(chunk_values)] = chunk_values - base
     return lattice, values[inverse.ravel()].reshape(lattice.shape[:2] + values.shape[1:])
 
 
@@ -387,8 +390,8 @@ def analyze(scenario, progress=None, polish_budget=20, stages=STAGES):
     # The nominal point is the model's (robot's) value, which may lie anywhere in a number's support.
     nominal = np.asarray(scenario.robot, dtype=float)[indices]
     with timer("seeds"):
-        study.simulate(nominal[None])
-        lattice, values = _edge_lattice(study, boxes)
+        nominal_values, _ = study.simulate(nominal[None])
+        lattice, values = _edge_lattice(study, boxes, nominal_values[0])
         if lattice is None and len(indices) <= MAX_CORNER_VARIABLES:
             for box in boxes:
                 study.simulate(corners(box))
@@ -399,11 +402,13 @@ def analyze(scenario, progress=None, polish_budget=20, stages=STAGES):
         lower_outputs = np.array([name != "e_sum" for name in scenario.analysis.outputs])
         if "segments" in stages:
             with timer("segments"):
-                segments = refine_segments(study, lattice, values, lower_outputs=lower_outputs, progress=report)
+                segments = refine_segments(study, lattice, values, nominal_values[0], lower_outputs=lower_outputs,
+                                           progress=report)
         # The lattice and its e_sum at every instant: starting points of the zero-error search.
         starts, first = np.unique(lattice.reshape(-1, lattice.shape[2]), axis=0, return_index=True)
         if "e_sum" in scenario.analysis.outputs:
-            start_values = values.reshape((-1,) + values.shape[2:])[first, scenario.analysis.outputs.index("e_sum")]
+            e_sum = scenario.analysis.outputs.index("e_sum")
+            start_values = values.reshape((-1,) + values.shape[2:])[first, e_sum] + nominal_values[0, e_sum]
         del values
     elif len(indices) <= MAX_CORNER_VARIABLES:
         starts = np.unique(np.vstack([corners(box) for box in boxes]), axis=0)

@@ -77,8 +77,12 @@ def box_edges(box):
     return unique[:, :n], unique[:, n:]
 
 
-def _open(envelope, middle, y_left, y_middle, y_right, tolerance, lower_outputs):
+def _open(envelope, middle, y_left, y_middle, y_right, tolerance, lower_outputs, base):
     """(n,) True for the intervals to split: not linear where they could still move a bound.
+
+    The values are deviations from ``base`` (n_outputs, n_t), the outputs of one
+    point of the box, so that single precision resolves them however far the
+    outputs themselves are from 0 (x_P of 0.05 m with an envelope of micrometres).
 
     An interval is not linear at an instant when its midpoint's output is off
     the mean of its ends by more than ``tolerance`` (relative to the output's
@@ -96,8 +100,8 @@ def _open(envelope, middle, y_left, y_middle, y_right, tolerance, lower_outputs)
         return np.zeros(len(middle), dtype=bool)
     deviation = offset[i, o, k] / scale[o]
     margin = (np.minimum(REACH * deviation, MAX_REACH) + tolerance) * scale[o]
-    upper = np.maximum(np.maximum(y_left[i, o, k], y_right[i, o, k]), y_middle[i, o, k]) + margin
-    lower = np.minimum(np.minimum(y_left[i, o, k], y_right[i, o, k]), y_middle[i, o, k]) - margin
+    upper = np.maximum(np.maximum(y_left[i, o, k], y_right[i, o, k]), y_middle[i, o, k]) + margin + base[o, k]
+    lower = np.minimum(np.minimum(y_left[i, o, k], y_right[i, o, k]), y_middle[i, o, k]) - margin + base[o, k]
     inside = envelope.inside(middle)[i]
     near = np.zeros(i.size, dtype=bool)
     for a in range(inside.shape[1]):
@@ -108,7 +112,7 @@ def _open(envelope, middle, y_left, y_middle, y_right, tolerance, lower_outputs)
     return result
 
 
-def refine_segments(study, lattice, values, tolerance=LINEARITY_TOLERANCE, min_length=MIN_LENGTH,
+def refine_segments(study, lattice, values, base, tolerance=LINEARITY_TOLERANCE, min_length=MIN_LENGTH,
                     max_rounds=60, lower_outputs=None, progress=None):
     """Bisect the intervals of sampled segments where the outputs are not linear.
 
@@ -120,9 +124,11 @@ def refine_segments(study, lattice, values, tolerance=LINEARITY_TOLERANCE, min_l
         Points along each segment (``segment_lattice``), all inside the box of
         the analysis' outermost level.
     values : ndarray (n_segments, m, n_outputs, n_t)
-        Their simulated outputs.  The ends of open intervals are kept in
-        single precision: ample for the linearity test (the bounds themselves
-        come from the double-precision simulations).
+        Their simulated outputs, as deviations from ``base``.  The ends of open
+        intervals are kept so, in single precision: ample for the linearity
+        test (the bounds themselves come from the double-precision simulations).
+    base : ndarray (n_outputs, n_t)
+        The outputs the deviations are taken from (those of a point of the box).
     tolerance : float
         Relative midpoint deviation below which an interval is taken as linear.
     min_length : float
@@ -158,9 +164,9 @@ def refine_segments(study, lattice, values, tolerance=LINEARITY_TOLERANCE, min_l
         middles = (0.5 * (left[s:s + CHUNK] + right[s:s + CHUNK]) for s in starts)
         for chunk, (middle, y_middle, _) in zip(starts, study.simulate_batches(middles)):
             part = slice(chunk, chunk + CHUNK)
-            y_middle = y_middle.astype(np.float32)
+            y_middle = (y_middle - base).astype(np.float32)
             n_simulated += len(middle)
-            keep = _open(envelope, middle, y_left[part], y_middle, y_right[part], tolerance, lower_outputs)
+            keep = _open(envelope, middle, y_left[part], y_middle, y_right[part], tolerance, lower_outputs, base)
             at_floor = keep & (length[part] / 2 < min_length)
             at_floor_total += int(at_floor.sum())
             index = np.flatnonzero(keep & ~at_floor)
