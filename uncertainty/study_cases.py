@@ -24,7 +24,7 @@ import shutil
 import subprocess
 from importlib import metadata
 
-from uncertainty.cli_output import OutputError
+from uncertainty.cli_output import OutputError, interrupts_deferred
 from uncertainty.study_description import canonical
 
 #: Modules whose source does not change a number, so it is not part of a case's key (every other file of
@@ -282,8 +282,6 @@ class CaseStore:
         -------
         pathlib.Path
         """
-        from uncertainty.cli_output import interrupts_deferred
-
         target = self.path(identifier)
         staging = _staging_name(target, "partial")
         try:
