@@ -36,6 +36,8 @@ import numpy as np
 
 from uncertainty import de
 from uncertainty.certify import CERTIFY_TOLERANCE, BoundCertifier
+from uncertainty.contributions import first_order_contributions, incumbent_gradients
+from uncertainty.edge_ranking import search_corners_and_edges
 from uncertainty.envelope import Envelope, output_values
 from uncertainty.fuzzy import alpha_cut_box
 from uncertainty.lines import box_edges, refine_segments, segment_lattice
@@ -45,10 +47,9 @@ from uncertainty.polish import BoundPolisher
 from uncertainty.progress import Progress
 from uncertainty.refine import refine, refine_zero_errors
 from uncertainty.result import FuzzyResult
-from uncertainty.seeds import corners
+from uncertainty.seeds import corners  # noqa: F401 (used by bench.fuzzy_methods)
 from uncertainty.sensitivity import output_sensitivities
 
-MAX_CORNER_VARIABLES = 10
 #: The polish stops after this many polished bounds in a row that it did not improve:
 #: candidates come largest predicted gain first, and after the segment search and
 #: the local refinement the remaining large "gains" are mostly those of incumbents
@@ -62,7 +63,8 @@ MAX_POLISH_GAIN = 1.0
 #: A DE generation that moves no bound by more than this fraction of its output's
 #: peak width counts towards the stall rule (``AnalysisSettings.stall_generations``).
 STALL_TOLERANCE = 1e-4
-#: Edges are searched for up to this many uncertain parameters (n 2^(n-1) edges per box).
+#: Every edge is searched up to this many uncertain parameters (n 2^(n-1) edges per box); beyond,
+#: the edges the gradients at the best corners rank (``uncertainty.edge_ranking``).
 MAX_EDGE_VARIABLES = 6
 #: Points of the first lattice on every edge, ends included.
 POINTS_PER_EDGE = 9
@@ -300,7 +302,8 @@ def _polish(study, certifier, boxes, budget, progress):
 def _certify_and_polish(study, boxes, levels, budget, progress, timer):
     """Certify every bound's incumbent, refine the uncertified ones, polish the worst (``_polish``).
 
-    Returns the counts of ``meta.json``; each stage's time goes to ``timer``.
+    Returns the certifier (with every bound's gradient at its incumbent) and the
+    counts of ``meta.json``; each stage's time goes to ``timer``.
     """
     envelope = study.envelope
     certifier = BoundCertifier(study, boxes, levels)
@@ -316,7 +319,8 @@ def _certify_and_polish(study, boxes, levels, budget, progress, timer):
         n_polished, n_improved = _polish(study, certifier, boxes, budget, progress)
     remaining = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
     at_switching_surfaces = int(np.sum(certifier.gains[:, levels] > MAX_POLISH_GAIN))
-    return {"bounds": n_bounds, "certified": n_bounds - remaining, "uncertified_after_search": uncertified_at_start,
+    return certifier, {"bounds": n_bounds, "certified": n_bounds - remaining,
+                       "uncertified_after_search": uncertified_at_start,
             "refinement_rounds": refinement["rounds"], "refinement_simulations": refinement["simulations"],
             "uncertified_after_refinement": uncertified_after_refinement,
             "polished": n_polished, "improved_by_polish": n_improved, "uncertified_left": remaining,
@@ -356,17 +360,20 @@ def analyze(scenario, progress=None, polish_budget=20):
     timer = StageTimer()
     # The nominal point is the model's (robot's) value, which may lie anywhere in a number's support.
     nominal = np.asarray(scenario.robot, dtype=float)[indices]
+    levels = [a for a in range(len(alpha_levels)) if np.any(boxes[a][:, 1] > boxes[a][:, 0])]
+    lower_outputs = np.array([name != "e_sum" for name in scenario.analysis.outputs])
     with timer("seeds"):
         study.simulate(nominal[None])
         lattice, values = _edge_lattice(study, boxes)
-        if lattice is None and len(indices) <= MAX_CORNER_VARIABLES:
-            for box in boxes:
-                study.simulate(corners(box))
     report("seeds (nominal, box edges)", 1, 1)
     segments = {"simulations": 0, "at_floor": 0}
+    ranked = {}
     starts = start_values = None
-    if lattice is not None:
-        lower_outputs = np.array([name != "e_sum" for name in scenario.analysis.outputs])
+    if lattice is None:
+        # Too many parameters for every edge: corners and the edges the gradients rank.
+        with timer("ranked_edges"):
+            ranked, starts = search_corners_and_edges(study, boxes, levels, lower_outputs, progress=report)
+    else:
         with timer("segments"):
             segments = refine_segments(study, lattice, values, lower_outputs=lower_outputs, progress=report)
         # The lattice and its e_sum at every instant: starting points of the zero-error search.
@@ -374,24 +381,29 @@ def analyze(scenario, progress=None, polish_budget=20):
         if "e_sum" in scenario.analysis.outputs:
             start_values = values.reshape((-1,) + values.shape[2:])[first, scenario.analysis.outputs.index("e_sum")]
         del values
-    elif len(indices) <= MAX_CORNER_VARIABLES:
-        starts = np.unique(np.vstack([corners(box) for box in boxes]), axis=0)
 
-    levels = [a for a in range(len(alpha_levels)) if np.any(boxes[a][:, 1] > boxes[a][:, 0])]
     with timer("zero_error"):
         zero_errors = refine_zero_errors(study, boxes, levels, starts=starts, start_values=start_values,
                                          alpha_levels=alpha_levels, progress=report)
     with timer("differential_evolution"):
         n_de_runs, n_de_generations = _global_search(study, boxes, alpha_levels, scenario.analysis, rng, report)
     counts = {"bounds": 0, "certified": 0, "polished": 0, "improved_by_polish": 0, "uncertified_left": None}
+    gradients = None
     if scenario.analysis.polish:
-        counts = _certify_and_polish(study, boxes, levels, polish_budget, report, timer)
+        certifier, counts = _certify_and_polish(study, boxes, levels, polish_budget, report, timer)
+        gradients = certifier.gradients.transpose(0, 1, 3, 2, 4)
+    with timer("contributions"):
+        if gradients is None:
+            gradients = incumbent_gradients(study, levels)
+        width_contributions = first_order_contributions(envelope.bounds, envelope.arguments, gradients, boxes,
+                                                        scenario.analysis.outputs)
     counts["zero_error_simulations"] = zero_errors["simulations"]
     counts["sensitivity_runs"] = study.n_sensitivity_runs
     counts["de_runs"] = n_de_runs
     counts["de_generations"] = n_de_generations
     counts["segment_simulations"] = segments["simulations"]
     counts["segment_intervals_at_floor"] = segments["at_floor"]
+    counts.update(ranked)
     counts["stage_seconds"] = {name: round(value, 3) for name, value in timer.seconds.items()}
     nominal_raw = simulator.outputs(study.plants(nominal[None]))[1][0]
     return FuzzyResult(
@@ -401,4 +413,4 @@ def analyze(scenario, progress=None, polish_budget=20):
         xy_reference=simulator.xy_reference_stages[:, ::2].T, qd=simulator.reference[0:2, ::2].T,
         robot=np.asarray(scenario.robot), n_simulations=study.n_simulations, counts=counts,
         settings=scenario.to_dict(), seed=scenario.analysis.seed,
-        wall_s=time.perf_counter() - start_time)
+        wall_s=time.perf_counter() - start_time, width_contributions=width_contributions)

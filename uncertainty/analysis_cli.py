@@ -47,6 +47,7 @@ def write_result(result, directory, magnification=None):
         save_figure(result.plot_error_sum(), directory / "fig8b_error_sum.png")
     if {"xp", "yp"} <= set(result.outputs):
         save_figure(result.plot_end_effector(magnification=magnification), directory / "fig9_end_effector.png")
+    save_figure(result.plot_contributions(), directory / "fig10_contributions.png")
 
 
 def run(args):
@@ -62,5 +63,6 @@ def run(args):
     if not args.quiet:
         print("peak envelope width (upper - lower) per output and alpha-level:")
         print(summary_table(result))
+        print(result.contribution_table())
         print(f"wrote {args.out}")
     return 0

@@ -13,9 +13,9 @@ bounds that did not improve shrink.  Rounds stop when no bound is left to
 refine or nothing improves.
 """
 
-import itertools
-
 import numpy as np
+import scipy.optimize
+import scipy.sparse
 
 #: First trust-region radius, as a fraction of the box width.
 INITIAL_RADIUS = 0.25
@@ -138,16 +138,20 @@ MULTISTARTS = 2
 CHUNK = 256
 
 
+#: Problems per linear program of ``least_absolute_steps`` (HiGHS solves a block-diagonal
+#: program of a few hundred small ones fastest).
+LP_CHUNK = 250
+
+
 def least_absolute_steps(errors, jacobians, lower, upper):
     """Steps d in [lower, upper] minimising |e1 + J1 d| + |e2 + J2 d|, for many problems at once.
 
-    The objective is piecewise linear, so a minimiser lies where n of the
-    constraints {r1 = 0, r2 = 0, d_j = lower_j or upper_j} are active
-    (r = e + J d).  All such points are enumerated: for each set H of active
-    residuals (none, one or both) and each choice of n - |H| coordinates held
-    at a bound, the remaining |H| coordinates solve H's equations.  That is
-    exact, and for the few uncertain variables of a study (at most about 8)
-    cheaper than one linear program per instant.
+    Each problem is the linear program min t1 + t2 subject to
+    -t_i <= e_i + J_i d <= t_i and lower <= d <= upper; the problems of a
+    chunk of ``LP_CHUNK`` are stacked into one block-diagonal sparse program and
+    solved by HiGHS (``scipy.optimize.linprog``), whose simplex returns an
+    exact vertex solution of each block.  The cost grows like the number of
+    variables, not like the number of vertices (which is exponential in it).
 
     Parameters
     ----------
@@ -159,33 +163,42 @@ def least_absolute_steps(errors, jacobians, lower, upper):
     Returns
     -------
     numpy.ndarray (m, n)
-        The best step of each problem (the zero step when nothing is better).
+        The best step of each problem (the zero step where the solver fails or
+        is not better).
     """
-    m, n = lower.shape
+    errors, jacobians = np.asarray(errors, dtype=float), np.asarray(jacobians, dtype=float)
+    m, n = np.shape(lower)
     best = np.zeros((m, n))
-    best_value = np.abs(errors).sum(axis=1)
-    for active in ((), (0,), (1,), (0, 1)):
-        for free in itertools.combinations(range(n), len(active)):
-            held = [j for j in range(n) if j not in free]
-            for code in itertools.product((0, 1), repeat=len(held)):
-                d = np.zeros((m, n))
-                for j, c in zip(held, code):
-                    d[:, j] = upper[:, j] if c else lower[:, j]
-                if active:
-                    residual = errors[:, list(active)] + np.einsum("mij,mj->mi", jacobians[:, list(active)], d)
-                    system = jacobians[:, list(active)][:, :, list(free)]
-                    solvable = np.abs(np.linalg.det(system)) > 1e-300
-                    solution = np.zeros((m, len(free)))
-                    solution[solvable] = np.linalg.solve(system[solvable], -residual[solvable][..., None])[..., 0]
-                    d[:, list(free)] = solution
-                    feasible = solvable & np.all((d >= lower) & (d <= upper), axis=1)
-                else:
-                    feasible = np.ones(m, dtype=bool)
-                value = np.abs(errors + np.einsum("mij,mj->mi", jacobians, d)).sum(axis=1)
-                better = feasible & (value < best_value)
-                best[better] = d[better]
-                best_value[better] = value[better]
-    return best
+    for start in range(0, m, LP_CHUNK):
+        part = slice(start, min(start + LP_CHUNK, m))
+        best[part] = _least_absolute_block(errors[part], jacobians[part], np.asarray(lower, dtype=float)[part],
+                                           np.asarray(upper, dtype=float)[part])
+    value = np.abs(errors + np.einsum("mij,mj->mi", jacobians, best)).sum(axis=1)
+    return np.where((value <= np.abs(errors).sum(axis=1))[:, None], best, 0.0)
+
+
+def _least_absolute_block(errors, jacobians, lower, upper):
+    """``least_absolute_steps`` of a few hundred problems as one block-diagonal linear program."""
+    m, n = lower.shape
+    n_columns = n + 2  # d, then t1, t2
+    row = np.arange(m)[:, None] * 4
+    column = np.arange(m)[:, None] * n_columns
+    rows, columns, values = [], [], []
+    for i in range(2):
+        for sign, offset in ((1.0, 0), (-1.0, 2)):  # +(e_i + J_i d) <= t_i, then -(e_i + J_i d) <= t_i
+            rows += [np.repeat(row + offset + i, n, axis=1).ravel(), (row + offset + i).ravel()]
+            columns += [(column + np.arange(n)[None, :]).ravel(), (column + n + i).ravel()]
+            values += [sign * jacobians[:, i, :].ravel(), np.full(m, -1.0)]
+    matrix = scipy.sparse.csr_matrix((np.concatenate(values), (np.concatenate(rows), np.concatenate(columns))),
+                                     shape=(4 * m, n_columns * m))
+    right = np.column_stack([-errors[:, 0], -errors[:, 1], errors[:, 0], errors[:, 1]]).ravel()
+    cost = np.tile(np.r_[np.zeros(n), 1.0, 1.0], m)
+    bounds = np.column_stack([np.column_stack([lower, np.zeros((m, 2))]).ravel(),
+                              np.column_stack([upper, np.full((m, 2), np.inf)]).ravel()])
+    found = scipy.optimize.linprog(cost, A_ub=matrix, b_ub=right, bounds=bounds, method="highs")
+    if found.status != 0 or found.x is None:
+        return np.zeros((m, n))
+    return np.clip(found.x.reshape(m, n_columns)[:, :n], lower, upper)
 
 
 def _steps_towards_zero(points, errors, jacobians, box):

@@ -13,9 +13,11 @@ from importlib import metadata
 
 import numpy as np
 
-from uncertainty import plots
+from uncertainty import contribution_plots, contributions, plots
 
 ARRAYS = ("t", "bounds", "arguments", "boxes", "nominal", "xy_reference", "qd", "robot")
+#: Arrays saved when present (results of older versions lack them).
+OPTIONAL_ARRAYS = ("width_contributions",)
 
 
 def versions():
@@ -50,6 +52,8 @@ class FuzzyResult:
     settings : the scenario as plain settings.
     seed : the seed of the global search.
     wall_s : wall time of the analysis (s).
+    width_contributions : (n_outputs, n_alpha, n_instants, n_uncertain) each parameter's first-order
+        contribution to the envelope's width (``uncertainty.contributions``), or None.
     """
 
     t: np.ndarray
@@ -69,6 +73,7 @@ class FuzzyResult:
     seed: int
     wall_s: float
     versions: dict = field(default_factory=versions)
+    width_contributions: np.ndarray = None
 
     def bound(self, output, alpha_level):
         """(n_instants, 2) bounds of one output at one alpha-level."""
@@ -78,6 +83,46 @@ class FuzzyResult:
         if not matches:
             raise KeyError(f"alpha-level {alpha_level!r} not in this result; available: {self.alpha_levels}")
         return self.bounds[self.outputs.index(output), matches[0]]
+
+    def contributions(self, output, alpha_level):
+        """Each fuzzy parameter's share of the envelope width of one output at one level.
+
+        Returns
+        -------
+        numpy.ndarray (n_instants, n_uncertain)
+            Rows sum to 1 where the width is positive and are 0 where it is 0;
+            columns in the order of ``uncertain``.  The definition and its limits
+            at switching surfaces: ``uncertainty.contributions``.
+        """
+        if self.width_contributions is None:
+            raise ValueError("this result has no contributions (it was saved by an older version)")
+        self.bound(output, alpha_level)  # names the output or level when unknown
+        level = [i for i, a in enumerate(self.alpha_levels) if abs(a - alpha_level) < 1e-12][0]
+        return contributions.shares(self.width_contributions[self.outputs.index(output), level])
+
+    def contribution_table(self, top=None):
+        """Text table ranking the fuzzy parameters by their largest share of the width (``ranking_table``)."""
+        if self.width_contributions is None:
+            raise ValueError("this result has no contributions (it was saved by an older version)")
+        return contributions.ranking_table(self.t, contributions.shares(self.width_contributions), self.bounds,
+                                           self.outputs, self.alpha_levels, self.uncertain, top=top)
+
+    def plot_contributions(self, alpha_level=None, axes=None, top=contribution_plots.DEFAULT_TOP):
+        """Each fuzzy parameter's share of the width over time, stacked, one panel per output.
+
+        Parameters
+        ----------
+        alpha_level : float, optional
+            Default: the widest level (the smallest alpha).
+        axes : sequence of matplotlib.axes.Axes, optional
+            One per output.
+        top : int
+            Parameters drawn by name (largest share first); the others are summed as "others".
+        """
+        level = min(self.alpha_levels) if alpha_level is None else alpha_level
+        return contribution_plots.contribution_shares(
+            self.t, {output: self.contributions(output, level) for output in self.outputs}, self.uncertain, level,
+            axes=axes, top=top, motion_end=self._motion_end())
 
     def peak_envelope(self):
         """{output: {alpha: max over t of (upper - lower)}}."""
@@ -110,7 +155,8 @@ class FuzzyResult:
         directory = pathlib.Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         self.to_csv(directory / "envelope.csv")
-        np.savez_compressed(directory / "arrays.npz", **{name: getattr(self, name) for name in ARRAYS})
+        arrays = {name: getattr(self, name) for name in ARRAYS + OPTIONAL_ARRAYS if getattr(self, name) is not None}
+        np.savez_compressed(directory / "arrays.npz", **arrays)
         (directory / "meta.json").write_text(json.dumps(self.meta(), indent=2) + "\n")
 
     @classmethod
@@ -120,6 +166,7 @@ class FuzzyResult:
         meta = json.loads((directory / "meta.json").read_text())
         with np.load(directory / "arrays.npz") as arrays:
             data = {name: arrays[name] for name in ARRAYS}
+            data.update({name: arrays[name] for name in OPTIONAL_ARRAYS if name in arrays.files})
         return cls(outputs=tuple(meta["outputs"]), alpha_levels=tuple(meta["alpha_levels"]),
                    uncertain=tuple(meta["uncertain"]), n_simulations=meta["n_simulations"], counts=meta["counts"],
                    settings=meta["settings"], seed=meta["seed"], wall_s=meta["wall_s"], versions=meta["versions"],

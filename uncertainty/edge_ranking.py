@@ -1,0 +1,335 @@
+"""Corners and the edges that matter, for many uncertain parameters.
+
+Most bounds of these responses sit on corners of the alpha-cut box, and most
+of the others on its edges: next to the switching surfaces of the velocity
+reversals the supremum is the value reached as the parameters tend to the
+surface, on an edge that the surface cuts.  A box of n parameters has 2^n
+corners and n 2^(n-1) edges, so past a few parameters neither can be searched
+whole.  This module searches the ones the exact gradients point to:
+
+1. Corners (``VertexRanking``): all of them up to ``MAX_ENUMERATED_VARIABLES``
+   parameters; beyond, a corner ascent: the corner the gradient at the nominal
+   point points to (x_i at the upper end where the objective grows with x_i),
+   for every bound, then, round by round, the corner the gradient at each
+   bound's best corner points to, until no bound's best corner changes.  For
+   every bound (output, level, instant, side) the ``TOP_VERTICES`` best corners
+   simulated are kept.
+2. Ranked edges: at each of those corners c the exact gradient g of the
+   bound's objective gives, along each of the n edges leaving c, the
+   first-order change towards the edge's other end, g_i (x'_i - c_i).  At a
+   corner that is a first-order optimum (a KKT point of the box problem) every
+   change is <= 0, and to first order no edge can improve the bound.  An edge
+   along which the change is positive, from a corner whose value plus
+   ``REACH`` times that change comes within reach of the bound, is searched:
+   ``EDGE_POINTS`` points, then the segment bisection of ``uncertainty.lines``,
+   which follows a jump down to the switching surface.
+
+What is proven and what is not: every bound is a value actually simulated (an
+inner bound), and the certification afterwards checks first-order optimality
+at each incumbent.  The first-order test at the corners is exact for the
+linear model of the objective at each corner: edges not searched are those on
+which that model cannot beat the bound by more than the tolerance.  That a
+switching surface (a jump, which no gradient sees) is cut only by edges leaving
+the best corners along a coordinate that the gradient says rises is a
+heuristic: on the paper preset, where every edge is searched, the edge holding
+each supremum beyond the best corner starts at the best corner for 1,355 of the
+1,373 bounds of alpha = 0 and at the second to fifth best for the others.
+"""
+
+import numpy as np
+
+from uncertainty.lines import refine_segments, segment_lattice
+from uncertainty.seeds import corners
+from uncertainty.sensitivity import points_per_batch
+
+#: Up to this many uncertain parameters every corner of every box is simulated.
+MAX_ENUMERATED_VARIABLES = 12
+#: Best corners kept per bound, whose edges are ranked.
+TOP_VERTICES = 3
+#: Rounds of the corner ascent (beyond ``MAX_ENUMERATED_VARIABLES``).
+ASCENT_ROUNDS = 6
+#: Points of the first lattice on a ranked edge, ends included.
+EDGE_POINTS = 5
+#: An edge is searched when its first-order change exceeds this fraction of the output's peak width ...
+EDGE_GAIN_TOLERANCE = 1e-4
+#: ... and the corner's value plus this many times that change reaches the bound (the growth
+#: towards a switching surface is steeper than the gradient at the corner says).
+REACH = 4.0
+#: Simulations per batch.
+CHUNK = 256
+#: Edges per call of the segment bisection (memory: about EDGE_POINTS x 0.04 MB each).
+EDGE_CHUNK = 256
+
+RAW_ROWS = {"e1": 0, "e2": 1, "xp": 2, "yp": 3}
+
+
+class VertexRanking:
+    """The ``top`` best corners simulated so far for every bound, per level.
+
+    Attributes
+    ----------
+    objective : ndarray (n_outputs, n_alpha, n_instants, 2, top)
+        Objective values, best first: the output for an upper bound, minus it for a lower one.
+    ids : ndarray of int, same shape
+        Their corner ids (-1: none yet), rows of ``points``.
+    points : list of ndarray (n_vars,)
+    level : list of int
+        The level whose box each corner is a corner of.
+    """
+
+    def __init__(self, n_outputs, n_levels, n_instants, top=TOP_VERTICES):
+        shape = (n_outputs, n_levels, n_instants, 2, top)
+        self.objective = np.full(shape, -np.inf)
+        self.ids = np.full(shape, -1, dtype=np.int64)
+        self.points = []
+        self.level = []
+        self._known = {}
+
+    def known(self, a, point):
+        """Whether ``point`` has been added as a corner of level ``a``."""
+        return (a, np.asarray(point, dtype=float).tobytes()) in self._known
+
+    def add(self, a, points, values):
+        """Take corners of level ``a`` (n, n_vars) and their outputs (n, n_outputs, n_instants)."""
+        ids = []
+        for point in points:
+            key = (a, np.asarray(point, dtype=float).tobytes())
+            if key not in self._known:
+                self._known[key] = len(self.points)
+                self.points.append(np.array(point, dtype=float))
+                self.level.append(a)
+            ids.append(self._known[key])
+        ids = np.asarray(ids)
+        top = self.objective.shape[-1]
+        for side, sign in ((0, -1.0), (1, 1.0)):
+            candidates = np.concatenate([self.objective[:, a, :, side], np.moveaxis(sign * values, 0, -1)], axis=-1)
+            candidate_ids = np.concatenate([self.ids[:, a, :, side],
+                                            np.broadcast_to(ids, candidates.shape[:-1] + (len(ids),))], axis=-1)
+            # A corner added again must not take two places.
+            repeated = np.zeros(candidates.shape, dtype=bool)
+            for slot in range(top):
+                repeated[..., top:] |= candidate_ids[..., top:] == candidate_ids[..., slot:slot + 1]
+            candidates = np.where(repeated, -np.inf, candidates)
+            order = np.argsort(-candidates, axis=-1, kind="stable")[..., :top]
+            self.objective[:, a, :, side] = np.take_along_axis(candidates, order, axis=-1)
+            self.ids[:, a, :, side] = np.where(np.isfinite(self.objective[:, a, :, side]),
+                                               np.take_along_axis(candidate_ids, order, axis=-1), -1)
+
+
+def _add_corners(study, ranking, a, points):
+    """Simulate the corners of level a in ``points`` not known yet and rank them; returns how many."""
+    points = np.unique(np.asarray(points, dtype=float), axis=0)
+    fresh = np.array([point for point in points if not ranking.known(a, point)])
+    if len(fresh) == 0:
+        return 0
+    starts = range(0, len(fresh), CHUNK)
+    for batch, values, _ in study.simulate_batches(fresh[s:s + CHUNK] for s in starts):
+        ranking.add(a, batch, values)
+    return len(fresh)
+
+
+def _objective_gradients(study, y, dy, rows_of_bounds, instants):
+    """Gradients (m, n_vars) of the bounds' outputs at their instants from one batch's sensitivities.
+
+    ``rows_of_bounds`` are (point row in the batch, output index) pairs.
+    """
+    point, output = rows_of_bounds
+    names = study.outputs
+    is_sum = np.array([name == "e_sum" for name in names])[output]
+    raw_row = np.array([RAW_ROWS.get(name, 0) for name in names])[output]
+    errors = y[point, instants, 0:2]
+    signs = np.where(errors >= 0, 1.0, -1.0)
+    error_gradient = np.einsum("mi,miv->mv", signs, dy[point, instants, 0:2, :])
+    return np.where(is_sum[:, None], error_gradient, dy[point, instants, raw_row, :])
+
+
+def _bounds_at(ranking, slots, vertex_ids):
+    """Entries (o, a, k, side, slot) of the ranking whose corner is one of ``vertex_ids``, and which one."""
+    selected = ranking.ids[..., :slots]
+    where = np.isin(selected, vertex_ids)
+    entries = np.argwhere(where)
+    return entries, selected[where]
+
+
+def _corner_ascent(study, ranking, boxes, levels, lower_outputs, progress):
+    """Sign corners of the nominal gradient, then of each bound's best corner, until none changes.
+
+    Returns the simulations and sensitivity runs of the ascent.
+    """
+    n_vars = len(study.indices)
+    nominal = np.asarray(study.scenario.robot, dtype=float)[study.indices]
+    [(y0, dy0)] = [(y, dy) for _, y, dy in study.sensitivity_batches([nominal[None]])]
+    n_instants = y0.shape[1]
+    n_outputs = len(study.outputs)
+    simulated, sensitivity_runs = 0, 1
+    instants = np.arange(n_instants)
+    for a in levels:
+        box = boxes[a]
+        proposals = []
+        for o in range(n_outputs):
+            rows = (np.zeros(n_instants, dtype=int), np.full(n_instants, o))
+            gradient = _objective_gradients(study, y0, dy0, rows, instants)  # (n_t, n_vars)
+            for side, sign in ((0, -1.0), (1, 1.0)):
+                if side == 0 and not lower_outputs[o]:
+                    continue
+                proposals.append(np.where(sign * gradient > 0, box[:, 1], box[:, 0]))
+        simulated += _add_corners(study, ranking, a, np.vstack(proposals))
+    ascended = set()
+    for round_ in range(1, ASCENT_ROUNDS + 1):
+        best = np.unique(ranking.ids[..., 0][ranking.ids[..., 0] >= 0])
+        best = np.array([v for v in best if v not in ascended])
+        if best.size == 0:
+            break
+        ascended |= set(best.tolist())
+        proposals = {a: [] for a in levels}
+        batch = points_per_batch(n_vars, n_instants)
+        chunks = [best[s:s + batch] for s in range(0, len(best), batch)]
+        runs = study.sensitivity_batches(np.array([ranking.points[v] for v in chunk]) for chunk in chunks)
+        for chunk, (_, y, dy) in zip(chunks, runs):
+            sensitivity_runs += len(chunk)
+            entries, vertex = _bounds_at(ranking, 1, chunk)
+            o, a_, k, side = entries[:, 0], entries[:, 1], entries[:, 2], entries[:, 3]
+            keep = (side == 1) | lower_outputs[o]
+            o, a_, k, side, vertex = o[keep], a_[keep], k[keep], side[keep], vertex[keep]
+            position = np.searchsorted(chunk, vertex)
+            gradient = _objective_gradients(study, y, dy, (position, o), k)
+            sign = np.where(side == 1, 1.0, -1.0)[:, None]
+            for a in levels:
+                mine = a_ == a
+                box = boxes[a]
+                current = np.array([ranking.points[v] for v in vertex[mine]]).reshape(-1, n_vars)
+                g = sign[mine] * gradient[mine]
+                proposals[a].append(np.where(g > 0, box[:, 1], np.where(g < 0, box[:, 0], current)))
+        added = sum(_add_corners(study, ranking, a, np.vstack(proposals[a])) for a in levels if proposals[a])
+        simulated += added
+        if progress is not None:
+            progress("corner ascent", round_, ASCENT_ROUNDS)
+        if added == 0:
+            break
+    if progress is not None:
+        progress("corner ascent", 1, 1)
+    return simulated, sensitivity_runs
+
+
+def _ranked_edges(study, ranking, boxes, levels, lower_outputs):
+    """The edges worth searching (``REACH`` and ``EDGE_GAIN_TOLERANCE``) at every bound's best corners.
+
+    Returns
+    -------
+    (dict, int)
+        {level: (starts, ends)} of distinct edges, and the sensitivity runs made.
+    """
+    envelope = study.envelope
+    scale = envelope.peak_widths()
+    n_vars = len(study.indices)
+    served = ranking.ids.copy()
+    served[~lower_outputs, :, :, 0] = -1  # lower bounds not searched here
+    vertices = np.unique(served[served >= 0])
+    n_instants = envelope.bounds.shape[2]
+    batch = points_per_batch(n_vars, n_instants)
+    chunks = [vertices[s:s + batch] for s in range(0, len(vertices), batch)]
+    edges = {a: [] for a in levels}
+    runs = study.sensitivity_batches(np.array([ranking.points[v] for v in chunk]) for chunk in chunks)
+    n_runs = 0
+    for chunk, (_, y, dy) in zip(chunks, runs):
+        n_runs += len(chunk)
+        entries, vertex = _bounds_at(ranking, ranking.ids.shape[-1], chunk)
+        o, a_, k, side, slot = entries.T
+        keep = (side == 1) | lower_outputs[o]
+        o, a_, k, side, slot, vertex = o[keep], a_[keep], k[keep], side[keep], slot[keep], vertex[keep]
+        gradient = _objective_gradients(study, y, dy, (np.searchsorted(chunk, vertex), o), k)
+        sign = np.where(side == 1, 1.0, -1.0)
+        value = ranking.objective[o, a_, k, side, slot]
+        incumbent = sign * envelope.bounds[o, a_, k, side]
+        for a in levels:
+            mine = np.flatnonzero(a_ == a)
+            if mine.size == 0:
+                continue
+            box = boxes[a]
+            corner = np.array([ranking.points[v] for v in vertex[mine]])
+            other = np.where(corner == box[:, 0], box[:, 1], box[:, 0])
+            change = sign[mine, None] * gradient[mine] * (other - corner)  # first order, per edge
+            reach = value[mine, None] + REACH * change >= incumbent[mine, None]
+            selected = (change > EDGE_GAIN_TOLERANCE * scale[o[mine], None]) & reach
+            bound, free = np.nonzero(selected)
+            if bound.size:
+                start = corner[bound].copy()
+                start[np.arange(len(bound)), free] = box[free, 0]
+                end = start.copy()
+                end[np.arange(len(bound)), free] = box[free, 1]
+                edges[a].append(np.hstack([start, end]))
+    distinct = {}
+    for a in levels:
+        if edges[a]:
+            pairs = np.unique(np.vstack(edges[a]), axis=0)
+            distinct[a] = (pairs[:, :n_vars], pairs[:, n_vars:])
+    return distinct, n_runs
+
+
+def _search_edges(study, edges, lower_outputs, progress):
+    """Lattice of ``EDGE_POINTS`` on every edge, then the segment bisection, in chunks of ``EDGE_CHUNK`` edges."""
+    simulations = at_floor = 0
+    pieces = [(starts[s:s + EDGE_CHUNK], ends[s:s + EDGE_CHUNK])
+              for starts, ends in edges.values() for s in range(0, len(starts), EDGE_CHUNK)]
+    n_outputs, n_instants = study.envelope.bounds.shape[0], study.envelope.bounds.shape[2]
+    for number, (starts, ends) in enumerate(pieces, start=1):
+        lattice = segment_lattice(starts, ends, EDGE_POINTS)
+        flat = lattice.reshape(-1, lattice.shape[2])
+        values = np.empty((len(flat), n_outputs, n_instants), dtype=np.float32)
+        batches = range(0, len(flat), CHUNK)
+        for s, (_, batch_values, _) in zip(batches, study.simulate_batches(flat[s:s + CHUNK] for s in batches)):
+            values[s:s + len(batch_values)] = batch_values
+        simulations += len(flat)
+        found = refine_segments(study, lattice, values.reshape(lattice.shape[:2] + values.shape[1:]),
+                                lower_outputs=lower_outputs)
+        simulations += found["simulations"]
+        at_floor += found["at_floor"]
+        if progress is not None:
+            progress("ranked edges", number, len(pieces))
+    return simulations, at_floor
+
+
+def search_corners_and_edges(study, boxes, levels, lower_outputs, progress=None):
+    """Corners (all, or by the corner ascent) and the ranked edges of every non-degenerate box.
+
+    Parameters
+    ----------
+    study : uncertainty.analysis.Study
+    boxes : ndarray (n_alpha, n_vars, 2)
+    levels : sequence of int
+        The non-degenerate levels.
+    lower_outputs : ndarray of bool (n_outputs,)
+        Outputs whose lower bounds are searched (the minima of e_sum have a search of their own).
+    progress : callable, optional
+
+    Returns
+    -------
+    (dict, numpy.ndarray)
+        Counts (``corners``, ``corner_simulations``, ``ascent_sensitivity_runs``,
+        ``ranked_edges``, ``edge_simulations``, ``edge_sensitivity_runs``,
+        ``edge_intervals_at_floor``) and the distinct corners that are among
+        the best for a minimum of e_sum (starting points of the zero-error search).
+    """
+    envelope = study.envelope
+    n_vars = len(study.indices)
+    ranking = VertexRanking(envelope.bounds.shape[0], len(boxes), envelope.bounds.shape[2])
+    counts = {"corner_simulations": 0, "ascent_sensitivity_runs": 0}
+    if n_vars <= MAX_ENUMERATED_VARIABLES:
+        for a in levels:
+            counts["corner_simulations"] += _add_corners(study, ranking, a, corners(boxes[a]))
+        if progress is not None:
+            progress("corners", 1, 1)
+    else:
+        counts["corner_simulations"], counts["ascent_sensitivity_runs"] = _corner_ascent(
+            study, ranking, boxes, levels, lower_outputs, progress)
+    counts["corners"] = len(ranking.points)
+    edges, counts["edge_sensitivity_runs"] = _ranked_edges(study, ranking, boxes, levels, lower_outputs)
+    counts["ranked_edges"] = int(sum(len(starts) for starts, _ in edges.values()))
+    counts["edge_simulations"], counts["edge_intervals_at_floor"] = _search_edges(study, edges, lower_outputs,
+                                                                                  progress)
+    if "e_sum" in study.outputs:
+        ids = ranking.ids[study.outputs.index("e_sum"), :, :, 0]
+        starts = np.array([ranking.points[v] for v in np.unique(ids[ids >= 0])])
+    else:
+        starts = None
+    return counts, starts
