@@ -40,6 +40,7 @@ from uncertainty.contributions import first_order_contributions, incumbent_gradi
 from uncertainty.edge_ranking import search_corners_and_edges
 from uncertainty.envelope import Envelope, output_values
 from uncertainty.fuzzy import alpha_cut_box
+from uncertainty.kernel_warmup import warm, warm_kernels
 from uncertainty.lines import box_edges, refine_segments, segment_lattice
 from uncertainty.parameters import INDEX
 from uncertainty.pipeline import ahead
@@ -277,7 +278,8 @@ def _polish(study, certifier, boxes, budget, progress):
         if not open_gains[o, a, side, k] > CERTIFY_TOLERANCE:
             break
         if polisher is None:
-            polisher = BoundPolisher(study.simulator, study.scenario.robot, study.indices)
+            polisher = warm(lambda: BoundPolisher(study.simulator, study.scenario.robot, study.indices),
+                            "the IPOPT polish", progress)
         tried[o, a, side, k] = True
         start = envelope.arguments[o, a, k, side].copy()
         errors_at_start = certifier.errors[o, a, side, k].copy()
@@ -358,6 +360,8 @@ def analyze(scenario, progress=None, polish_budget=20):
     rng = de.make_rng(scenario.analysis.seed)
 
     timer = StageTimer()
+    with timer("compilation"):
+        warm_kernels(simulator, scenario.robot, indices, report)
     # The nominal point is the model's (robot's) value, which may lie anywhere in a number's support.
     nominal = np.asarray(scenario.robot, dtype=float)[indices]
     levels = [a for a in range(len(alpha_levels)) if np.any(boxes[a][:, 1] > boxes[a][:, 0])]

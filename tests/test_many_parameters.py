@@ -1,0 +1,263 @@
+"""Many uncertain parameters: the pieces that make their number a setting, checked against known answers.
+
+* ``least_absolute_steps`` (one block-diagonal HiGHS program per chunk) against
+  an independent vertex enumeration of each small linear program and against
+  one ``scipy.optimize.linprog`` per problem, up to 22 variables;
+* sensitivities in passes of at most 4 directions against single-direction
+  runs and finite differences, with no kernel of more directions built;
+* the corner ranking against a brute-force sort, and the corner ascent and
+  ranked edges on a synthetic response of 8 and 14 parameters whose supremum
+  is known: it sits at a switching surface that edges cut, reached as one
+  coordinate tends to the surface from below;
+* soundness of whole analyses of 8, 12 and all parameters (``bench.reference_many``'s
+  scenarios): 512 random vectors of the alpha = 0 box (a seed the analysis
+  does not use), none outside the bounds by more than 1e-9 (slow).
+"""
+
+import itertools
+
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+
+import uncertainty
+from uncertainty import edge_ranking, lanes
+from uncertainty.edge_ranking import VertexRanking, search_corners_and_edges
+from uncertainty.envelope import Envelope, output_values
+from uncertainty.parameters import INDEX, PARAMETERS
+from uncertainty.refine import least_absolute_steps
+from uncertainty.scenario import from_dict
+from uncertainty.sensitivity import DIRECTIONS_PER_PASS, output_sensitivities, pass_width
+
+
+def vertex_enumeration(errors, jacobians, lower, upper):
+    """min |e1 + J1 d| + |e2 + J2 d| over the box by enumerating every vertex of the linear program (small n)."""
+    m, n = lower.shape
+    best = np.abs(errors).sum(axis=1)
+    for i in range(m):
+        for active in ((), (0,), (1,), (0, 1)):
+            for free in itertools.combinations(range(n), len(active)):
+                held = [j for j in range(n) if j not in free]
+                for code in itertools.product((0, 1), repeat=len(held)):
+                    d = np.zeros(n)
+                    d[held] = np.where(np.array(code, dtype=bool), upper[i, held], lower[i, held])
+                    if active:
+                        system = jacobians[i][list(active)][:, list(free)]
+                        if abs(np.linalg.det(system)) < 1e-300:
+                            continue
+                        rest = errors[i, list(active)] + jacobians[i][list(active)] @ d
+                        d[list(free)] = np.linalg.solve(system, -rest)
+                        if np.any(d < lower[i] - 1e-12) or np.any(d > upper[i] + 1e-12):
+                            continue
+                    best[i] = min(best[i], np.abs(errors[i] + jacobians[i] @ d).sum())
+    return best
+
+
+def random_problems(n, m, seed):
+    rng = np.random.default_rng(seed)
+    errors = rng.normal(size=(m, 2))
+    jacobians = rng.normal(size=(m, 2, n)) * rng.uniform(0.05, 2.0, size=(m, 1, 1))
+    lower = -rng.uniform(0.0, 1.0, size=(m, n))
+    upper = rng.uniform(0.0, 1.0, size=(m, n))
+    errors[:3] = 0.0  # already at zero: the zero step is optimal
+    return errors, jacobians, lower, upper
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 6])
+def test_least_absolute_steps_match_a_vertex_enumeration(n):
+    errors, jacobians, lower, upper = random_problems(n, 40, 70 + n)
+    steps = least_absolute_steps(errors, jacobians, lower, upper)
+    assert np.all(steps >= lower) and np.all(steps <= upper)
+    ours = np.abs(errors + np.einsum("mij,mj->mi", jacobians, steps)).sum(axis=1)
+    np.testing.assert_allclose(ours, vertex_enumeration(errors, jacobians, lower, upper), rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("n", [8, 22])
+def test_least_absolute_steps_match_one_linear_program_each(n):
+    errors, jacobians, lower, upper = random_problems(n, 300, 90 + n)  # more than one chunk
+    steps = least_absolute_steps(errors, jacobians, lower, upper)
+    assert np.all(steps >= lower) and np.all(steps <= upper)
+    ours = np.abs(errors + np.einsum("mij,mj->mi", jacobians, steps)).sum(axis=1)
+    for i in range(0, len(errors), 7):
+        cost = np.concatenate([np.zeros(n), np.ones(2)])
+        a_ub = np.block([[jacobians[i], -np.eye(2)], [-jacobians[i], -np.eye(2)]])
+        reference = linprog(cost, A_ub=a_ub, b_ub=np.concatenate([-errors[i], errors[i]]),
+                            bounds=list(zip(lower[i], upper[i])) + [(0, None)] * 2, method="highs")
+        assert ours[i] == pytest.approx(reference.fun, abs=1e-9)
+
+
+def test_passes_never_need_a_kernel_of_more_directions():
+    assert all(1 <= pass_width(n) <= DIRECTIONS_PER_PASS for n in range(1, len(PARAMETERS) + 1))
+    assert pass_width(3) == 3 and pass_width(len(PARAMETERS)) == DIRECTIONS_PER_PASS
+
+
+def test_sensitivities_in_passes_equal_single_directions_and_finite_differences():
+    scenario = from_dict({"preset": "paper", "trajectory": {"duration": 0.3}})
+    simulator = scenario.simulator()
+    names = ["v1", "d2", "m1_1", "m2_2", "r1_2", "l2_1", "I1_1", "xa_2", "v2", "r2_1"]  # 10: passes of 4, 4, 2
+    indices = [INDEX[name] for name in names]
+    rng = np.random.default_rng(11)
+    plants = np.tile(scenario.robot, (9, 1))
+    plants[:, indices] *= 1.0 + 0.03 * (2.0 * rng.random((9, len(indices))) - 1.0)
+    built = set()
+    original = lanes.sensitivity_kernel
+
+    def recording(n_directions, friction_only):
+        built.add(n_directions)
+        return original(n_directions, friction_only)
+
+    lanes.sensitivity_kernel = recording
+    try:
+        y, dy = output_sensitivities(simulator, plants, indices)
+    finally:
+        lanes.sensitivity_kernel = original
+    assert built == {DIRECTIONS_PER_PASS}
+    _, raw = simulator.outputs(plants)
+    np.testing.assert_array_equal(y, raw)
+    scale = np.abs(dy).max(axis=(0, 1, 3))[None, None, :]
+    for j in (0, 4, 9):
+        _, single = output_sensitivities(simulator, plants, [indices[j]])
+        np.testing.assert_allclose(single[..., 0] / scale, dy[..., j] / scale, rtol=0, atol=1e-12)
+        step = 1e-6 * plants[:, indices[j]]
+        shifted = plants.copy()
+        shifted[:, indices[j]] += step
+        difference = (simulator.outputs(shifted)[1] - raw) / step[:, None, None]
+        np.testing.assert_allclose(difference[..., :4] / scale[..., :4], dy[..., :4, j] / scale[..., :4], atol=1e-3)
+
+
+def test_the_ranking_keeps_the_best_corners_of_every_bound():
+    rng = np.random.default_rng(2)
+    ranking = VertexRanking(2, 1, 5, top=3)
+    points = rng.integers(0, 2, size=(30, 6)).astype(float)
+    points = np.unique(points, axis=0)
+    values = rng.normal(size=(len(points), 2, 5))
+    for part in np.array_split(np.arange(len(points)), 4):
+        ranking.add(0, points[part], values[part])
+    ranking.add(0, points[:5], values[:5])  # corners seen again take no second place
+    for side, sign in ((0, -1.0), (1, 1.0)):
+        expected = np.sort(sign * values, axis=0)[::-1][:3]  # (3, 2, 5)
+        np.testing.assert_array_equal(ranking.objective[:, 0, :, side], np.moveaxis(expected, 0, -1))
+        chosen = np.array(ranking.points)[ranking.ids[:, 0, :, side]]  # (2, 5, 3, n)
+        for o in range(2):
+            for k in range(5):
+                assert len({tuple(c) for c in chosen[o, k]}) == 3
+
+
+#: The synthetic switching surface: x0 = SURFACE + TILT x1.
+SURFACE, TILT, CAP = 0.3, 0.1, 1e-12
+
+
+def synthetic_raw(points, coefficients):
+    """Raw outputs (n, 3, 6) and their gradients (n, 3, 6, n_vars) of a synthetic closed loop.
+
+    Column 0 ("e1") is linear at instants 0 and 2; at instant 1 it adds a
+    cliff: below the surface x0 < SURFACE + TILT x1 it grows like
+    0.01 log10(1 / distance) towards it (capped at CAP from it), above it it is 0.
+    Column 1 ("e2") is linear.
+    """
+    n, n_vars = points.shape
+    raw = np.zeros((n, 3, 6))
+    gradient = np.zeros((n, 3, 6, n_vars))
+    for k in range(3):
+        raw[:, k, 0] = points @ coefficients[k]
+        gradient[:, k, 0] = coefficients[k]
+        raw[:, k, 1] = points @ coefficients[3]
+        gradient[:, k, 1] = coefficients[3]
+    distance = SURFACE + TILT * points[:, 1] - points[:, 0]
+    below = distance > 0
+    capped = np.maximum(distance, CAP)
+    raw[:, 1, 0] += np.where(below, 0.1 + 0.01 * np.log10(1.0 / capped), 0.0)
+    slope = np.where(below & (distance > CAP), 0.01 / (np.log(10.0) * capped), 0.0)
+    gradient[:, 1, 0, 0] += slope
+    gradient[:, 1, 0, 1] -= TILT * slope
+    return raw, gradient
+
+
+class SyntheticStudy:
+    """What ``search_corners_and_edges`` uses of ``uncertainty.analysis.Study``, on ``synthetic_raw``."""
+
+    outputs = ("e1", "e2")
+
+    def __init__(self, n_vars, coefficients):
+        self.indices = list(range(n_vars))
+        self.coefficients = coefficients
+        self.boxes = np.array([[[0.0, 1.0]] * n_vars])
+        self.envelope = Envelope(self.boxes, 2, 3)
+        self.n_simulations = 0
+
+        class Scenario:
+            robot = np.full(n_vars, 0.5)
+
+        self.scenario = Scenario
+
+    def _values(self, points):
+        raw, gradient = synthetic_raw(np.atleast_2d(points), self.coefficients)
+        self.n_simulations += len(raw)
+        values = output_values(raw, self.outputs)
+        self.envelope.update(np.atleast_2d(points), values)
+        return values, raw, gradient
+
+    def simulate_batches(self, batches):
+        for points in batches:
+            values, raw, _ = self._values(points)
+            yield points, values, raw
+
+    def sensitivity_batches(self, batches):
+        for points in batches:
+            _, raw, gradient = self._values(points)
+            yield points, raw, gradient
+
+
+@pytest.mark.parametrize("n_vars", [8, 14])
+def test_ranked_edges_find_the_supremum_at_a_switching_surface(n_vars):
+    rng = np.random.default_rng(n_vars)
+    coefficients = rng.normal(size=(4, n_vars)) * 0.01
+    coefficients[1, 0] = -0.004  # at x0 = 0 the growth towards the surface (0.0145) beats the slope
+    coefficients[1, 1] = 0.02  # the surface is furthest at x1 = 1
+    study = SyntheticStudy(n_vars, coefficients)
+    lower_outputs = np.array([True, True])
+    counts, _ = search_corners_and_edges(study, study.boxes, [0], lower_outputs)
+    bounds = study.envelope.bounds[:, 0]
+    # Linear bounds: the corners the coefficients' signs point to.
+    for k in (0, 2):
+        np.testing.assert_allclose(bounds[0, k], [np.minimum(coefficients[k], 0).sum(),
+                                                  np.maximum(coefficients[k], 0).sum()], rtol=1e-12)
+    # The supremum at instant 1: x1 = 1, the others by their signs, x0 -> SURFACE + TILT from below
+    # (the growth stops CAP from the surface).
+    best = np.where(coefficients[1] > 0, 1.0, 0.0)
+    best[1] = 1.0
+    best[0] = SURFACE + TILT - CAP
+    supremum = best @ coefficients[1] + 0.1 + 0.01 * np.log10(1.0 / CAP)
+    assert bounds[0, 1, 1] <= supremum + 1e-15
+    assert bounds[0, 1, 1] >= supremum - 1e-9
+    assert counts["ranked_edges"] < n_vars * 2 ** (n_vars - 1) / 10
+    if n_vars > edge_ranking.MAX_ENUMERATED_VARIABLES:
+        assert counts["corners"] < 2 ** n_vars / 10  # found by the ascent, not enumerated
+
+
+def many_scenario(name):
+    from bench.reference_many import scenario
+
+    return scenario(name)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["8", "12", "all"])
+def test_many_parameters_are_sound(name):
+    scenario = many_scenario(name)
+    result = uncertainty.analyze(scenario, progress=False)
+    assert len(result.uncertain) == {"8": 8, "12": 12}.get(name, len(scenario.uncertain))
+    rng = np.random.default_rng(135792468)  # not the analysis seed (0)
+    box = result.boxes[0]
+    points = box[:, 0] + rng.random((512, len(box))) * (box[:, 1] - box[:, 0])
+    plants = np.tile(scenario.robot, (512, 1))
+    plants[:, [INDEX[parameter] for parameter in result.uncertain]] = points
+    values = output_values(scenario.simulator().outputs(plants)[1], result.outputs)
+    lower, upper = result.bounds[:, 0, :, 0], result.bounds[:, 0, :, 1]
+    assert np.max(lower[None] - values) <= 1e-9
+    assert np.max(values - upper[None]) <= 1e-9
+    assert np.all(result.bounds[:, 0, :, 0] <= result.bounds[:, 1, :, 0])
+    assert np.all(result.bounds[:, 1, :, 1] <= result.bounds[:, 0, :, 1])
+    share = result.contributions("e1", 0.0)
+    width = result.bound("e1", 0.0) @ np.array([-1.0, 1.0])
+    np.testing.assert_allclose(share[width > 0].sum(axis=1), 1.0, rtol=1e-12)

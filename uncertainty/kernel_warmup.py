@@ -1,0 +1,71 @@
+"""Load (or build, the first time) the compiled kernels an analysis needs, saying so when it compiles.
+
+The lane roll-outs and sensitivity kernels of ``uncertainty.lanes`` and the
+IPOPT polish's roll-out are compiled once per configuration and cached
+(``uncertainty.compiled.cache_directory``).  Loading a cached library takes
+a fraction of a second; a build takes seconds to a minute, during which the
+analysis would otherwise look stalled.  ``warm`` runs a builder in a worker
+thread and, when it has not finished within ``NOTICE_AFTER_S``, reports
+``compiling ...`` through the analysis' progress callable until it has.  The
+calling thread only waits meanwhile, so CasADi is never used from two
+threads at once.
+
+The sensitivity kernels carry at most ``uncertainty.sensitivity.DIRECTIONS_PER_PASS``
+directions whatever the number of uncertain parameters, so what is compiled
+(and its time: about 16 s of gcc for the 4-direction kernel, 6 s for the
+polish of 22 parameters, on this project's machine) does not grow with them.
+"""
+
+from concurrent.futures import ThreadPoolExecutor, TimeoutError
+
+import numpy as np
+
+from generated import fivebar
+from uncertainty import lanes
+from uncertainty.sensitivity import pass_width
+
+#: A build still running after this many seconds is reported as compiling.
+NOTICE_AFTER_S = 1.0
+
+
+def warm(build, label, progress=None):
+    """``build()`` in a worker thread; reports ``compiling <label>`` when it takes longer than ``NOTICE_AFTER_S``.
+
+    Returns
+    -------
+    object
+        What ``build`` returns.
+    """
+    with ThreadPoolExecutor(1) as pool:
+        future = pool.submit(build)
+        try:
+            return future.result(timeout=NOTICE_AFTER_S)
+        except TimeoutError:
+            if progress is not None:
+                progress(f"compiling {label} (first run; cached)", 0, 1)
+            result = future.result()
+            if progress is not None:
+                progress(f"compiling {label} (first run; cached)", 1, 1)
+            return result
+
+
+def warm_kernels(simulator, plant, indices, progress=None):
+    """Load or build the roll-out and sensitivity kernels an analysis of ``indices`` runs.
+
+    Parameters
+    ----------
+    simulator : uncertainty.simulate.Simulator
+    plant : ndarray (n_parameters,)
+        The nominal plant (the values of the parameters that are not uncertain).
+    indices : sequence of int
+        The uncertain parameters.
+    progress : callable, optional
+    """
+    # Plants that differ from the model in friction only run the friction-only variants.
+    nominal_friction = bool(simulator.friction_only_rows(np.asarray(plant)[None])[0])
+    friction_only = nominal_friction and set(indices) <= set(fivebar.FRICTION_INDICES)
+    for variant in sorted({nominal_friction, friction_only}):
+        warm(lambda variant=variant: lanes.rollout_kernel(variant), "the roll-out", progress)
+    width = pass_width(len(indices))
+    warm(lambda: lanes.sensitivity_kernel(width, friction_only), f"the sensitivity kernel ({width} directions)",
+         progress)
