@@ -6,7 +6,7 @@ import sys
 from bench import machine_header
 
 #: Benchmark modules, each with ``run() -> bench.Table``; add new ones here.
-MODULES = ("bench.simulation", "bench.fuzzy_methods")
+MODULES = ("bench.simulation", "bench.fuzzy_methods", "bench.many_parameters")
 
 
 def main(argv=None):

@@ -78,8 +78,8 @@ MAX_EDGE_VARIABLES = 12
 #: Points per edge (ends included), by number of uncertain parameters.
 EDGE_POINTS = {8: 33, 12: 17}
 DEFAULT_EDGE_POINTS = 17
-#: Neighbours on an edge whose outputs differ by more than this fraction of the peak width
-#: (in one window of instants), and by 4 times more than the neighbouring pairs, hold a jump.
+#: Neighbours on an edge whose outputs differ by more than this fraction of the peak width (in one
+#: window of instants), more than either neighbouring pair and 4 times more than one of them, hold a jump.
 JUMP = 0.005
 JUMP_BISECTIONS = 44
 N_SAMPLES = 16384
@@ -94,7 +94,9 @@ COMPASS_MAX_ITERATIONS = 70
 N_LOCAL = 40
 LOCAL_EVERY = 50
 #: Kink search for minima of e_sum: iterations, trust region (unit box), forward-difference step.
-KINK_ITERATIONS = 15
+KINK_ITERATIONS = 12
+#: The kink search stops at an e_sum below this fraction of the peak width.
+KINK_ZERO = 1e-8
 KINK_INITIAL_RADIUS = 0.05
 KINK_MIN_RADIUS = 1e-10
 FD_STEP = 1e-6
@@ -292,9 +294,14 @@ def find_jumps(search, points, values, peaks):
     step = step.max(axis=2)
     for window in search.windows:
         window_step = step[:, :, window].max(axis=2)  # (m, p - 1)
-        before = np.pad(window_step[:, :-1], ((0, 0), (1, 0)))
-        after = np.pad(window_step[:, 1:], ((0, 0), (0, 1)))
-        flagged = (window_step > JUMP) & (window_step > 4 * np.maximum(before, after))
+        before = np.pad(window_step[:, :-1], ((0, 0), (1, 0)), constant_values=np.inf)
+        after = np.pad(window_step[:, 1:], ((0, 0), (0, 1)), constant_values=np.inf)
+        neighbour_low = np.minimum(before, after)
+        neighbour_high = np.maximum(np.where(np.isfinite(before), before, 0.0),
+                                    np.where(np.isfinite(after), after, 0.0))
+        # A jump: a local maximum of the steps, 4 times the step on its smooth side (the lingering side
+        # grows steeply towards the surface, so its steps can come close to the jump's).
+        flagged = (window_step > JUMP) & (window_step >= neighbour_high) & (window_step > 4 * neighbour_low)
         for segment, i in np.argwhere(flagged):
             jumps.append((points[segment, i], points[segment, i + 1], values[segment, i][:, window],
                           values[segment, i + 1][:, window], window))
@@ -484,7 +491,7 @@ def kink_search(search, a, instants, source):
     n_simulated = len(instants)
     cost = np.r_[np.zeros(n), 1.0, 1.0]
     for _ in range(KINK_ITERATIONS):
-        index = np.flatnonzero((radius > KINK_MIN_RADIUS) & (np.abs(e).sum(axis=1) > 0))
+        index = np.flatnonzero((radius > KINK_MIN_RADIUS) & (np.abs(e).sum(axis=1) > KINK_ZERO))
         if index.size == 0:
             break
         steps = np.where(u[index] + FD_STEP <= 1.0, FD_STEP, -FD_STEP)  # (m, n)

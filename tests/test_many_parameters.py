@@ -216,7 +216,7 @@ def test_ranked_edges_find_the_supremum_at_a_switching_surface(n_vars):
     coefficients[1, 1] = 0.02  # the surface is furthest at x1 = 1
     study = SyntheticStudy(n_vars, coefficients)
     lower_outputs = np.array([True, True])
-    counts, _ = search_corners_and_edges(study, study.boxes, [0], lower_outputs)
+    counts, _, _ = search_corners_and_edges(study, study.boxes, [0], lower_outputs)
     bounds = study.envelope.bounds[:, 0]
     # Linear bounds: the corners the coefficients' signs point to.
     for k in (0, 2):

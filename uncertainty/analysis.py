@@ -49,7 +49,7 @@ from uncertainty.progress import Progress
 from uncertainty.refine import refine, refine_zero_errors
 from uncertainty.result import FuzzyResult
 from uncertainty.seeds import corners  # noqa: F401 (used by bench.fuzzy_methods)
-from uncertainty.sensitivity import output_sensitivities
+from uncertainty.sensitivity import output_sensitivities, points_per_batch
 
 #: The polish stops after this many polished bounds in a row that it did not improve:
 #: candidates come largest predicted gain first, and after the segment search and
@@ -71,8 +71,6 @@ MAX_EDGE_VARIABLES = 6
 POINTS_PER_EDGE = 9
 #: Simulations per batch in the stages that run thousands (memory: about 0.3 MB each).
 CHUNK = 256
-#: Sensitivity runs per batch (about 0.5 MB each).
-SENSITIVITY_CHUNK = 128
 
 
 def fuzzy_parameters(scenario):
@@ -133,16 +131,21 @@ class Study:
         for points, raw in ahead(self._run, batches):
             yield points, self._register(points, raw), raw
 
-    def sensitivity_batches(self, batches):
+    def sensitivity_batches(self, batches, horizons=None):
         """Like ``simulate_batches``, for forward-sensitivity runs: yields (points, y, dy).
 
         The runs' outputs update the envelope like simulations (they are the same
-        numbers) and count as such.
+        numbers) and count as such.  ``horizons``, an iterable beside ``batches``,
+        gives per batch the last instant each point is needed at (its run may
+        stop there: ``uncertainty.sensitivity.output_sensitivities``).
         """
-        def run(points):
-            return output_sensitivities(self.simulator, self.plants(np.atleast_2d(points)), self.indices)
+        def run(batch):
+            points, horizon = batch
+            return output_sensitivities(self.simulator, self.plants(np.atleast_2d(points)), self.indices,
+                                        horizons=horizon)
 
-        for points, (y, dy) in ahead(run, batches):
+        batches = ((points, None) for points in batches) if horizons is None else zip(batches, horizons)
+        for (points, _), (y, dy) in ahead(run, batches):
             self._register(points, y)
             self.n_sensitivity_runs += len(y)
             yield points, y, dy
@@ -161,9 +164,11 @@ class Study:
         points = np.atleast_2d(points)
         errors = np.empty((len(points), 2))
         jacobians = np.empty((len(points), 2, len(self.indices)))
-        starts = range(0, len(points), SENSITIVITY_CHUNK)
-        for start, (_, y, dy) in zip(starts, self.sensitivity_batches(points[s:s + SENSITIVITY_CHUNK]
-                                                                      for s in starts)):
+        chunk = points_per_batch(len(self.indices), self.envelope.bounds.shape[2])
+        starts = range(0, len(points), chunk)
+        batches = self.sensitivity_batches((points[s:s + chunk] for s in starts),
+                                           horizons=(instants[s:s + chunk] for s in starts))
+        for start, (_, y, dy) in zip(starts, batches):
             part = slice(start, start + len(y))
             rows = np.arange(len(y))
             errors[part], jacobians[part] = y[rows, instants[part], 0:2], dy[rows, instants[part], 0:2, :]
@@ -376,7 +381,8 @@ def analyze(scenario, progress=None, polish_budget=20):
     if lattice is None:
         # Too many parameters for every edge: corners and the edges the gradients rank.
         with timer("ranked_edges"):
-            ranked, starts = search_corners_and_edges(study, boxes, levels, lower_outputs, progress=report)
+            ranked, starts, start_values = search_corners_and_edges(study, boxes, levels, lower_outputs,
+                                                                    progress=report)
     else:
         with timer("segments"):
             segments = refine_segments(study, lattice, values, lower_outputs=lower_outputs, progress=report)

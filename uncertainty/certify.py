@@ -8,6 +8,8 @@ conditions of its box problem, to that tolerance.
 
 import numpy as np
 
+from uncertainty.sensitivity import points_per_batch
+
 #: A bound is certified when the first-order gain its incumbent could still make
 #: over the box is at most this fraction of the output's envelope peak.
 CERTIFY_TOLERANCE = 1e-4
@@ -103,10 +105,19 @@ class BoundCertifier:
         rows = np.array([RAW_ROWS.get(name, 0) for name in names])[o]
         is_sum = np.array([name == "e_sum" for name in names])[o]
         direction = np.where(side == 1, 1.0, -1.0)
-        starts = range(0, len(unique), CHUNK)
-        runs = self.study.sensitivity_batches(unique[s:s + CHUNK] for s in starts)
+        # Each incumbent's run stops at the last instant of the bounds it holds.
+        horizon = np.zeros(len(unique), dtype=np.int64)
+        np.maximum.at(horizon, inverse, k)
+        order = np.argsort(horizon, kind="stable")  # batches of similar horizons
+        rank = np.empty_like(order)
+        rank[order] = np.arange(len(order))
+        unique, horizon, inverse = unique[order], horizon[order], rank[inverse]
+        size = min(CHUNK, points_per_batch(len(self.study.indices), envelope.bounds.shape[2]))
+        starts = range(0, len(unique), size)
+        runs = self.study.sensitivity_batches((unique[s:s + size] for s in starts),
+                                              horizons=(horizon[s:s + size] for s in starts))
         for start, (_, y, dy) in zip(starts, runs):
-            chunk = (inverse >= start) & (inverse < start + CHUNK)
+            chunk = (inverse >= start) & (inverse < start + size)
             i, kc = inverse[chunk] - start, k[chunk]
             e, de = y[i, kc, 0:2], dy[i, kc, 0:2, :]
             signs = np.where(e >= 0, 1.0, -1.0)

@@ -71,9 +71,17 @@ def incumbent_gradients(study, levels):
     inverse = inverse.ravel()
     rows = np.array([RAW_ROWS.get(name, 0) for name in study.outputs])[o]
     is_sum = np.array([name == "e_sum" for name in study.outputs])[o]
+    horizon = np.zeros(len(unique), dtype=np.int64)
+    np.maximum.at(horizon, inverse, k)
+    order = np.argsort(horizon, kind="stable")  # batches of similar horizons
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    unique, horizon, inverse = unique[order], horizon[order], rank[inverse]
     batch = points_per_batch(n_vars, n_t)
     starts = range(0, len(unique), batch)
-    for start, (_, y, dy) in zip(starts, study.sensitivity_batches(unique[s:s + batch] for s in starts)):
+    runs = study.sensitivity_batches((unique[s:s + batch] for s in starts),
+                                     horizons=(horizon[s:s + batch] for s in starts))
+    for start, (_, y, dy) in zip(starts, runs):
         chunk = (inverse >= start) & (inverse < start + batch)
         i, kc = inverse[chunk] - start, k[chunk]
         signs = np.where(y[i, kc, 0:2] >= 0, 1.0, -1.0)

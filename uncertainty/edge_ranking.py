@@ -45,7 +45,7 @@ from uncertainty.sensitivity import points_per_batch
 #: Up to this many uncertain parameters every corner of every box is simulated.
 MAX_ENUMERATED_VARIABLES = 12
 #: Best corners kept per bound, whose edges are ranked.
-TOP_VERTICES = 3
+TOP_VERTICES = 2
 #: Rounds of the corner ascent (beyond ``MAX_ENUMERATED_VARIABLES``).
 ASCENT_ROUNDS = 6
 #: Points of the first lattice on a ranked edge, ends included.
@@ -55,6 +55,11 @@ EDGE_GAIN_TOLERANCE = 1e-4
 #: ... and the corner's value plus this many times that change reaches the bound (the growth
 #: towards a switching surface is steeper than the gradient at the corner says).
 REACH = 4.0
+#: Linearity tolerance of the segment bisection on ranked edges (``uncertainty.lines.LINEARITY_TOLERANCE``).
+LINEARITY_TOLERANCE = 1e-4
+#: Intervals shorter than this fraction of their edge follow the jump they hold, as a bisection
+#: (``uncertainty.lines.refine_segments``, ``follow_below``).
+FOLLOW_BELOW = 2.0 ** -10
 #: Simulations per batch.
 CHUNK = 256
 #: Edges per call of the segment bisection (memory: about EDGE_POINTS x 0.04 MB each).
@@ -75,14 +80,20 @@ class VertexRanking:
     points : list of ndarray (n_vars,)
     level : list of int
         The level whose box each corner is a corner of.
+    kept : list of ndarray (n_instants,)
+        Per corner, its values of the output ``keep_output`` (when given), e.g.
+        e_sum for the starting points of the zero-error search.
     """
 
-    def __init__(self, n_outputs, n_levels, n_instants, top=TOP_VERTICES):
+    def __init__(self, n_outputs, n_levels, n_instants, top=TOP_VERTICES, keep_output=None):
         shape = (n_outputs, n_levels, n_instants, 2, top)
         self.objective = np.full(shape, -np.inf)
         self.ids = np.full(shape, -1, dtype=np.int64)
         self.points = []
         self.level = []
+        self.keep_output = keep_output
+        #: Per corner, its values of output ``keep_output`` at every instant (single precision), if asked.
+        self.kept = []
         self._known = {}
 
     def known(self, a, point):
@@ -92,12 +103,14 @@ class VertexRanking:
     def add(self, a, points, values):
         """Take corners of level ``a`` (n, n_vars) and their outputs (n, n_outputs, n_instants)."""
         ids = []
-        for point in points:
+        for point, point_values in zip(points, values):
             key = (a, np.asarray(point, dtype=float).tobytes())
             if key not in self._known:
                 self._known[key] = len(self.points)
                 self.points.append(np.array(point, dtype=float))
                 self.level.append(a)
+                if self.keep_output is not None:
+                    self.kept.append(point_values[self.keep_output].astype(np.float32))
             ids.append(self._known[key])
         ids = np.asarray(ids)
         top = self.objective.shape[-1]
@@ -266,9 +279,14 @@ def _ranked_edges(study, ranking, boxes, levels, lower_outputs):
     return distinct, n_runs
 
 
-def _search_edges(study, edges, lower_outputs, progress):
-    """Lattice of ``EDGE_POINTS`` on every edge, then the segment bisection, in chunks of ``EDGE_CHUNK`` edges."""
+def _search_edges(study, edges, lower_outputs, progress, keep_output=None):
+    """Lattice of ``EDGE_POINTS`` on every edge, then the segment bisection, in chunks of ``EDGE_CHUNK`` edges.
+
+    Returns the simulations, the intervals left open at the floor, and the
+    lattice's points with their values of output ``keep_output`` (or None).
+    """
     simulations = at_floor = 0
+    kept_points, kept_values = [], []
     pieces = [(starts[s:s + EDGE_CHUNK], ends[s:s + EDGE_CHUNK])
               for starts, ends in edges.values() for s in range(0, len(starts), EDGE_CHUNK)]
     n_outputs, n_instants = study.envelope.bounds.shape[0], study.envelope.bounds.shape[2]
@@ -280,13 +298,19 @@ def _search_edges(study, edges, lower_outputs, progress):
         for s, (_, batch_values, _) in zip(batches, study.simulate_batches(flat[s:s + CHUNK] for s in batches)):
             values[s:s + len(batch_values)] = batch_values
         simulations += len(flat)
+        if keep_output is not None:
+            kept_points.append(flat)
+            kept_values.append(values[:, keep_output].copy())
         found = refine_segments(study, lattice, values.reshape(lattice.shape[:2] + values.shape[1:]),
-                                lower_outputs=lower_outputs)
+                                tolerance=LINEARITY_TOLERANCE, lower_outputs=lower_outputs,
+                                follow_below=FOLLOW_BELOW)
         simulations += found["simulations"]
         at_floor += found["at_floor"]
         if progress is not None:
             progress("ranked edges", number, len(pieces))
-    return simulations, at_floor
+    if keep_output is None or not kept_points:
+        return simulations, at_floor, None, None
+    return simulations, at_floor, np.vstack(kept_points), np.vstack(kept_values)
 
 
 def search_corners_and_edges(study, boxes, levels, lower_outputs, progress=None):
@@ -304,15 +328,19 @@ def search_corners_and_edges(study, boxes, levels, lower_outputs, progress=None)
 
     Returns
     -------
-    (dict, numpy.ndarray)
+    (dict, numpy.ndarray, numpy.ndarray)
         Counts (``corners``, ``corner_simulations``, ``ascent_sensitivity_runs``,
         ``ranked_edges``, ``edge_simulations``, ``edge_sensitivity_runs``,
-        ``edge_intervals_at_floor``) and the distinct corners that are among
-        the best for a minimum of e_sum (starting points of the zero-error search).
+        ``edge_intervals_at_floor``); the starting points of the zero-error
+        search, the distinct corners among the best for a minimum of e_sum and
+        the points of the edges' first lattice (None without e_sum), and their
+        e_sum at every instant (single precision).
     """
     envelope = study.envelope
     n_vars = len(study.indices)
-    ranking = VertexRanking(envelope.bounds.shape[0], len(boxes), envelope.bounds.shape[2])
+    o_sum = study.outputs.index("e_sum") if "e_sum" in study.outputs else None
+    ranking = VertexRanking(envelope.bounds.shape[0], len(boxes), envelope.bounds.shape[2], top=TOP_VERTICES,
+                            keep_output=o_sum)
     counts = {"corner_simulations": 0, "ascent_sensitivity_runs": 0}
     if n_vars <= MAX_ENUMERATED_VARIABLES:
         for a in levels:
@@ -325,11 +353,16 @@ def search_corners_and_edges(study, boxes, levels, lower_outputs, progress=None)
     counts["corners"] = len(ranking.points)
     edges, counts["edge_sensitivity_runs"] = _ranked_edges(study, ranking, boxes, levels, lower_outputs)
     counts["ranked_edges"] = int(sum(len(starts) for starts, _ in edges.values()))
-    counts["edge_simulations"], counts["edge_intervals_at_floor"] = _search_edges(study, edges, lower_outputs,
-                                                                                  progress)
-    if "e_sum" in study.outputs:
-        ids = ranking.ids[study.outputs.index("e_sum"), :, :, 0]
-        starts = np.array([ranking.points[v] for v in np.unique(ids[ids >= 0])])
-    else:
-        starts = None
-    return counts, starts
+    counts["edge_simulations"], counts["edge_intervals_at_floor"], points, values = _search_edges(
+        study, edges, lower_outputs, progress, keep_output=o_sum)
+    if o_sum is None:
+        return counts, None, None
+    # Starting points of the zero-error search: the best corners for a minimum of e_sum and the edges' lattice.
+    ids = np.unique(ranking.ids[o_sum, :, :, 0][ranking.ids[o_sum, :, :, 0] >= 0])
+    starts = [np.array([ranking.points[v] for v in ids]).reshape(-1, n_vars)]
+    start_values = [np.array([ranking.kept[v] for v in ids]).reshape(len(ids), -1)]
+    if points is not None:
+        starts.append(points)
+        start_values.append(values)
+    starts, first = np.unique(np.vstack(starts), axis=0, return_index=True)
+    return counts, starts, np.vstack(start_values)[first]

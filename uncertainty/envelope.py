@@ -57,17 +57,23 @@ class Envelope:
         return np.all((p >= lower) & (p <= upper), axis=2)
 
     def update(self, points, values):
-        """Take simulated points (n, n_vars) and their outputs (n, n_outputs, n_instants)."""
+        """Take simulated points (n, n_vars) and their outputs (n, n_outputs, n_instants).
+
+        NaN values (instants a run did not reach) are ignored.
+        """
         points = np.atleast_2d(points)
         membership = self.inside(points)
         self.n_points += len(points)
+        partial = bool(np.isnan(values).any())
+        low, high = (np.fmin.reduce, np.fmax.reduce) if partial else (np.min, np.max)
+        arg_low, arg_high = (np.nanargmin, np.nanargmax) if partial else (np.argmin, np.argmax)
         for a in range(self.boxes.shape[0]):
             chosen = np.flatnonzero(membership[:, a])
             if chosen.size == 0:
                 continue
             v = values if chosen.size == len(points) else values[chosen]
-            self._take(a, 0, v, points[chosen], v.min(axis=0) < self.bounds[:, a, :, 0], np.argmin)
-            self._take(a, 1, v, points[chosen], v.max(axis=0) > self.bounds[:, a, :, 1], np.argmax)
+            self._take(a, 0, v, points[chosen], low(v, axis=0) < self.bounds[:, a, :, 0], arg_low)
+            self._take(a, 1, v, points[chosen], high(v, axis=0) > self.bounds[:, a, :, 1], arg_high)
 
     def _take(self, a, side, v, points, better, arg):
         """Store, where ``better`` (n_outputs, n_instants), the extreme of v over its first axis."""

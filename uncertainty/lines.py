@@ -86,30 +86,38 @@ def _open(envelope, middle, y_left, y_middle, y_right, tolerance, lower_outputs)
     ``REACH`` deviations (plus the tolerance) of that bound, at any level whose
     box holds the interval.  Lower bounds count only for ``lower_outputs``.
     """
-    scale = envelope.peak_widths().astype(y_middle.dtype)
+    scale = envelope.peak_widths().astype(y_middle.dtype)[None, :, None]
     offset = np.add(y_left, y_right)  # then, in place: |y_middle - mean of the ends|
     offset *= 0.5
     np.subtract(y_middle, offset, out=offset)
     np.abs(offset, out=offset)
-    i, o, k = np.nonzero(offset > (tolerance * scale)[None, :, None])
-    if i.size == 0:
-        return np.zeros(len(middle), dtype=bool)
-    deviation = offset[i, o, k] / scale[o]
-    margin = (np.minimum(REACH * deviation, MAX_REACH) + tolerance) * scale[o]
-    upper = np.maximum(np.maximum(y_left[i, o, k], y_right[i, o, k]), y_middle[i, o, k]) + margin
-    lower = np.minimum(np.minimum(y_left[i, o, k], y_right[i, o, k]), y_middle[i, o, k]) - margin
-    inside = envelope.inside(middle)[i]
-    near = np.zeros(i.size, dtype=bool)
-    for a in range(inside.shape[1]):
-        bounds = envelope.bounds[:, a]
-        near |= inside[:, a] & ((upper >= bounds[o, k, 1]) | (lower_outputs[o] & (lower <= bounds[o, k, 0])))
+    nonlinear = offset > tolerance * scale
+    rows = np.flatnonzero(nonlinear.any(axis=(1, 2)))
     result = np.zeros(len(middle), dtype=bool)
-    result[i[near]] = True
+    if rows.size == 0:
+        return result
+    # Dense over the intervals that are not linear somewhere: cheaper than gathering the entries.
+    nonlinear, offset = nonlinear[rows], offset[rows]
+    y_left, y_middle, y_right = y_left[rows], y_middle[rows], y_right[rows]
+    offset /= scale  # the deviation, relative to the peak width
+    margin = (np.minimum(REACH * offset, MAX_REACH) + tolerance) * scale
+    upper = np.maximum(np.maximum(y_left, y_right), y_middle) + margin
+    lower = np.minimum(np.minimum(y_left, y_right), y_middle) - margin
+    inside = envelope.inside(middle[rows])
+    lower_outputs = np.asarray(lower_outputs)[None, :, None]
+    near = np.zeros(nonlinear.shape, dtype=bool)
+    for a in range(inside.shape[1]):
+        if not inside[:, a].any():
+            continue
+        bounds = envelope.bounds[:, a]
+        reach = (upper >= bounds[None, :, :, 1]) | (lower_outputs & (lower <= bounds[None, :, :, 0]))
+        near |= inside[:, a, None, None] & reach
+    result[rows] = (nonlinear & near).any(axis=(1, 2))
     return result
 
 
 def refine_segments(study, lattice, values, tolerance=LINEARITY_TOLERANCE, min_length=MIN_LENGTH,
-                    max_rounds=60, lower_outputs=None, progress=None):
+                    max_rounds=60, lower_outputs=None, progress=None, follow_below=None):
     """Bisect the intervals of sampled segments where the outputs are not linear.
 
     Parameters
@@ -133,6 +141,13 @@ def refine_segments(study, lattice, values, tolerance=LINEARITY_TOLERANCE, min_l
         search of their own.
     max_rounds : int
     progress : callable, optional
+    follow_below : float, optional
+        Intervals shorter than this fraction of their segment keep only the
+        half across which the outputs change most (the one holding the jump),
+        as a bisection does: at a switching surface the values on its
+        lingering side grow towards it, so the other half, further from the
+        surface, cannot hold the supremum.  Default: both halves of every open
+        interval are kept.
 
     Returns
     -------
@@ -163,12 +178,22 @@ def refine_segments(study, lattice, values, tolerance=LINEARITY_TOLERANCE, min_l
             keep = _open(envelope, middle, y_left[part], y_middle, y_right[part], tolerance, lower_outputs)
             at_floor = keep & (length[part] / 2 < min_length)
             at_floor_total += int(at_floor.sum())
-            index = np.flatnonzero(keep & ~at_floor)
-            children.append((np.concatenate([left[part][index], middle[index]]),
-                             np.concatenate([middle[index], right[part][index]]),
-                             np.concatenate([y_left[part][index], y_middle[index]]),
-                             np.concatenate([y_middle[index], y_right[part][index]]),
-                             np.concatenate([length[part][index]] * 2) / 2))
+            split = keep & ~at_floor
+            take_left = take_right = split
+            if follow_below is not None:
+                following = split & (length[part] < follow_below)
+                if following.any():
+                    scale = envelope.peak_widths().astype(np.float32)[None, :, None]
+                    change_left = (np.abs(y_middle - y_left[part]) / scale).max(axis=(1, 2))
+                    change_right = (np.abs(y_right[part] - y_middle) / scale).max(axis=(1, 2))
+                    take_left = split & ~(following & (change_left < change_right))
+                    take_right = split & ~(following & (change_left >= change_right))
+            index_left, index_right = np.flatnonzero(take_left), np.flatnonzero(take_right)
+            children.append((np.concatenate([left[part][index_left], middle[index_right]]),
+                             np.concatenate([middle[index_left], right[part][index_right]]),
+                             np.concatenate([y_left[part][index_left], y_middle[index_right]]),
+                             np.concatenate([y_middle[index_left], y_right[part][index_right]]),
+                             np.concatenate([length[part][index_left], length[part][index_right]]) / 2))
         left, right, y_left, y_right, length = (np.concatenate(column) for column in zip(*children))
         if progress is not None:
             progress("segment bisection", rounds, max_rounds)

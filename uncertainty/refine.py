@@ -134,6 +134,10 @@ ZERO_ERROR = 1e-5
 #: (the certification tolerance) start Newton again from ``MULTISTARTS`` other points.
 MULTISTART_ABOVE = 1e-4
 MULTISTARTS = 2
+#: ... and then, where a neighbouring instant (this far before or after) has its minimum below that,
+#: from the neighbour's minimum (the zero-error points move with time), for this many sweeps.
+NEIGHBOUR_SHIFTS = (-2, -1, 1, 2)
+NEIGHBOUR_SWEEPS = 3
 #: Simulations per batch.
 CHUNK = 256
 
@@ -240,6 +244,33 @@ def _newton(study, box, instants, points, iterations):
     return (iterations + 1) * len(instants)
 
 
+def _continue_from_neighbours(study, box, o, a, instants, iterations):
+    """Newton from the near-zero minima of neighbouring instants for the minima above ``MULTISTART_ABOVE``.
+
+    Returns the runs made.
+    """
+    envelope = study.envelope
+    threshold = MULTISTART_ABOVE * envelope.peak_widths()[o]
+    n_runs = 0
+    for _ in range(NEIGHBOUR_SWEEPS):
+        stuck = instants[envelope.bounds[o, a, instants, 0] > threshold]
+        targets, origins = [], []
+        for shift in NEIGHBOUR_SHIFTS:
+            neighbour = np.clip(stuck + shift, 0, envelope.bounds.shape[2] - 1)
+            near_zero = envelope.bounds[o, a, neighbour, 0] <= threshold
+            targets.append(stuck[near_zero])
+            origins.append(envelope.arguments[o, a, neighbour[near_zero], 0])
+        targets = np.concatenate(targets)
+        if targets.size == 0:
+            break
+        before = envelope.bounds[o, a, targets, 0].copy()
+        n_runs += _newton(study, box, targets, np.vstack(origins), iterations)
+        if not np.any(envelope.bounds[o, a, targets, 0] <= threshold) or \
+                np.all(envelope.bounds[o, a, targets, 0] == before):
+            break
+    return n_runs
+
+
 def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=2, starts=None, start_values=None,
                        alpha_levels=None, progress=None):
     """Drive the minimum of e_sum = |e1| + |e2| towards zero, for every instant at once.
@@ -336,6 +367,7 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=2, 
             best = np.argsort(e_sum, axis=0, kind="stable")[:MULTISTARTS]  # (MULTISTARTS, n_stuck)
             n_simulated += _newton(study, box, np.tile(stuck, len(best)), starts[inside[best.ravel()]],
                                    newton_iterations)
+        n_simulated += _continue_from_neighbours(study, box, o, a, instants, newton_iterations + 1)
         if progress is not None:
             progress(f"zero-error Newton, {label}", 1, 1)
     return {"simulations": n_simulated}

@@ -47,7 +47,7 @@ def sensitivity_function(n_steps, n_directions, friction_only=False):
     return NativeFunction(fivebar.rk4_sensitivity_rollout(n_steps, n_directions, friction_only))
 
 
-def output_sensitivities(simulator, plants, indices):
+def output_sensitivities(simulator, plants, indices, horizons=None):
     """Outputs and their derivatives with respect to the parameters ``indices``.
 
     Parameters
@@ -59,6 +59,13 @@ def output_sensitivities(simulator, plants, indices):
         parameters only, the plants that equal the model elsewhere run the
         friction-only roll-out (exact in that case), the others the general one;
         each plant's result depends on that plant alone.
+    horizons : ndarray (n_points,) of int, optional
+        The last instant each plant's outputs are needed at: its run stops
+        there, or later with the other plants of its block of
+        ``uncertainty.lanes.WIDTH`` (blocks are formed in the order of the
+        horizons and run to their largest); outputs and derivatives after the
+        block's horizon are NaN.  Up to a plant's horizon they equal those of
+        a whole run bit for bit.  Default: every run goes to the end.
 
     Returns
     -------
@@ -72,36 +79,65 @@ def output_sensitivities(simulator, plants, indices):
     friction_only = simulator.friction_only_rows(plants) & (set(indices) <= set(fivebar.FRICTION_INDICES))
     # The kernels write each time series contiguously: per instant the derivative row by row.
     y_all = np.empty((len(plants), 6, n + 1))
+    if horizons is not None:
+        horizons = np.minimum(np.asarray(horizons, dtype=np.int64), n)
+        if horizons.shape != (len(plants),) or np.any(horizons < 0):
+            raise ValueError(f"horizons must be {len(plants)} non-negative instants, got {horizons!r}")
+        if horizons.size and horizons.min() == n:
+            horizons = None
     if m == 0:
-        _run_pass(simulator, plants, friction_only, [], 0, y_all, None)
+        _run_pass(simulator, plants, friction_only, [], 0, y_all, None, horizons)
         return y_all.transpose(0, 2, 1), np.empty((len(plants), n + 1, 6, 0))
     width = pass_width(m)
     dy_rows = np.empty((len(plants), 6 * width, n + 1))
     if width == m:  # one pass: the derivatives are a view of the kernel's output
-        _run_pass(simulator, plants, friction_only, indices, width, y_all, dy_rows)
+        _run_pass(simulator, plants, friction_only, indices, width, y_all, dy_rows, horizons)
         return y_all.transpose(0, 2, 1), dy_rows.reshape(len(plants), 6, m, n + 1).transpose(0, 3, 1, 2)
     dy_all = np.empty((len(plants), n + 1, 6, m))
     for first in range(0, m, width):
         columns = indices[first:first + width]
-        _run_pass(simulator, plants, friction_only, columns, width, y_all, dy_rows)
+        _run_pass(simulator, plants, friction_only, columns, width, y_all, dy_rows, horizons)
         dy_all[..., first:first + len(columns)] = \
             dy_rows.reshape(len(plants), 6, width, n + 1).transpose(0, 3, 1, 2)[..., :len(columns)]
     return y_all.transpose(0, 2, 1), dy_all
 
 
-def _run_pass(simulator, plants, friction_only, columns, width, y_all, dy_rows):
+def _run_pass(simulator, plants, friction_only, columns, width, y_all, dy_rows, horizons=None):
     """One kernel call per block: outputs into ``y_all``, derivatives along ``columns`` into ``dy_rows``.
 
     The kernel has ``width`` directions; columns beyond ``len(columns)`` are zero.
+    With ``horizons``, each block of plants (in the order of their horizons) runs
+    to its largest horizon, into arrays of its own, copied into place after.
     """
     directions = np.zeros((fivebar.N_PARAMETERS, width), order="F")
     for j, index in enumerate(columns):
         directions[index, j] = 1.0
     x0, r, p_model, s, dt = simulator._shared
-    calls = []
+    calls, copies = [], []
     for variant in (True, False):
         rows = np.flatnonzero(friction_only == variant)
-        if rows.size:  # the kernel is loaded (or built) before the threads start
-            calls += lanes.sensitivity_kernel(width, variant).blocks(rows, x0, r, plants, p_model, s, dt, directions,
-                                                                     None, y_all, dy_rows)
+        if not rows.size:
+            continue
+        kernel = lanes.sensitivity_kernel(width, variant)  # loaded (or built) before the threads start
+        if horizons is None:
+            calls += kernel.blocks(rows, x0, r, plants, p_model, s, dt, directions, None, y_all, dy_rows)
+            continue
+        rows = rows[np.argsort(horizons[rows], kind="stable")]
+        for first in range(0, len(rows), lanes.WIDTH):
+            block = rows[first:first + lanes.WIDTH]
+            steps = max(int(horizons[block].max()), 1)
+            r_block = np.asfortranarray(r[:, :2 * steps + 1])
+            y_block = np.empty((len(block), 6, steps + 1))
+            dy_block = np.empty((len(block), dy_rows.shape[1], steps + 1)) if dy_rows is not None else None
+            calls += kernel.blocks(np.arange(len(block)), x0, r_block, np.ascontiguousarray(plants[block]), p_model,
+                                   s, dt, directions, None, y_block, dy_block)
+            copies.append((block, steps, y_block, dy_block))
     lanes.run_blocks(calls, simulator.n_threads)
+    if horizons is not None:
+        y_all[...] = np.nan
+        if dy_rows is not None:
+            dy_rows[...] = np.nan
+        for block, steps, y_block, dy_block in copies:
+            y_all[block, :, :steps + 1] = y_block
+            if dy_block is not None:
+                dy_rows[block, :, :steps + 1] = dy_block
