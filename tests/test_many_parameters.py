@@ -261,3 +261,32 @@ def test_many_parameters_are_sound(name):
     share = result.contributions("e1", 0.0)
     width = result.bound("e1", 0.0) @ np.array([-1.0, 1.0])
     np.testing.assert_allclose(share[width > 0].sum(axis=1), 1.0, rtol=1e-12)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_compiled_interval_test_decides_as_numpy(seed):
+    from uncertainty import lines, native_segments
+
+    if not native_segments.available():
+        pytest.skip("no C compiler: the numpy test is the one used")
+    rng = np.random.default_rng(seed)
+    boxes = np.array([[[0.0, 1.0]] * 3, [[0.2, 0.8]] * 3, [[0.5, 0.5]] * 3])
+    envelope = Envelope(boxes, 4, 300)
+    envelope.bounds[..., 0] = rng.normal(size=(4, 3, 300)) - 1.0
+    envelope.bounds[..., 1] = envelope.bounds[..., 0] + 2.0
+    n = 400
+    middle = rng.random((n, 3))
+    # Ends near one bound or far from both, midpoints more or less off the chord.
+    base = np.where(rng.random((n, 1, 1)) < 0.5, envelope.bounds[None, :, 0, :, 1], 0.0)
+    y_left = (base + rng.normal(size=(n, 4, 300)) * 0.05 - 0.06).astype(np.float32)
+    y_right = (y_left + rng.normal(size=y_left.shape) * 1e-3).astype(np.float32)
+    y_middle = (0.5 * (y_left + y_right) + rng.normal(size=y_left.shape) * 10.0 ** rng.uniform(-7, -3, (n, 1, 1)))
+    y_middle = y_middle.astype(np.float32)
+    lower_outputs = np.array([True, False, True, True])
+    for tolerance, reach, max_reach in ((2e-5, 4.0, 3e-2), (3e-4, 2.0, 1e-2)):
+        numpy_decision = lines._open(envelope, middle, y_left, y_middle, y_right, tolerance, lower_outputs, reach,
+                                     max_reach, native=False)
+        compiled = lines._open(envelope, middle, y_left, y_middle, y_right, tolerance, lower_outputs, reach,
+                               max_reach, native=True)
+        assert 0.1 < numpy_decision.mean() < 0.9
+        np.testing.assert_array_equal(compiled, numpy_decision)

@@ -56,7 +56,7 @@ from uncertainty.sensitivity import output_sensitivities, points_per_batch
 #: the local refinement the remaining large "gains" are mostly those of incumbents
 #: next to the switching surfaces of velocity reversals, where the linear model is
 #: steep but the incumbent is already the supremum on its side.
-MAX_FAILED_POLISHES = 2
+MAX_FAILED_POLISHES = 1
 #: Bounds whose first-order gain exceeds this fraction of the output's peak are not
 #: polished: no box move can gain the whole envelope width, so their linear model
 #: describes a near-discontinuity (an incumbent at a switching surface), not a slope.

@@ -55,11 +55,16 @@ EDGE_GAIN_TOLERANCE = 1e-4
 #: ... and the corner's value plus this many times that change reaches the bound (the growth
 #: towards a switching surface is steeper than the gradient at the corner says).
 REACH = 4.0
-#: Linearity tolerance of the segment bisection on ranked edges (``uncertainty.lines.LINEARITY_TOLERANCE``).
-LINEARITY_TOLERANCE = 1e-4
+#: The segment bisection on ranked edges (``uncertainty.lines.refine_segments``): its linearity
+#: tolerance, and how far from a bound an interval counts as within reach (``reach`` times its
+#: midpoint deviation, at most ``max_reach`` of the peak width).  Looser than on the few edges of a
+#: small box: the ranked edges are many, and the later stages refine what they find.
+LINEARITY_TOLERANCE = 3e-4
+SEGMENT_REACH = 2.0
+SEGMENT_MAX_REACH = 1e-2
 #: Intervals shorter than this fraction of their edge follow the jump they hold, as a bisection
-#: (``uncertainty.lines.refine_segments``, ``follow_below``).
-FOLLOW_BELOW = 2.0 ** -10
+#: (``follow_below``).
+FOLLOW_BELOW = 2.0 ** -6
 #: Simulations per batch.
 CHUNK = 256
 #: Edges per call of the segment bisection (memory: about EDGE_POINTS x 0.04 MB each).
@@ -303,7 +308,7 @@ def _search_edges(study, edges, lower_outputs, progress, keep_output=None):
             kept_values.append(values[:, keep_output].copy())
         found = refine_segments(study, lattice, values.reshape(lattice.shape[:2] + values.shape[1:]),
                                 tolerance=LINEARITY_TOLERANCE, lower_outputs=lower_outputs,
-                                follow_below=FOLLOW_BELOW)
+                                follow_below=FOLLOW_BELOW, reach=SEGMENT_REACH, max_reach=SEGMENT_MAX_REACH)
         simulations += found["simulations"]
         at_floor += found["at_floor"]
         if progress is not None:

@@ -20,6 +20,8 @@ to near machine precision.  Every simulated point updates every bound.
 
 import numpy as np
 
+from uncertainty import native_segments
+
 #: An interval is split when its midpoint's outputs differ from the mean of its
 #: ends by more than this fraction of the output's envelope peak width.
 LINEARITY_TOLERANCE = 2e-5
@@ -77,15 +79,25 @@ def box_edges(box):
     return unique[:, :n], unique[:, n:]
 
 
-def _open(envelope, middle, y_left, y_middle, y_right, tolerance, lower_outputs):
+def _open(envelope, middle, y_left, y_middle, y_right, tolerance, lower_outputs, reach=REACH, max_reach=MAX_REACH,
+          native=True):
     """(n,) True for the intervals to split: not linear where they could still move a bound.
 
     An interval is not linear at an instant when its midpoint's output is off
     the mean of its ends by more than ``tolerance`` (relative to the output's
     peak width); it could move a bound there when its three values come within
-    ``REACH`` deviations (plus the tolerance) of that bound, at any level whose
-    box holds the interval.  Lower bounds count only for ``lower_outputs``.
+    ``reach`` deviations (at most ``max_reach`` of the peak width, plus the
+    tolerance) of that bound, at any level whose box holds the interval.
+    Lower bounds count only for ``lower_outputs``.  The test runs as one
+    compiled loop (``uncertainty.native_segments``) where it can be built
+    (``native``), else in numpy; both perform the same single-precision
+    operations.
     """
+    if native and native_segments.available():
+        return native_segments.segment_open(
+            y_left, y_middle, y_right, envelope.peak_widths().astype(np.float32),
+            envelope.bounds.transpose(1, 0, 2, 3).astype(np.float32), envelope.inside(middle),
+            np.asarray(lower_outputs, dtype=bool), tolerance, reach, max_reach)
     scale = envelope.peak_widths().astype(y_middle.dtype)[None, :, None]
     offset = np.add(y_left, y_right)  # then, in place: |y_middle - mean of the ends|
     offset *= 0.5
@@ -100,7 +112,7 @@ def _open(envelope, middle, y_left, y_middle, y_right, tolerance, lower_outputs)
     nonlinear, offset = nonlinear[rows], offset[rows]
     y_left, y_middle, y_right = y_left[rows], y_middle[rows], y_right[rows]
     offset /= scale  # the deviation, relative to the peak width
-    margin = (np.minimum(REACH * offset, MAX_REACH) + tolerance) * scale
+    margin = (np.minimum(reach * offset, max_reach) + tolerance) * scale
     upper = np.maximum(np.maximum(y_left, y_right), y_middle) + margin
     lower = np.minimum(np.minimum(y_left, y_right), y_middle) - margin
     inside = envelope.inside(middle[rows])
@@ -109,7 +121,8 @@ def _open(envelope, middle, y_left, y_middle, y_right, tolerance, lower_outputs)
     for a in range(inside.shape[1]):
         if not inside[:, a].any():
             continue
-        bounds = envelope.bounds[:, a]
+        # In single precision like the values: no double-precision temporaries of their size.
+        bounds = envelope.bounds[:, a].astype(upper.dtype)
         reach = (upper >= bounds[None, :, :, 1]) | (lower_outputs & (lower <= bounds[None, :, :, 0]))
         near |= inside[:, a, None, None] & reach
     result[rows] = (nonlinear & near).any(axis=(1, 2))
@@ -117,7 +130,8 @@ def _open(envelope, middle, y_left, y_middle, y_right, tolerance, lower_outputs)
 
 
 def refine_segments(study, lattice, values, tolerance=LINEARITY_TOLERANCE, min_length=MIN_LENGTH,
-                    max_rounds=60, lower_outputs=None, progress=None, follow_below=None):
+                    max_rounds=60, lower_outputs=None, progress=None, follow_below=None, reach=REACH,
+                    max_reach=MAX_REACH):
     """Bisect the intervals of sampled segments where the outputs are not linear.
 
     Parameters
@@ -148,6 +162,10 @@ def refine_segments(study, lattice, values, tolerance=LINEARITY_TOLERANCE, min_l
         lingering side grow towards it, so the other half, further from the
         surface, cannot hold the supremum.  Default: both halves of every open
         interval are kept.
+    reach, max_reach : float
+        An interval could still move a bound within ``reach`` times its
+        midpoint deviation of it, at most ``max_reach`` of the peak width
+        (``REACH``, ``MAX_REACH``).
 
     Returns
     -------
@@ -175,7 +193,8 @@ def refine_segments(study, lattice, values, tolerance=LINEARITY_TOLERANCE, min_l
             part = slice(chunk, chunk + CHUNK)
             y_middle = y_middle.astype(np.float32)
             n_simulated += len(middle)
-            keep = _open(envelope, middle, y_left[part], y_middle, y_right[part], tolerance, lower_outputs)
+            keep = _open(envelope, middle, y_left[part], y_middle, y_right[part], tolerance, lower_outputs, reach,
+                         max_reach)
             at_floor = keep & (length[part] / 2 < min_length)
             at_floor_total += int(at_floor.sum())
             split = keep & ~at_floor

@@ -1,0 +1,104 @@
+"""The segment search's interval test (``uncertainty.lines._open``) as one compiled loop.
+
+The test looks at every output and instant of every interval: whether its
+midpoint is off the mean of its ends by more than the tolerance, and whether
+its values come within reach of a bound there.  In numpy that is some thirty
+passes over arrays of intervals x outputs x instants; this loop makes one,
+and stops at an interval's first entry that keeps it open.  It performs the
+same single-precision operations in the same order as the numpy version
+(built without fused multiply-adds or fast math), so both decide alike; the
+numpy version remains where no C compiler is available.
+"""
+
+import ctypes
+import functools
+
+import numpy as np
+
+from uncertainty import lanes
+
+SOURCE = r"""
+/* The interval test of uncertainty/lines.py (_open), one pass. */
+static inline float minimum(float a, float b) { return a < b ? a : b; }
+static inline float maximum(float a, float b) { return a > b ? a : b; }
+
+void segment_open(long long n, long long n_out, long long n_t, long long n_alpha,
+                  const float *y_left, const float *y_middle, const float *y_right,
+                  const float *scale, const float *bounds, const unsigned char *inside,
+                  const unsigned char *lower_outputs, float tolerance, float reach, float max_reach,
+                  unsigned char *result)
+{
+    for (long long i = 0; i < n; ++i) {
+        unsigned char open = 0;
+        for (long long o = 0; o < n_out && !open; ++o) {
+            const float s = scale[o];
+            const float threshold = tolerance * s;
+            const long long row = (i * n_out + o) * n_t;
+            for (long long k = 0; k < n_t && !open; ++k) {
+                const float l = y_left[row + k], m = y_middle[row + k], r = y_right[row + k];
+                float offset = l + r;
+                offset *= 0.5f;
+                offset = m - offset;
+                offset = offset < 0 ? -offset : offset;
+                if (!(offset > threshold))
+                    continue;
+                const float deviation = offset / s;
+                const float margin = (minimum(reach * deviation, max_reach) + tolerance) * s;
+                const float upper = maximum(maximum(l, r), m) + margin;
+                const float lower = minimum(minimum(l, r), m) - margin;
+                for (long long a = 0; a < n_alpha; ++a) {
+                    if (!inside[i * n_alpha + a])
+                        continue;
+                    const float *bound = bounds + ((a * n_out + o) * n_t + k) * 2;
+                    if (upper >= bound[1] || (lower_outputs[o] && lower <= bound[0])) {
+                        open = 1;
+                        break;
+                    }
+                }
+            }
+        }
+        result[i] = open;
+    }
+}
+"""
+
+_INT = ctypes.c_longlong
+_POINTER = ctypes.c_void_p
+
+
+@functools.lru_cache(maxsize=1)
+def _function():
+    """The compiled ``segment_open``, or None when it cannot be built."""
+    library, _ = lanes._compile("segment_open", SOURCE, lanes.PORTABLE_FLAGS, lanes.PORTABLE_LIBRARIES, None)
+    if library is None:
+        return None
+    function = ctypes.CDLL(str(library)).segment_open
+    function.restype = None
+    function.argtypes = [_INT] * 4 + [_POINTER] * 7 + [ctypes.c_float] * 3 + [_POINTER]
+    return function
+
+
+def available():
+    """Whether the compiled test can be used."""
+    return _function() is not None
+
+
+def segment_open(y_left, y_middle, y_right, scale, bounds, inside, lower_outputs, tolerance, reach, max_reach):
+    """(n,) bool: the intervals to split (``uncertainty.lines._open``), by the compiled loop.
+
+    Parameters
+    ----------
+    y_left, y_middle, y_right : ndarray (n, n_outputs, n_instants), float32
+    scale : ndarray (n_outputs,), float32
+    bounds : ndarray (n_alpha, n_outputs, n_instants, 2), float32
+    inside : ndarray (n, n_alpha) of bool
+    lower_outputs : ndarray (n_outputs,) of bool
+    tolerance, reach, max_reach : float
+    """
+    arrays = [np.ascontiguousarray(array, dtype=np.float32) for array in (y_left, y_middle, y_right, scale, bounds)]
+    flags = [np.ascontiguousarray(array, dtype=np.uint8) for array in (inside, lower_outputs)]
+    n, n_out, n_t = arrays[0].shape
+    result = np.zeros(n, dtype=np.uint8)
+    _function()(n, n_out, n_t, arrays[4].shape[0], *[a.ctypes.data for a in arrays], *[f.ctypes.data for f in flags],
+                tolerance, reach, max_reach, result.ctypes.data)
+    return result.astype(bool)
