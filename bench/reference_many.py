@@ -79,7 +79,7 @@ MAX_EDGE_VARIABLES = 12
 EDGE_POINTS = {8: 33, 12: 17}
 DEFAULT_EDGE_POINTS = 17
 #: Neighbours on an edge whose outputs differ by more than this fraction of the peak width (in one
-#: window of instants), more than either neighbouring pair and 4 times more than one of them, hold a jump.
+#: window of instants), at least as much as either neighbouring pair and twice as much as one, hold a jump.
 JUMP = 0.005
 JUMP_BISECTIONS = 44
 N_SAMPLES = 16384
@@ -294,14 +294,13 @@ def find_jumps(search, points, values, peaks):
     step = step.max(axis=2)
     for window in search.windows:
         window_step = step[:, :, window].max(axis=2)  # (m, p - 1)
-        before = np.pad(window_step[:, :-1], ((0, 0), (1, 0)), constant_values=np.inf)
-        after = np.pad(window_step[:, 1:], ((0, 0), (0, 1)), constant_values=np.inf)
-        neighbour_low = np.minimum(before, after)
-        neighbour_high = np.maximum(np.where(np.isfinite(before), before, 0.0),
-                                    np.where(np.isfinite(after), after, 0.0))
-        # A jump: a local maximum of the steps, 4 times the step on its smooth side (the lingering side
-        # grows steeply towards the surface, so its steps can come close to the jump's).
-        flagged = (window_step > JUMP) & (window_step >= neighbour_high) & (window_step > 4 * neighbour_low)
+        before = np.pad(window_step[:, :-1], ((0, 0), (1, 0)), constant_values=np.nan)
+        after = np.pad(window_step[:, 1:], ((0, 0), (0, 1)), constant_values=np.nan)
+        # A jump: a local maximum of the steps, twice the smaller of its neighbours (the lingering side
+        # grows steeply towards the surface, so the step on that side can come close to the jump's; an
+        # edge's end interval has one neighbour only).
+        flagged = (window_step > JUMP) & (window_step >= np.fmax(before, after)) & \
+            (window_step > 2 * np.fmin(before, after))
         for segment, i in np.argwhere(flagged):
             jumps.append((points[segment, i], points[segment, i + 1], values[segment, i][:, window],
                           values[segment, i + 1][:, window], window))

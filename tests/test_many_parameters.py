@@ -143,6 +143,19 @@ def test_the_ranking_keeps_the_best_corners_of_every_bound():
                 assert len({tuple(c) for c in chosen[o, k]}) == 3
 
 
+def test_stored_gradients_move_with_their_corners():
+    rng = np.random.default_rng(3)
+    ranking = VertexRanking(2, 1, 5, top=3)
+    points = np.unique(rng.integers(0, 2, size=(30, 6)).astype(float), axis=0)
+    ranking.add(0, points, rng.normal(size=(len(points), 2, 5)))
+    first = np.argwhere(ranking.ids >= 0)
+    ranking.store_gradients(first, ranking.ids[tuple(first.T)][:, None] * np.ones((1, 6)))  # gradient = its id
+    ranking.add(0, np.array([[0.5] * 6]), np.full((1, 2, 5), 10.0))  # the best of every maximum, worst minimum
+    held = ranking.has_gradient
+    np.testing.assert_array_equal(ranking.gradients[held][:, 0], ranking.ids[held])
+    assert not held[:, 0, :, 1, 0].any() and held[:, 0, :, 1, 1:].all() and held[:, 0, :, 0].all()
+
+
 #: The synthetic switching surface: x0 = SURFACE + TILT x1.
 SURFACE, TILT, CAP = 0.3, 0.1, 1e-12
 

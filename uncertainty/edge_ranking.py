@@ -99,7 +99,18 @@ class VertexRanking:
         self.keep_output = keep_output
         #: Per corner, its values of output ``keep_output`` at every instant (single precision), if asked.
         self.kept = []
+        #: Per entry, the gradient of its objective's output at its corner, once computed (``store_gradients``).
+        self.gradients = None
+        self.has_gradient = np.zeros(shape, dtype=bool)
         self._known = {}
+
+    def store_gradients(self, entries, gradients):
+        """Keep the gradients (m, n_vars) of the entries (m, 5): (output, level, instant, side, slot)."""
+        if self.gradients is None:
+            self.gradients = np.zeros(self.ids.shape + (gradients.shape[1],), dtype=np.float32)
+        where = tuple(entries.T)
+        self.gradients[where] = gradients
+        self.has_gradient[where] = True
 
     def known(self, a, point):
         """Whether ``point`` has been added as a corner of level ``a``."""
@@ -132,6 +143,15 @@ class VertexRanking:
             self.objective[:, a, :, side] = np.take_along_axis(candidates, order, axis=-1)
             self.ids[:, a, :, side] = np.where(np.isfinite(self.objective[:, a, :, side]),
                                                np.take_along_axis(candidate_ids, order, axis=-1), -1)
+            # The gradients move with their corners; new corners have none yet.
+            has = np.concatenate([self.has_gradient[:, a, :, side], np.zeros(candidates.shape[:-1] + (len(ids),),
+                                                                             dtype=bool)], axis=-1)
+            self.has_gradient[:, a, :, side] = np.take_along_axis(has, order, axis=-1)
+            if self.gradients is not None:
+                old = self.gradients[:, a, :, side]
+                padded = np.concatenate([old, np.zeros(old.shape[:-2] + (len(ids), old.shape[-1]), dtype=old.dtype)],
+                                        axis=-2)
+                self.gradients[:, a, :, side] = np.take_along_axis(padded, order[..., None], axis=-2)
 
 
 def _add_corners(study, ranking, a, points):
@@ -205,12 +225,16 @@ def _corner_ascent(study, ranking, boxes, levels, lower_outputs, progress):
         runs = study.sensitivity_batches(np.array([ranking.points[v] for v in chunk]) for chunk in chunks)
         for chunk, (_, y, dy) in zip(chunks, runs):
             sensitivity_runs += len(chunk)
-            entries, vertex = _bounds_at(ranking, 1, chunk)
-            o, a_, k, side = entries[:, 0], entries[:, 1], entries[:, 2], entries[:, 3]
-            keep = (side == 1) | lower_outputs[o]
-            o, a_, k, side, vertex = o[keep], a_[keep], k[keep], side[keep], vertex[keep]
-            position = np.searchsorted(chunk, vertex)
-            gradient = _objective_gradients(study, y, dy, (position, o), k)
+            # Every entry these corners hold keeps its gradient (for the ranked edges); the best ones ascend.
+            entries, vertex = _bounds_at(ranking, ranking.ids.shape[-1], chunk)
+            keep = (entries[:, 3] == 1) | lower_outputs[entries[:, 0]]
+            entries, vertex = entries[keep], vertex[keep]
+            gradient = _objective_gradients(study, y, dy, (np.searchsorted(chunk, vertex), entries[:, 0]),
+                                            entries[:, 2])
+            ranking.store_gradients(entries, gradient)
+            best_slot = entries[:, 4] == 0
+            entries, vertex, gradient = entries[best_slot], vertex[best_slot], gradient[best_slot]
+            o, a_, side = entries[:, 0], entries[:, 1], entries[:, 3]
             sign = np.where(side == 1, 1.0, -1.0)[:, None]
             for a in levels:
                 mine = a_ == a
@@ -240,24 +264,30 @@ def _ranked_edges(study, ranking, boxes, levels, lower_outputs):
     envelope = study.envelope
     scale = envelope.peak_widths()
     n_vars = len(study.indices)
-    served = ranking.ids.copy()
-    served[~lower_outputs, :, :, 0] = -1  # lower bounds not searched here
-    vertices = np.unique(served[served >= 0])
+    served = ranking.ids >= 0
+    served[~lower_outputs, :, :, 0] = False  # lower bounds not searched here
+    missing = served & ~ranking.has_gradient
+    vertices = np.unique(ranking.ids[missing])
     n_instants = envelope.bounds.shape[2]
     batch = points_per_batch(n_vars, n_instants)
     chunks = [vertices[s:s + batch] for s in range(0, len(vertices), batch)]
-    edges = {a: [] for a in levels}
     runs = study.sensitivity_batches(np.array([ranking.points[v] for v in chunk]) for chunk in chunks)
     n_runs = 0
     for chunk, (_, y, dy) in zip(chunks, runs):
         n_runs += len(chunk)
         entries, vertex = _bounds_at(ranking, ranking.ids.shape[-1], chunk)
+        keep = missing[tuple(entries.T)]
+        entries, vertex = entries[keep], vertex[keep]
+        ranking.store_gradients(entries, _objective_gradients(study, y, dy, (np.searchsorted(chunk, vertex),
+                                                                             entries[:, 0]), entries[:, 2]))
+    edges = {a: [] for a in levels}
+    entries = np.argwhere(served)
+    if len(entries):
         o, a_, k, side, slot = entries.T
-        keep = (side == 1) | lower_outputs[o]
-        o, a_, k, side, slot, vertex = o[keep], a_[keep], k[keep], side[keep], slot[keep], vertex[keep]
-        gradient = _objective_gradients(study, y, dy, (np.searchsorted(chunk, vertex), o), k)
+        vertex = ranking.ids[served]
+        gradient = ranking.gradients[served].astype(float)
         sign = np.where(side == 1, 1.0, -1.0)
-        value = ranking.objective[o, a_, k, side, slot]
+        value = ranking.objective[served]
         incumbent = sign * envelope.bounds[o, a_, k, side]
         for a in levels:
             mine = np.flatnonzero(a_ == a)
