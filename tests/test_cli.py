@@ -225,8 +225,9 @@ def test_overwrite_replaces_the_directory_as_a_whole(tmp_path, short, capsys, ol
     code, _, err = run(capsys, "analyze", short, "--out", out, "--overwrite", "--quiet")
     assert code == 0, err
     files = sorted(os.listdir(out))
-    assert files == ["arrays.npz", "envelope.csv", "fig6_workspace.png", "fig7_joint_reference.png",
-                     "fig8_joint_error.png", "fig8b_error_sum.png", "fig9_end_effector.png", "meta.json"]
+    assert files == ["arrays.npz", "envelope.csv", "fig10_contributions.png", "fig6_workspace.png",
+                     "fig7_joint_reference.png", "fig8_joint_error.png", "fig8b_error_sum.png", "fig9_end_effector.png",
+                     "meta.json"]
     assert (out / "fig6_workspace.png").read_bytes() != b"an old figure"
     assert sorted(os.listdir(tmp_path)) == ["old", "short.toml"]  # nothing staged or set aside is left
     meta = json.loads((out / "meta.json").read_text())

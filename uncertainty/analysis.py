@@ -378,12 +378,12 @@ def analyze(scenario, progress=None, polish_budget=20):
     segments = {"simulations": 0, "at_floor": 0}
     ranked = {}
     starts = start_values = None
-    if lattice is None:
+    if lattice is None and levels:
         # Too many parameters for every edge: corners and the edges the gradients rank.
         with timer("ranked_edges"):
             ranked, starts, start_values = search_corners_and_edges(study, boxes, levels, lower_outputs,
                                                                     progress=report)
-    else:
+    elif lattice is not None:
         with timer("segments"):
             segments = refine_segments(study, lattice, values, lower_outputs=lower_outputs, progress=report)
         # The lattice and its e_sum at every instant: starting points of the zero-error search.

@@ -394,8 +394,10 @@ def search_corners_and_edges(study, boxes, levels, lower_outputs, progress=None)
         return counts, None, None
     # Starting points of the zero-error search: the best corners for a minimum of e_sum and the edges' lattice.
     ids = np.unique(ranking.ids[o_sum, :, :, 0][ranking.ids[o_sum, :, :, 0] >= 0])
+    if ids.size == 0 and points is None:
+        return counts, None, None
     starts = [np.array([ranking.points[v] for v in ids]).reshape(-1, n_vars)]
-    start_values = [np.array([ranking.kept[v] for v in ids]).reshape(len(ids), -1)]
+    start_values = [np.array([ranking.kept[v] for v in ids]).reshape(len(ids), envelope.bounds.shape[2])]
     if points is not None:
         starts.append(points)
         start_values.append(values)
