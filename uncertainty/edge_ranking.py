@@ -32,8 +32,9 @@ which that model cannot beat the bound by more than the tolerance.  That a
 switching surface (a jump, which no gradient sees) is cut only by edges leaving
 the best corners along a coordinate that the gradient says rises is a
 heuristic: on the paper preset, where every edge is searched, the edge holding
-each supremum beyond the best corner starts at the best corner for 1,355 of the
-1,373 bounds of alpha = 0 and at the second to fifth best for the others.
+each supremum beyond the best corner (by more than 1e-4 of the peak, alpha = 0)
+starts at the best corner for 1,312 of 1,366 such bounds and at the second to
+fifth best for the others.
 """
 
 import numpy as np
