@@ -6,7 +6,8 @@ import sys
 from bench import machine_header
 
 #: Benchmark modules, each with ``run() -> bench.Table``; add new ones here.
-MODULES = ("bench.simulation", "bench.fuzzy_methods", "bench.ablations", "bench.tasks", "bench.studies")
+MODULES = ("bench.simulation", "bench.fuzzy_methods", "bench.ablations", "bench.many_parameters", "bench.tasks",
+           "bench.studies")
 
 
 def main(argv=None):

@@ -36,8 +36,11 @@ import numpy as np
 
 from uncertainty import de, validity
 from uncertainty.certify import CERTIFY_TOLERANCE, BoundCertifier
+from uncertainty.contributions import first_order_contributions, incumbent_gradients
+from uncertainty.edge_ranking import search_corners_and_edges
 from uncertainty.envelope import Envelope, output_values
 from uncertainty.fuzzy import alpha_cut_box
+from uncertainty.kernel_warmup import warm, warm_kernels
 from uncertainty.lines import box_edges, refine_segments, segment_lattice
 from uncertainty.parameters import INDEX
 from uncertainty.pipeline import ahead
@@ -46,16 +49,15 @@ from uncertainty.progress import Progress
 from uncertainty.refine import refine, refine_zero_errors
 from uncertainty.result import FuzzyResult
 from uncertainty.scenario import ScenarioError
-from uncertainty.seeds import corners
-from uncertainty.sensitivity import output_sensitivities
+from uncertainty.seeds import corners  # noqa: F401 (used by bench.fuzzy_methods)
+from uncertainty.sensitivity import output_sensitivities, points_per_batch
 
-MAX_CORNER_VARIABLES = 10
 #: The polish stops after this many polished bounds in a row that it did not improve:
 #: candidates come largest predicted gain first, and after the segment search and
 #: the local refinement the remaining large "gains" are mostly those of incumbents
 #: next to the switching surfaces of velocity reversals, where the linear model is
 #: steep but the incumbent is already the supremum on its side.
-MAX_FAILED_POLISHES = 2
+MAX_FAILED_POLISHES = 1
 #: Bounds whose first-order gain exceeds this fraction of the output's peak are not
 #: polished: no box move can gain the whole envelope width, so their linear model
 #: describes a near-discontinuity (an incumbent at a switching surface), not a slope.
@@ -63,15 +65,15 @@ MAX_POLISH_GAIN = 1.0
 #: A DE generation that moves no bound by more than this fraction of its output's
 #: peak width counts towards the stall rule (``AnalysisSettings.stall_generations``).
 STALL_TOLERANCE = 1e-4
-#: Edges are searched for up to this many uncertain parameters (n 2^(n-1) edges per box).
+#: Every edge is searched up to this many uncertain parameters (n 2^(n-1) edges per box); beyond,
+#: the edges the gradients at the best corners rank (``uncertainty.edge_ranking``).
 MAX_EDGE_VARIABLES = 6
 #: Points of the first lattice on every edge, ends included.
 POINTS_PER_EDGE = 9
 #: Simulations per batch in the stages that run thousands (memory: about 0.3 MB each).
 CHUNK = 256
-#: Sensitivity runs per batch (about 0.5 MB each).
-SENSITIVITY_CHUNK = 128
 #: The stages after the seeds, in their order; ``analyze(stages=...)`` runs a subset (ablation studies).
+#: "segments" is the edge search: every edge's segment bisection, or corners and ranked edges.
 STAGES = ("segments", "zero_error", "differential_evolution", "certification")
 
 
@@ -133,16 +135,21 @@ class Study:
         for points, raw in ahead(self._run, batches):
             yield points, self._register(points, raw), raw
 
-    def sensitivity_batches(self, batches):
+    def sensitivity_batches(self, batches, horizons=None):
         """Like ``simulate_batches``, for forward-sensitivity runs: yields (points, y, dy).
 
         The runs' outputs update the envelope like simulations (they are the same
-        numbers) and count as such.
+        numbers) and count as such.  ``horizons``, an iterable beside ``batches``,
+        gives per batch the last instant each point is needed at (its run may
+        stop there: ``uncertainty.sensitivity.output_sensitivities``).
         """
-        def run(points):
-            return output_sensitivities(self.simulator, self.plants(np.atleast_2d(points)), self.indices)
+        def run(batch):
+            points, horizon = batch
+            return output_sensitivities(self.simulator, self.plants(np.atleast_2d(points)), self.indices,
+                                        horizons=horizon)
 
-        for points, (y, dy) in ahead(run, batches):
+        batches = ((points, None) for points in batches) if horizons is None else zip(batches, horizons)
+        for (points, _), (y, dy) in ahead(run, batches):
             self._register(points, y)
             self.n_sensitivity_runs += len(y)
             yield points, y, dy
@@ -161,9 +168,11 @@ class Study:
         points = np.atleast_2d(points)
         errors = np.empty((len(points), 2))
         jacobians = np.empty((len(points), 2, len(self.indices)))
-        starts = range(0, len(points), SENSITIVITY_CHUNK)
-        for start, (_, y, dy) in zip(starts, self.sensitivity_batches(points[s:s + SENSITIVITY_CHUNK]
-                                                                      for s in starts)):
+        chunk = points_per_batch(len(self.indices), self.envelope.bounds.shape[2])
+        starts = range(0, len(points), chunk)
+        batches = self.sensitivity_batches((points[s:s + chunk] for s in starts),
+                                           horizons=(instants[s:s + chunk] for s in starts))
+        for start, (_, y, dy) in zip(starts, batches):
             part = slice(start, start + len(y))
             rows = np.arange(len(y))
             errors[part], jacobians[part] = y[rows, instants[part], 0:2], dy[rows, instants[part], 0:2, :]
@@ -281,7 +290,8 @@ def _polish(study, certifier, boxes, budget, progress):
         if not open_gains[o, a, side, k] > CERTIFY_TOLERANCE:
             break
         if polisher is None:
-            polisher = BoundPolisher(study.simulator, study.scenario.robot, study.indices)
+            polisher = warm(lambda: BoundPolisher(study.simulator, study.scenario.robot, study.indices),
+                            "the IPOPT polish", progress)
         tried[o, a, side, k] = True
         start = envelope.arguments[o, a, k, side].copy()
         errors_at_start = certifier.errors[o, a, side, k].copy()
@@ -306,7 +316,8 @@ def _polish(study, certifier, boxes, budget, progress):
 def _certify_and_polish(study, boxes, levels, budget, progress, timer):
     """Certify every bound's incumbent, refine the uncertified ones, polish the worst (``_polish``).
 
-    Returns the counts of ``meta.json``; each stage's time goes to ``timer``.
+    Returns the certifier (with every bound's gradient at its incumbent) and the
+    counts of ``meta.json``; each stage's time goes to ``timer``.
     """
     envelope = study.envelope
     certifier = BoundCertifier(study, boxes, levels)
@@ -322,7 +333,8 @@ def _certify_and_polish(study, boxes, levels, budget, progress, timer):
         n_polished, n_improved = _polish(study, certifier, boxes, budget, progress)
     remaining = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
     at_switching_surfaces = int(np.sum(certifier.gains[:, levels] > MAX_POLISH_GAIN))
-    return {"bounds": n_bounds, "certified": n_bounds - remaining, "uncertified_after_search": uncertified_at_start,
+    return certifier, {"bounds": n_bounds, "certified": n_bounds - remaining,
+                       "uncertified_after_search": uncertified_at_start,
             "refinement_rounds": refinement["rounds"], "refinement_simulations": refinement["simulations"],
             "uncertified_after_refinement": uncertified_after_refinement,
             "polished": n_polished, "improved_by_polish": n_improved, "uncertified_left": remaining,
@@ -387,19 +399,25 @@ def analyze(scenario, progress=None, polish_budget=20, stages=STAGES):
     if unknown_stages:
         raise ValueError(f"stages: unknown {', '.join(map(repr, unknown_stages))}; known: {', '.join(STAGES)}")
     timer = StageTimer()
+    with timer("compilation"):
+        warm_kernels(simulator, scenario.robot, indices, report)
     # The nominal point is the model's (robot's) value, which may lie anywhere in a number's support.
     nominal = np.asarray(scenario.robot, dtype=float)[indices]
+    levels = [a for a in range(len(alpha_levels)) if np.any(boxes[a][:, 1] > boxes[a][:, 0])]
+    lower_outputs = np.array([name != "e_sum" for name in scenario.analysis.outputs])
     with timer("seeds"):
         nominal_values, _ = study.simulate(nominal[None])
         lattice, values = _edge_lattice(study, boxes, nominal_values[0])
-        if lattice is None and len(indices) <= MAX_CORNER_VARIABLES:
-            for box in boxes:
-                study.simulate(corners(box))
     report("seeds (nominal, box edges)", 1, 1)
     segments = {"simulations": 0, "at_floor": 0}
+    ranked = {}
     starts = start_values = None
-    if lattice is not None:
-        lower_outputs = np.array([name != "e_sum" for name in scenario.analysis.outputs])
+    if lattice is None and levels and "segments" in stages:
+        # Too many parameters for every edge: corners and the edges the gradients rank.
+        with timer("ranked_edges"):
+            ranked, starts, start_values = search_corners_and_edges(study, boxes, levels, nominal_values[0],
+                                                                    lower_outputs, progress=report)
+    elif lattice is not None:
         if "segments" in stages:
             with timer("segments"):
                 segments = refine_segments(study, lattice, values, nominal_values[0], lower_outputs=lower_outputs,
@@ -410,10 +428,7 @@ def analyze(scenario, progress=None, polish_budget=20, stages=STAGES):
             e_sum = scenario.analysis.outputs.index("e_sum")
             start_values = values.reshape((-1,) + values.shape[2:])[first, e_sum] + nominal_values[0, e_sum]
         del values
-    elif len(indices) <= MAX_CORNER_VARIABLES:
-        starts = np.unique(np.vstack([corners(box) for box in boxes]), axis=0)
 
-    levels = [a for a in range(len(alpha_levels)) if np.any(boxes[a][:, 1] > boxes[a][:, 0])]
     zero_errors, n_de_runs, n_de_generations = {"simulations": 0}, 0, 0
     if "zero_error" in stages:
         with timer("zero_error"):
@@ -423,14 +438,22 @@ def analyze(scenario, progress=None, polish_budget=20, stages=STAGES):
         with timer("differential_evolution"):
             n_de_runs, n_de_generations = _global_search(study, boxes, alpha_levels, scenario.analysis, rng, report)
     counts = {"bounds": 0, "certified": 0, "polished": 0, "improved_by_polish": 0, "uncertified_left": None}
+    gradients = None
     if scenario.analysis.polish and "certification" in stages:
-        counts = _certify_and_polish(study, boxes, levels, polish_budget, report, timer)
+        certifier, counts = _certify_and_polish(study, boxes, levels, polish_budget, report, timer)
+        gradients = certifier.gradients.transpose(0, 1, 3, 2, 4)
+    with timer("contributions"):
+        if gradients is None:
+            gradients = incumbent_gradients(study, levels)
+        width_contributions = first_order_contributions(envelope.bounds, envelope.arguments, gradients, boxes,
+                                                        scenario.analysis.outputs)
     counts["zero_error_simulations"] = zero_errors["simulations"]
     counts["sensitivity_runs"] = study.n_sensitivity_runs
     counts["de_runs"] = n_de_runs
     counts["de_generations"] = n_de_generations
     counts["segment_simulations"] = segments["simulations"]
     counts["segment_intervals_at_floor"] = segments["at_floor"]
+    counts.update(ranked)
     counts["stage_seconds"] = {name: round(value, 3) for name, value in timer.seconds.items()}
     nominal_raw = simulator.outputs(study.plants(nominal[None]))[1][0]
     return FuzzyResult(
@@ -440,4 +463,4 @@ def analyze(scenario, progress=None, polish_budget=20, stages=STAGES):
         xy_reference=simulator.xy_reference_stages[:, ::2].T, qd=simulator.reference[0:2, ::2].T,
         robot=np.asarray(scenario.robot), n_simulations=study.n_simulations, counts=counts,
         settings=scenario.to_dict(), seed=scenario.analysis.seed,
-        wall_s=time.perf_counter() - start_time)
+        wall_s=time.perf_counter() - start_time, width_contributions=width_contributions)

@@ -5,6 +5,15 @@ their derivatives with respect to chosen parameters, by forward-mode automatic
 differentiation through the RK4 roll-out (no finite differences).  The runs
 are the lane-vectorised kernels of ``uncertainty.lanes``;
 ``sensitivity_function`` keeps the scalar compiled roll-out for comparisons.
+
+A kernel carries a fixed number of directions, and its C grows (and gcc's time
+with it, faster than linearly) with that number: 4 directions compile in about
+half a minute, 22 in about five.  So at most ``DIRECTIONS_PER_PASS`` directions
+go through one kernel; more parameters run in passes over the same kernel,
+each pass with the next columns of the direction matrix (an input of the
+kernel, not compiled into it), the last one padded with zero columns.  Each
+pass repeats the roll-out itself (about a fifth of a pass's cost), and the
+kernels compiled never depend on the number of parameters.
 """
 
 from functools import lru_cache
@@ -15,6 +24,22 @@ from generated import fivebar
 from uncertainty import lanes, validity
 from uncertainty.compiled import NativeFunction
 
+#: Directions per kernel call: more parameters run in passes (compile time independent of their number).
+DIRECTIONS_PER_PASS = 4
+#: Bytes of derivative output a batch of ``output_sensitivities`` may fill (``points_per_batch``).
+BATCH_BYTES = 64 * 2 ** 20
+
+
+def pass_width(n_directions):
+    """Directions per kernel call for ``n_directions`` parameters: all of them up to ``DIRECTIONS_PER_PASS``."""
+    return max(1, min(int(n_directions), DIRECTIONS_PER_PASS))
+
+
+def points_per_batch(n_directions, n_instants, largest=128, smallest=16):
+    """Points per batch of sensitivity runs whose derivatives fit in ``BATCH_BYTES`` (between the limits)."""
+    per_point = 8 * 6 * max(1, int(n_directions)) * int(n_instants)
+    return int(min(largest, max(smallest, BATCH_BYTES // per_point)))
+
 
 @lru_cache(maxsize=8)
 def sensitivity_function(n_steps, n_directions, friction_only=False):
@@ -22,7 +47,7 @@ def sensitivity_function(n_steps, n_directions, friction_only=False):
     return NativeFunction(fivebar.rk4_sensitivity_rollout(n_steps, n_directions, friction_only))
 
 
-def output_sensitivities(simulator, plants, indices):
+def output_sensitivities(simulator, plants, indices, horizons=None):
     """Outputs and their derivatives with respect to the parameters ``indices``.
 
     Parameters
@@ -34,6 +59,13 @@ def output_sensitivities(simulator, plants, indices):
         parameters only, the plants that equal the model elsewhere run the
         friction-only roll-out (exact in that case), the others the general one;
         each plant's result depends on that plant alone.
+    horizons : ndarray (n_points,) of int, optional
+        The last instant each plant's outputs are needed at: its run stops
+        there, or later with the other plants of its block of
+        ``uncertainty.lanes.WIDTH`` (blocks are formed in the order of the
+        horizons and run to their largest); outputs and derivatives after the
+        block's horizon are NaN.  Up to a plant's horizon they equal those of
+        a whole run bit for bit.  Default: every run goes to the end.
 
     Returns
     -------
@@ -51,27 +83,87 @@ def output_sensitivities(simulator, plants, indices):
     """
     plants = np.ascontiguousarray(np.atleast_2d(np.asarray(plants, dtype=float)))
     simulator.check_plants(plants)
+    indices = list(indices)
     n, m = simulator.settings.n_steps, len(indices)
-    directions = np.zeros((fivebar.N_PARAMETERS, m), order="F")
-    for j, index in enumerate(indices):
-        directions[index, j] = 1.0
     friction_only = simulator.friction_only_rows(plants) & (set(indices) <= set(fivebar.FRICTION_INDICES))
-    x0, r, p_model, s, dt = simulator._shared
     # The kernels write each time series contiguously: per instant the derivative row by row.
     y_all = np.empty((len(plants), 6, n + 1))
-    dy_rows = np.empty((len(plants), 6 * m, n + 1)) if m else None
-    calls = []
+    if horizons is not None:
+        horizons = np.minimum(np.asarray(horizons, dtype=np.int64), n)
+        if horizons.shape != (len(plants),) or np.any(horizons < 0):
+            raise ValueError(f"horizons must be {len(plants)} non-negative instants, got {horizons!r}")
+        if horizons.size and horizons.min() == n:
+            horizons = None
+    if m == 0:
+        _run_pass(simulator, plants, friction_only, [], 0, y_all, None, horizons)
+        return y_all.transpose(0, 2, 1), np.empty((len(plants), n + 1, 6, 0))
+    width = pass_width(m)
+    dy_rows = np.empty((len(plants), 6 * width, n + 1))
+    if width == m:  # one pass: the derivatives are a view of the kernel's output
+        _run_pass(simulator, plants, friction_only, indices, width, y_all, dy_rows, horizons)
+        return y_all.transpose(0, 2, 1), dy_rows.reshape(len(plants), 6, m, n + 1).transpose(0, 3, 1, 2)
+    dy_all = np.empty((len(plants), n + 1, 6, m))
+    for first in range(0, m, width):
+        columns = indices[first:first + width]
+        _run_pass(simulator, plants, friction_only, columns, width, y_all, dy_rows, horizons)
+        dy_all[..., first:first + len(columns)] = \
+            dy_rows.reshape(len(plants), 6, width, n + 1).transpose(0, 3, 1, 2)[..., :len(columns)]
+    return y_all.transpose(0, 2, 1), dy_all
+
+
+def _run_pass(simulator, plants, friction_only, columns, width, y_all, dy_rows, horizons=None):
+    """One kernel call per block: outputs into ``y_all``, derivatives along ``columns`` into ``dy_rows``.
+
+    The kernel has ``width`` directions; columns beyond ``len(columns)`` are zero.
+    With ``horizons``, each block of plants (in the order of their horizons) runs
+    to its largest horizon, into arrays of its own, copied into place after.
+    """
+    directions = np.zeros((fivebar.N_PARAMETERS, width), order="F")
+    for j, index in enumerate(columns):
+        directions[index, j] = 1.0
+    x0, r, p_model, s, dt = simulator._shared
+    calls, copies = [], []
     for variant in (True, False):
         rows = np.flatnonzero(friction_only == variant)
-        if rows.size:  # the kernel is loaded (or built) before the threads start
-            calls += lanes.sensitivity_kernel(m, variant).blocks(rows, x0, r, plants, p_model, s, dt, directions,
-                                                                  None, y_all, dy_rows)
+        if not rows.size:
+            continue
+        kernel = lanes.sensitivity_kernel(width, variant)  # loaded (or built) before the threads start
+        if horizons is None:
+            calls += kernel.blocks(rows, x0, r, plants, p_model, s, dt, directions, None, y_all, dy_rows)
+            continue
+        rows = rows[np.argsort(horizons[rows], kind="stable")]
+        for first in range(0, len(rows), lanes.WIDTH):
+            block = rows[first:first + lanes.WIDTH]
+            steps = max(int(horizons[block].max()), 1)
+            r_block = np.asfortranarray(r[:, :2 * steps + 1])
+            y_block = np.empty((len(block), 6, steps + 1))
+            dy_block = np.empty((len(block), dy_rows.shape[1], steps + 1)) if dy_rows is not None else None
+            calls += kernel.blocks(np.arange(len(block)), x0, r_block, np.ascontiguousarray(plants[block]), p_model,
+                                   s, dt, directions, None, y_block, dy_block)
+            copies.append((block, steps, y_block, dy_block))
     lanes.run_blocks(calls, simulator.n_threads)
-    derivatives = tuple(f"d{output}/d{fivebar.PARAMETERS[index]}" for output in fivebar.OUTPUTS for index in indices)
-    qd = simulator.reference[0:2, ::2]
-    validity.check_finite(plants, simulator.times, simulator.model_parameters,
-                          ((fivebar.OUTPUTS, y_all),) + (((derivatives, dy_rows),) if m else ()),
-                          joint_angles=lambda i: qd - y_all[i, 0:2], margin=simulator.settings.singularity_margin)
-    dy_all = dy_rows.reshape(len(plants), 6, m, n + 1).transpose(0, 3, 1, 2) if m else \
-        np.empty((len(plants), n + 1, 6, 0))
-    return y_all.transpose(0, 2, 1), dy_all
+    if horizons is None:
+        _check_finite(simulator, plants, np.arange(len(plants)), columns, width, y_all, dy_rows)
+        return
+    y_all[...] = np.nan
+    if dy_rows is not None:
+        dy_rows[...] = np.nan
+    for block, steps, y_block, dy_block in copies:
+        _check_finite(simulator, plants, block, columns, width, y_block, dy_block)
+        y_all[block, :, :steps + 1] = y_block
+        if dy_block is not None:
+            dy_rows[block, :, :steps + 1] = dy_block
+
+
+def _check_finite(simulator, plants, rows, columns, width, y, dy):
+    """``uncertainty.validity.check_finite`` on the runs of ``plants[rows]`` in ``y``, ``dy`` (as long as they ran)."""
+    n_instants = y.shape[2]
+    parameters = [fivebar.PARAMETERS[index] for index in columns] + [None] * (width - len(columns))
+    derivatives = tuple(f"d{output}/d{parameter}" if parameter else "an unused direction"
+                        for output in fivebar.OUTPUTS for parameter in parameters)
+    arrays = ((fivebar.OUTPUTS, y),) + (((derivatives, dy),) if dy is not None else ())
+    labels = ["the plant" if len(plants) == 1 else f"plant {i} of {len(plants)}" for i in rows]
+    qd = simulator.reference[0:2, :2 * n_instants - 1:2]
+    validity.check_finite(plants[rows], simulator.times[:n_instants], simulator.model_parameters, arrays,
+                          joint_angles=lambda i: qd - y[i, 0:2], margin=simulator.settings.singularity_margin,
+                          labels=labels)
