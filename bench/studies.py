@@ -2,16 +2,18 @@
 
 The study sweeps the controller's bandwidth omega_r (6 values) against the
 dispersion of the four friction parameters (4 values, linked) on the paper's
-circle shortened to 0.3 s: 24 cases of a few seconds each (their cost varies
-several times over with the number of simulations the segment search needs).  Every run is the
+circle shortened to 1 s (one velocity reversal of each joint): 24 cases of a few
+seconds each (their cost varies several times over with the number of
+simulations the segment search needs).  Every run is the
 same ``uncertainty.study`` call, in memory (no case directories, so no figures),
 with another executor:
 
 - serial, in this process, its simulations on the usable CPUs (the default);
 - serial with 1 simulation thread, the work one case does per core;
 - a ``ProcessPoolExecutor`` of 2 processes (spawned), 1 simulation thread per case;
-- a Dask ``LocalCluster`` of 2 worker processes, 1 thread each, through
-  ``Client.get_executor()``, 1 simulation thread per case.
+- a Dask ``LocalCluster`` of 2 worker processes, 1 thread each
+  (``uncertainty.dask_cluster.local_cluster``, as ``fivebar study --dask-local``),
+  through ``Client.get_executor()``, 1 simulation thread per case.
 
 The times include starting the workers (they import the toolkit and load the
 compiled kernels from the cache), not building the kernels (done before).
@@ -26,11 +28,12 @@ import numpy as np
 
 from bench import Table
 from uncertainty import study_description
+from uncertainty.dask_cluster import local_cluster
 from uncertainty.study_run import study
 
 N_WORKERS = 2
 STUDY = {
-    "base": {"trajectory": {"duration": 0.3}},
+    "base": {"trajectory": {"duration": 1.0}},
     "sweep": {"controller.omega_r": [40, 55, 70, 85, 100, 130], "fuzzy.dispersion.v1": [4, 5, 6, 8]},
     "linked": {"fuzzy.dispersion.v2": "fuzzy.dispersion.v1", "fuzzy.dispersion.d1": "fuzzy.dispersion.v1",
                "fuzzy.dispersion.d2": "fuzzy.dispersion.v1"},
@@ -51,13 +54,10 @@ def _on_processes(description):
 
 
 def _on_dask(description):
-    import logging
-
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     start = time.perf_counter()
-    with LocalCluster(n_workers=N_WORKERS, threads_per_worker=1, processes=True, dashboard_address=None,
-                      silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+    with local_cluster(N_WORKERS) as cluster, Client(cluster) as client:
         dataset = study(description, executor=client.get_executor(), threads_per_case=1, progress=False)
     return time.perf_counter() - start, dataset
 
@@ -83,7 +83,7 @@ def run():
     processes_s, processes = _on_processes(description)
     dask_s, dask = _on_dask(description)
     case_s = serial.wall_s.values
-    table = Table(f"A study of {len(description)} analyses (omega_r x friction dispersion, 0.3 s of the paper's "
+    table = Table(f"A study of {len(description)} analyses (omega_r x friction dispersion, 1 s of the paper's "
                   f"circle), serial and on {N_WORKERS} workers",
                   ("run", "wall s", "cases / min", "serial / this", "serial 1 thread / this", "numbers"))
     for name, seconds, dataset in (("serial, in this process (default threads)", serial_s, serial),

@@ -248,6 +248,22 @@ def test_parallel_runs_equal_the_serial_one_number_for_number(serial, workers):
     assert_same_numbers(dataset, serial[0])
 
 
+def _malloc_trim_threshold():
+    return os.environ.get("MALLOC_TRIM_THRESHOLD_")
+
+
+def test_the_local_dask_cluster_leaves_glibc_malloc_at_its_defaults():
+    """Dask's nanny sets MALLOC_TRIM_THRESHOLD_ in its workers unless told not to (``uncertainty.dask_cluster``)."""
+    distributed = pytest.importorskip("distributed")
+    from uncertainty.dask_cluster import local_cluster
+
+    with local_cluster(1) as cluster, distributed.Client(cluster) as client:
+        assert list(client.run(_malloc_trim_threshold).values()) == [os.environ.get("MALLOC_TRIM_THRESHOLD_")]
+    with distributed.LocalCluster(n_workers=1, processes=True, dashboard_address=None, silence_logs=40) as cluster, \
+            distributed.Client(cluster) as client:  # the default it corrects
+        assert list(client.run(_malloc_trim_threshold).values()) == [os.environ.get("MALLOC_TRIM_THRESHOLD_", "65536")]
+
+
 def test_fivebar_analyze_writes_envelope_nc_and_a_case_directory_is_an_analysis(tmp_path, capsys):
     """``fivebar analyze`` and a one-case study of the same scenario write the same files, the same numbers."""
     (tmp_path / "short.toml").write_text(textwrap.dedent(SHORT_BASE_TOML).replace("[base.", "["))

@@ -119,16 +119,15 @@ def executor_of(args):
     """The executor the arguments ask for, and the simulation threads per case: (executor or None, threads)."""
     cores = default_threads()
     if args.scheduler or args.dask_local:
-        import logging
+        from distributed import Client
 
-        from distributed import Client, LocalCluster
+        from uncertainty.dask_cluster import local_cluster
 
         if args.scheduler:
             client, cluster, threads = Client(args.scheduler), None, args.threads_per_case or 1
         else:
             with _interrupts_ignored():  # inherited by the worker processes: Ctrl-C goes to the command
-                cluster = LocalCluster(n_workers=args.dask_local, threads_per_worker=1, processes=True,
-                                       dashboard_address=None, silence_logs=logging.ERROR)
+                cluster = local_cluster(args.dask_local)
             client = Client(cluster)
             threads = args.threads_per_case or max(1, cores // args.dask_local)
         try:
