@@ -110,16 +110,17 @@ def test_gravity_is_compensated_exactly_on_the_vertical_example():
           f"{np.abs(general[0, :, 0:2]).max():.3e} rad (general); without gravity {np.abs(flat).max():.3e} rad")
     np.testing.assert_array_equal(error, flat)
     assert np.abs(general[0, :, 0:2] - flat).max() <= 1e-14
-    # The residual is the integrator's: fourth order in dt, below 1e-9 rad from dt = 0.5 ms.
+    # The residual is the integrator's: fourth order in dt, below 1e-9 rad at the example's dt = 0.5 ms.
+    assert vertical.simulation.dt == 5e-4
+    assert np.abs(error).max() < 1e-9
     peaks = []
     for dt in (1e-3, 5e-4, 2.5e-4):
         refined = dataclasses.replace(vertical, simulation=dataclasses.replace(vertical.simulation, dt=dt))
         peaks.append(np.abs(refined.simulator().run().e).max())
     print("max |e| at dt = 1, 0.5, 0.25 ms: " + ", ".join(f"{peak:.3e}" for peak in peaks) + " rad")
-    assert peaks[0] == np.abs(error).max()
+    assert peaks[1] == np.abs(error).max()
     for coarse, fine in zip(peaks, peaks[1:]):
         assert 12 < coarse / fine < 20
-    assert peaks[1] < 1e-9
 
 
 def test_without_feedforward_the_vertical_example_needs_no_gravity_model_error():

@@ -327,7 +327,7 @@ def _certify_and_polish(study, boxes, levels, budget, progress, timer):
     n_bounds = len(study.outputs) * len(levels) * 2 * envelope.bounds.shape[2]
     uncertified_at_start = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
     with timer("refinement"):
-        refinement = refine(study, certifier, boxes, CERTIFY_TOLERANCE, progress=progress)
+        refinement = refine(study, certifier, boxes, CERTIFY_TOLERANCE, progress=progress, smooth_gain=MAX_POLISH_GAIN)
     uncertified_after_refinement = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
     with timer("polish"):
         n_polished, n_improved = _polish(study, certifier, boxes, budget, progress)

@@ -29,9 +29,15 @@ SETTLED = 1e-4
 
 
 def gradient_step(point, gradient, box, direction, radius):
-    """Steepest move of ``direction * f`` in width-scaled infinity-norm of size ``radius``."""
+    """Steepest feasible move of ``direction * f`` in width-scaled infinity-norm of size ``radius``.
+
+    The gradient is projected on the box first: a coordinate at an end of its
+    interval that the gradient pushes outward does not move (else it would set
+    the step's scale and be clipped back, leaving the others a fraction of it).
+    """
     width = box[:, 1] - box[:, 0]
     scaled = direction * gradient * width
+    scaled = np.where(((point >= box[:, 1]) & (scaled > 0)) | ((point <= box[:, 0]) & (scaled < 0)), 0.0, scaled)
     size = np.max(np.abs(scaled))
     if not size > 0:
         return None
@@ -62,7 +68,7 @@ def zero_error_steps(points, errors, jacobians, boxes, radii):
     return _steps_towards_zero(points, errors, jacobians * trust_width[:, None, :], trust)
 
 
-def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None):
+def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None, smooth_gain=None):
     """Refine every uncertified bound until certified, stuck, or ``max_rounds``.
 
     Parameters
@@ -75,6 +81,10 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None):
         Gain at or below which a bound counts as certified.
     max_rounds : int
     progress : callable, optional
+    smooth_gain : float, optional
+        When more than ``MAX_ACTIVE`` bounds are open, those whose gain exceeds
+        this (incumbents at switching surfaces, whose linear model promises
+        more than a step can reach) come after all the others.
 
     Returns
     -------
@@ -92,7 +102,11 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None):
         if active.size == 0:
             break
         if len(active) > MAX_ACTIVE:
-            order = np.argsort(-certifier.gains[open_bounds], kind="stable")[:MAX_ACTIVE]
+            # Largest gain first, but a bound at a switching surface (its linear model promises more
+            # than ``smooth_gain``) after every other: a step cannot reach past the surface.
+            gains = certifier.gains[open_bounds]
+            priority = np.where(gains > smooth_gain, -1.0, gains) if smooth_gain is not None else gains
+            order = np.argsort(-priority, kind="stable")[:MAX_ACTIVE]
             active = active[np.sort(order)]
         proposals = []
         for o, a, side, k in active:
