@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from uncertainty.refine import gradient_step
+from uncertainty.refine import ZERO_REACH, _zero_in_reach, gradient_step
 
 BOX = np.array([[0.0, 2.0], [10.0, 20.0], [-1.0, 1.0]])
 
@@ -33,3 +33,31 @@ def test_no_feasible_move_gives_no_step():
     point = np.array([2.0, 20.0, -1.0])
     assert gradient_step(point, np.array([1.0, 1.0, -1.0]), BOX, 1.0, 0.25) is None
     assert gradient_step(point, np.zeros(3), BOX, 1.0, 0.25) is None
+
+
+class _Envelope:
+    def __init__(self, bounds):
+        self.bounds = bounds
+
+    def peak_widths(self):
+        return np.max(self.bounds[..., 1] - self.bounds[..., 0], axis=(1, 2))
+
+
+class _Study:
+    def __init__(self, outputs, bounds):
+        self.outputs = outputs
+        self.envelope = _Envelope(bounds)
+
+
+def test_a_zero_error_is_out_of_reach_where_an_error_envelope_is_clear_of_zero():
+    # Two outputs e1, e2, one level, four instants; peak widths 1.0 (e1) and 2.0 (e2).
+    bounds = np.zeros((2, 1, 4, 2))
+    bounds[0, 0] = [[-0.5, 0.5], [0.04, 1.04], [0.06, 1.06], [-1.0, 0.0]]
+    bounds[1, 0] = [[-1.0, 1.0], [-1.0, 1.0], [-1.0, 1.0], [0.09, 2.09]]
+    study = _Study(("e1", "e2"), bounds)
+    instants = np.arange(4)
+    assert ZERO_REACH == 0.05  # of the peak width: a margin of 0.05 for e1, 0.1 for e2
+    np.testing.assert_array_equal(_zero_in_reach(study, 0, instants), [True, True, False, True])
+    np.testing.assert_array_equal(_zero_in_reach(study, 0, instants[2:]), [False, True])
+    # Without e1 and e2 among the outputs nothing is ruled out.
+    assert _zero_in_reach(_Study(("e1", "xp"), bounds), 0, instants).all()

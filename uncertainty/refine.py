@@ -258,6 +258,31 @@ def _newton(study, box, instants, points, iterations):
     return (iterations + 1) * len(instants)
 
 
+#: A zero of (e1, e2) is looked for from other starts only where the envelopes of e1 and e2
+#: found so far both come within this fraction of their peak widths of 0.
+ZERO_REACH = 0.05
+
+
+def _zero_in_reach(study, a, instants):
+    """(n,) False where e1 = e2 = 0 cannot hold in level ``a``'s box: e1's or e2's envelope is clear of 0.
+
+    A zero of both errors needs each of them to take the value 0 in the box,
+    so 0 must lie within each one's envelope; the envelopes found so far are
+    inner ones, hence the margin of ``ZERO_REACH`` of their peak widths.  True
+    everywhere when e1 or e2 is not an output of the analysis.
+    """
+    if not {"e1", "e2"} <= set(study.outputs):
+        return np.ones(len(instants), dtype=bool)
+    envelope = study.envelope
+    reach = np.ones(len(instants), dtype=bool)
+    for name in ("e1", "e2"):
+        o = study.outputs.index(name)
+        margin = ZERO_REACH * envelope.peak_widths()[o]
+        bounds = envelope.bounds[o, a, instants]
+        reach &= (bounds[:, 0] - margin <= 0.0) & (bounds[:, 1] + margin >= 0.0)
+    return reach
+
+
 def _continue_from_neighbours(study, box, o, a, instants, iterations):
     """Newton from the near-zero minima of neighbouring instants for the minima above ``MULTISTART_ABOVE``.
 
@@ -369,6 +394,7 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=2, 
         # surface, on a face of the box), Newton starts again from the best of ``starts``
         # at that instant (the edge lattice).
         stuck = instants[envelope.bounds[o, a, instants, 0] > MULTISTART_ABOVE * envelope.peak_widths()[o]]
+        stuck = stuck[_zero_in_reach(study, a, stuck)]
         if stuck.size and starts is not None:
             inside = np.flatnonzero(np.all((starts >= box[:, 0]) & (starts <= box[:, 1]), axis=1))
             if start_values is None:
