@@ -324,7 +324,7 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=2, 
     constrained minimum.  The instants still above ``ZERO_ERROR`` of the peak
     after that (next to velocity reversals, where the centre's Jacobian is a
     poor model) take up to ``newton_iterations`` Newton steps with the exact
-    Jacobian at each iterate.  Inner boxes go first: their points lie in every
+    Jacobian at each iterate, where a zero is in reach (``_zero_in_reach``).  Inner boxes go first: their points lie in every
     outer box, so an outer level works only on the instants its inner levels
     left above ``ZERO_ERROR``.
 
@@ -388,6 +388,7 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=2, 
         # Where the centre's Jacobian was not good enough (next to velocity reversals):
         # Newton steps with the exact Jacobian at each iterate, from the incumbent.
         stuck = instants[envelope.bounds[o, a, instants, 0] > target]
+        stuck = stuck[_zero_in_reach(study, a, stuck)]
         n_simulated += _newton(study, box, stuck, envelope.arguments[o, a, stuck, 0].copy(), newton_iterations)
         # Where that converged to a local minimum above the certification tolerance (next
         # to a reversal the zero-error points can lie in a narrow strip beyond a switching
