@@ -105,15 +105,16 @@ def run():
     """
     started = time.perf_counter()
     table = Table("many fuzzy parameters: the analysis against bench/reference_many_*.npz, each analysis in its own "
-                  "process, in one run", ("scenario", "parameters", "wall s", "ratio to preset", "CPU s",
-                                          "peak MiB", "simulations", "worst error / peak", "> 1e-3", "short / beyond"))
+                  "process, in one run", ("scenario", "parameters", "analysis s", "ratio to preset",
+                                          "process wall s", "CPU s", "peak MiB", "simulations", "worst error / peak",
+                                          "> 1e-3", "short / beyond"))
     notes = []
     with tempfile.TemporaryDirectory() as tmp:
         runs = {}
         for name in ("paper", *reference_many.SCENARIOS):
             path = pathlib.Path(tmp) / f"{name}.npy"
             runs[name] = (*_child(_ANALYSIS, [name, str(path)]), np.load(path))
-        base = runs["paper"][1]
+        base = runs["paper"][0]["seconds"]
         for name, (info, wall, cpu, rss, bounds) in runs.items():
             cells = ["-", "-", "-"]
             if name != "paper":
@@ -128,8 +129,8 @@ def run():
                     if reference["stale"]:
                         notes.append(f"WARNING: reference {name} may be stale ({'; '.join(reference['stale'])}); "
                                      f"rebuild with `{reference_many.COMMAND} {name}`")
-            table.add_row(name, str(info["n_uncertain"]), f"{wall:.1f}", f"{wall / base:.2f}", f"{cpu:.1f}",
-                          f"{rss:.0f}", f"{info['n_simulations']:,}", *cells)
+            table.add_row(name, str(info["n_uncertain"]), f"{info['seconds']:.1f}", f"{info['seconds'] / base:.2f}",
+                          f"{wall:.1f}", f"{cpu:.1f}", f"{rss:.0f}", f"{info['n_simulations']:,}", *cells)
             notes.append(f"{name}: stages (s) {json.dumps(info['counts'].get('stage_seconds', {}))}; certified "
                          f"{info['counts'].get('certified')} of {info['counts'].get('bounds')}")
         with tempfile.TemporaryDirectory() as cache:
@@ -140,7 +141,9 @@ def run():
         notes.append(f"top 3 shares of the 'all' scenario:\n{runs['all'][0]['table']}")
     notes.append("error: over outputs, alpha = 0 and 0.5 and the reference's instants (all for 8 and 12, 20 for "
                  "'all'), |bound - reference| / the reference's peak width; short = inside the reference, beyond = "
-                 "outside it (the reference missed it). Wall times share a 2-core machine: ratios are of one run.")
+                 "outside it (the reference missed it). Ratios are of the analyses' own times (uncertainty.analyze), "
+                 "measured in one run; the process wall time adds the interpreter's start, the imports and loading the "
+                 "kernels.")
     notes.append(f"whole benchmark: {time.perf_counter() - started:.1f} s.")
     table.notes.extend(notes)
     return table
