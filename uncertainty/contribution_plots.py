@@ -71,8 +71,8 @@ def contribution_shares(t, shares, uncertain, alpha_level, axes=None, top=DEFAUL
         if motion_end is not None:
             ax.axvline(motion_end, color="0.3", linestyle=":", linewidth=1)
     axes[-1].set_xlabel("t (s)")
-    axes[0].set_title(f"share of the envelope width per fuzzy parameter, alpha = {alpha_level:g} "
-                      f"(first order, at the bounds' arguments)")
+    axes[0].set_title(f"share of the envelope width per fuzzy parameter, alpha = {alpha_level:g}\n"
+                      f"(first order, at the bounds' arguments)", fontsize="medium")
     handles, legend_labels = axes[0].get_legend_handles_labels()
     axes[0].legend(handles, legend_labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small",
                    title="parameter")
