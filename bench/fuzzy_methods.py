@@ -46,11 +46,12 @@ from bench.reference import COMMAND as REFERENCE_COMMAND
 from bench.reference import load_or_build as load_reference
 from bench.simulation import IVP_OPTIONS, NumpyClosedLoop, solve_ivp_errors
 from uncertainty import de
-from uncertainty.analysis import corners, fuzzy_parameters
+from uncertainty.analysis import fuzzy_parameters
 from uncertainty.envelope import output_values
 from uncertainty.fuzzy import alpha_cut_box
 from uncertainty.parameters import INDEX
 from uncertainty.scenario import preset
+from uncertainty.seeds import corners
 
 SEED = 20261213
 #: Instants (s) at which the paper's protocol (a) is run for e_sum: the early peak

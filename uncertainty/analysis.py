@@ -49,7 +49,6 @@ from uncertainty.progress import Progress
 from uncertainty.refine import refine, refine_zero_errors
 from uncertainty.result import FuzzyResult
 from uncertainty.scenario import ScenarioError
-from uncertainty.seeds import corners  # noqa: F401 (used by bench.fuzzy_methods)
 from uncertainty.sensitivity import output_sensitivities, points_per_batch
 
 #: The polish stops after this many polished bounds in a row that it did not improve:

@@ -8,16 +8,57 @@ conditions of its box problem, to that tolerance.
 
 import numpy as np
 
+from uncertainty.envelope import output_gradients
 from uncertainty.sensitivity import points_per_batch
 
 #: A bound is certified when the first-order gain its incumbent could still make
 #: over the box is at most this fraction of the output's envelope peak.
 CERTIFY_TOLERANCE = 1e-4
 
-
-RAW_ROWS = {"e1": 0, "e2": 1, "xp": 2, "yp": 3}
 #: Incumbents whose sensitivities are computed at once (about 0.5 MB each).
 CHUNK = 128
+
+
+def incumbent_sensitivities(study, o, a, side, k, chunk=CHUNK):
+    """Errors, their Jacobian and the objective's gradient at the incumbents of many bounds.
+
+    Each distinct incumbent is run once, with forward sensitivities, up to the
+    last instant of the bounds it holds; runs of similar horizons share a batch
+    of at most ``chunk`` points (so memory does not grow with their number).
+
+    Parameters
+    ----------
+    study : uncertainty.analysis.Study
+    o, a, side, k : ndarray (m,) of int
+        The bounds: output, level, lower (0) or upper (1), instant.
+    chunk : int
+
+    Yields
+    ------
+    (numpy.ndarray, numpy.ndarray, numpy.ndarray, numpy.ndarray)
+        Per batch: the bounds it serves (a boolean mask over the m), and for
+        those (e1, e2) (n, 2), d(e1, e2)/dx (n, 2, n_vars) and the gradient of
+        the bound's output (n, n_vars) at the incumbent.
+    """
+    envelope = study.envelope
+    unique, inverse = np.unique(envelope.arguments[o, a, k, side], axis=0, return_inverse=True)
+    inverse = inverse.ravel()
+    names = np.asarray(study.outputs)[o]
+    horizon = np.zeros(len(unique), dtype=np.int64)
+    np.maximum.at(horizon, inverse, k)
+    order = np.argsort(horizon, kind="stable")  # batches of similar horizons
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    unique, horizon, inverse = unique[order], horizon[order], rank[inverse]
+    size = min(chunk, points_per_batch(len(study.indices), envelope.bounds.shape[2]))
+    starts = range(0, len(unique), size)
+    runs = study.sensitivity_batches((unique[s:s + size] for s in starts),
+                                     horizons=(horizon[s:s + size] for s in starts))
+    for start, (_, y, dy) in zip(starts, runs):
+        served = (inverse >= start) & (inverse < start + size)
+        i, kc = inverse[served] - start, k[served]
+        e, de = y[i, kc, 0:2], dy[i, kc, 0:2, :]
+        yield served, e, de, output_gradients(names[served], e, dy[i, kc])
 
 
 def first_order_gains(points, gradients, box, direction):
@@ -79,8 +120,7 @@ class BoundCertifier:
     def refresh(self, mask=None):
         """Recompute the gains of the bounds in ``mask`` (o, a, side, k), or of all.
 
-        The incumbents' sensitivities are computed in chunks of ``CHUNK``
-        points, so memory does not grow with the number of distinct incumbents.
+        From the incumbents' sensitivities (``incumbent_sensitivities``).
         """
         envelope = self.study.envelope
         if mask is None:
@@ -100,29 +140,9 @@ class BoundCertifier:
             return
         o, a, side, k = selected.T
         points = envelope.arguments[o, a, k, side]
-        unique, inverse = np.unique(points, axis=0, return_inverse=True)
-        inverse = inverse.ravel()
-        rows = np.array([RAW_ROWS.get(name, 0) for name in names])[o]
         is_sum = np.array([name == "e_sum" for name in names])[o]
         direction = np.where(side == 1, 1.0, -1.0)
-        # Each incumbent's run stops at the last instant of the bounds it holds.
-        horizon = np.zeros(len(unique), dtype=np.int64)
-        np.maximum.at(horizon, inverse, k)
-        order = np.argsort(horizon, kind="stable")  # batches of similar horizons
-        rank = np.empty_like(order)
-        rank[order] = np.arange(len(order))
-        unique, horizon, inverse = unique[order], horizon[order], rank[inverse]
-        size = min(CHUNK, points_per_batch(len(self.study.indices), envelope.bounds.shape[2]))
-        starts = range(0, len(unique), size)
-        runs = self.study.sensitivity_batches((unique[s:s + size] for s in starts),
-                                              horizons=(horizon[s:s + size] for s in starts))
-        for start, (_, y, dy) in zip(starts, runs):
-            chunk = (inverse >= start) & (inverse < start + size)
-            i, kc = inverse[chunk] - start, k[chunk]
-            e, de = y[i, kc, 0:2], dy[i, kc, 0:2, :]
-            signs = np.where(e >= 0, 1.0, -1.0)
-            gradient = np.where(is_sum[chunk, None], np.einsum("ni,niv->nv", signs, de),
-                                dy[i, kc, rows[chunk], :])
+        for chunk, e, de, gradient in incumbent_sensitivities(self.study, o, a, side, k):
             where = tuple(column[chunk] for column in (o, a, side, k))
             self.errors[where], self.error_jacobians[where], self.gradients[where] = e, de, gradient
             gains = first_order_gains(points[chunk], gradient, self.boxes[a[chunk]], direction[chunk]) / \

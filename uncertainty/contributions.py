@@ -32,9 +32,8 @@ where the width is zero (alpha = 1, t = 0) every share is 0.
 
 import numpy as np
 
-from uncertainty.sensitivity import points_per_batch
+from uncertainty.certify import incumbent_sensitivities
 
-RAW_ROWS = {"e1": 0, "e2": 1, "xp": 2, "yp": 3}
 #: A coordinate is at an end of its interval when within this fraction of the interval's width.
 ACTIVE_TOLERANCE = 1e-9
 #: A minimum of e_sum at most this fraction of e_sum's peak width sits on a kink (as it is certified
@@ -54,40 +53,18 @@ def incumbent_gradients(study, levels):
     Returns
     -------
     numpy.ndarray (n_outputs, n_alpha, n_instants, 2, n_vars)
-        Zero at the levels not in ``levels`` and for minima of e_sum at a kink.
+        Zero at the levels not in ``levels`` (minima of e_sum at a kink are
+        left out later, by ``first_order_contributions``).
     """
-    envelope = study.envelope
-    n_out, n_alpha, n_t, _ = envelope.bounds.shape
-    n_vars = len(study.indices)
-    gradients = np.zeros((n_out, n_alpha, n_t, 2, n_vars))
+    n_out, n_alpha, n_t, _ = study.envelope.bounds.shape
+    gradients = np.zeros((n_out, n_alpha, n_t, 2, len(study.indices)))
     if not levels:
         return gradients
     mask = np.zeros((n_out, n_alpha, n_t, 2), dtype=bool)
     mask[:, levels] = True
-    selected = np.argwhere(mask)
-    o, a, k, side = selected.T
-    points = envelope.arguments[o, a, k, side]
-    unique, inverse = np.unique(points, axis=0, return_inverse=True)
-    inverse = inverse.ravel()
-    rows = np.array([RAW_ROWS.get(name, 0) for name in study.outputs])[o]
-    is_sum = np.array([name == "e_sum" for name in study.outputs])[o]
-    horizon = np.zeros(len(unique), dtype=np.int64)
-    np.maximum.at(horizon, inverse, k)
-    order = np.argsort(horizon, kind="stable")  # batches of similar horizons
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    unique, horizon, inverse = unique[order], horizon[order], rank[inverse]
-    batch = points_per_batch(n_vars, n_t)
-    starts = range(0, len(unique), batch)
-    runs = study.sensitivity_batches((unique[s:s + batch] for s in starts),
-                                     horizons=(horizon[s:s + batch] for s in starts))
-    for start, (_, y, dy) in zip(starts, runs):
-        chunk = (inverse >= start) & (inverse < start + batch)
-        i, kc = inverse[chunk] - start, k[chunk]
-        signs = np.where(y[i, kc, 0:2] >= 0, 1.0, -1.0)
-        gradient = np.where(is_sum[chunk, None], np.einsum("ni,niv->nv", signs, dy[i, kc, 0:2, :]),
-                            dy[i, kc, rows[chunk], :])
-        gradients[o[chunk], a[chunk], kc, side[chunk]] = gradient
+    o, a, k, side = np.argwhere(mask).T
+    for served, _, _, gradient in incumbent_sensitivities(study, o, a, side, k):
+        gradients[o[served], a[served], k[served], side[served]] = gradient
     return gradients
 
 

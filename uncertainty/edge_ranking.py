@@ -39,6 +39,7 @@ fifth best for the others.
 
 import numpy as np
 
+from uncertainty.envelope import output_gradients
 from uncertainty.lines import refine_segments, segment_lattice
 from uncertainty.seeds import corners
 from uncertainty.sensitivity import points_per_batch
@@ -70,8 +71,6 @@ FOLLOW_BELOW = 2.0 ** -6
 CHUNK = 256
 #: Edges per call of the segment bisection (memory: about EDGE_POINTS x 0.04 MB each).
 EDGE_CHUNK = 256
-
-RAW_ROWS = {"e1": 0, "e2": 1, "xp": 2, "yp": 3}
 
 
 class VertexRanking:
@@ -173,13 +172,7 @@ def _objective_gradients(study, y, dy, rows_of_bounds, instants):
     ``rows_of_bounds`` are (point row in the batch, output index) pairs.
     """
     point, output = rows_of_bounds
-    names = study.outputs
-    is_sum = np.array([name == "e_sum" for name in names])[output]
-    raw_row = np.array([RAW_ROWS.get(name, 0) for name in names])[output]
-    errors = y[point, instants, 0:2]
-    signs = np.where(errors >= 0, 1.0, -1.0)
-    error_gradient = np.einsum("mi,miv->mv", signs, dy[point, instants, 0:2, :])
-    return np.where(is_sum[:, None], error_gradient, dy[point, instants, raw_row, :])
+    return output_gradients(np.asarray(study.outputs)[output], y[point, instants, 0:2], dy[point, instants])
 
 
 def _bounds_at(ranking, slots, vertex_ids):

@@ -30,6 +30,35 @@ def output_values(raw, names):
     return np.stack([columns[name] for name in names], axis=-2)
 
 
+#: Row of each output in the roll-out's raw outputs (e_sum is made of rows 0 and 1).
+RAW_ROWS = {"e1": 0, "e2": 1, "xp": 2, "yp": 3}
+
+
+def output_gradients(names, errors, sensitivities):
+    """Gradients of outputs from the raw outputs' sensitivities, one output per row.
+
+    Parameters
+    ----------
+    names : sequence of str (m,)
+        The output of each row, among ``OUTPUT_NAMES``.
+    errors : ndarray (m, 2)
+        (e1, e2) at each row's point and instant (their signs make e_sum's gradient).
+    sensitivities : ndarray (m, 6, n_vars)
+        d(raw outputs)/dx at each row's point and instant.
+
+    Returns
+    -------
+    numpy.ndarray (m, n_vars)
+        d(output)/dx; for e_sum = |e1| + |e2|, sign(e1) de1/dx + sign(e2) de2/dx
+        (the branch of e_i >= 0 at e_i = 0).
+    """
+    is_sum = np.array([name == "e_sum" for name in names], dtype=bool)
+    rows = np.array([RAW_ROWS.get(name, 0) for name in names], dtype=np.int64)
+    signs = np.where(errors >= 0, 1.0, -1.0)
+    of_sum = np.einsum("mi,miv->mv", signs, sensitivities[:, 0:2, :])
+    return np.where(is_sum[:, None], of_sum, sensitivities[np.arange(len(rows)), rows, :])
+
+
 class Envelope:
     """Lower and upper bounds per alpha-level, output and instant, with their arguments.
 

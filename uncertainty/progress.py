@@ -4,7 +4,33 @@ import sys
 import time
 
 
-class Progress:
+class LineReport:
+    """A report on a stream that may leave its last line open; ``close`` (or leaving a ``with``) ends it.
+
+    Subclasses write through ``self.stream`` and set ``self._line_open`` when a
+    line is left without its newline (a progress line rewritten in place).
+    """
+
+    def __init__(self, stream=None):
+        self.stream = stream or sys.stderr
+        self._line_open = False
+
+    def close(self):
+        """End an unfinished progress line."""
+        if self._line_open:
+            self.stream.write("\n")
+            self.stream.flush()
+            self._line_open = False
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, traceback):
+        self.close()
+        return False
+
+
+class Progress(LineReport):
     """A one-line progress report on stderr, shown only on a terminal (or when forced).
 
     Parameters
@@ -22,11 +48,10 @@ class Progress:
     """
 
     def __init__(self, enabled=None, stream=None):
-        self.stream = stream or sys.stderr
+        super().__init__(stream)
         self.enabled = self.stream.isatty() if enabled is None else enabled
         self.start = time.perf_counter()
         self._last = None
-        self._line_open = False
 
     def __call__(self, stage, done, total):
         if not self.enabled:
@@ -42,17 +67,3 @@ class Progress:
         if not self._line_open:
             self.stream.write("\n")
         self.stream.flush()
-
-    def close(self):
-        """End an unfinished progress line."""
-        if self._line_open:
-            self.stream.write("\n")
-            self.stream.flush()
-            self._line_open = False
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, exc_type, exc, traceback):
-        self.close()
-        return False

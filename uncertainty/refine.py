@@ -324,9 +324,9 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=2, 
     constrained minimum.  The instants still above ``ZERO_ERROR`` of the peak
     after that (next to velocity reversals, where the centre's Jacobian is a
     poor model) take up to ``newton_iterations`` Newton steps with the exact
-    Jacobian at each iterate, where a zero is in reach (``_zero_in_reach``).  Inner boxes go first: their points lie in every
-    outer box, so an outer level works only on the instants its inner levels
-    left above ``ZERO_ERROR``.
+    Jacobian at each iterate, where a zero is in reach (``_zero_in_reach``).
+    Inner boxes go first: their points lie in every outer box, so an outer
+    level works only on the instants its inner levels left above ``ZERO_ERROR``.
 
     Parameters
     ----------

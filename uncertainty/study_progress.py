@@ -1,8 +1,9 @@
 """How a study reports its progress: one line on a terminal, one log line per case otherwise."""
 
 import dataclasses
-import sys
 import time
+
+from uncertainty.progress import LineReport
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,7 +54,7 @@ def _duration(seconds):
     return f"{seconds / 3600:.1f} h"
 
 
-class StudyProgress:
+class StudyProgress(LineReport):
     """Reports a study on a stream (stderr by default).
 
     On a terminal one line is kept up to date (cases done of total, elapsed
@@ -75,9 +76,8 @@ class StudyProgress:
     """
 
     def __init__(self, stream=None, terminal=None):
-        self.stream = stream or sys.stderr
+        super().__init__(stream)
         self.terminal = self.stream.isatty() if terminal is None else terminal
-        self._line_open = False
         self.start = time.perf_counter()
 
     def __call__(self, event):
@@ -113,13 +113,6 @@ class StudyProgress:
         self.close()
         self.stream.write(text + "\n")
         self.stream.flush()
-
-    def close(self):
-        """End an unfinished progress line."""
-        if self._line_open:
-            self.stream.write("\n")
-            self.stream.flush()
-            self._line_open = False
 
 
 def log_line(event):
