@@ -27,7 +27,7 @@ from uncertainty.envelope import Envelope, output_values
 from uncertainty.parameters import INDEX, PARAMETERS
 from uncertainty.refine import least_absolute_steps
 from uncertainty.scenario import from_dict
-from uncertainty.sensitivity import DIRECTIONS_PER_PASS, output_sensitivities, pass_width
+from uncertainty.sensitivity import DIRECTIONS_PER_PASS, output_sensitivities, pass_width, pass_widths
 
 
 def vertex_enumeration(errors, jacobians, lower, upper):
@@ -89,6 +89,9 @@ def test_least_absolute_steps_match_one_linear_program_each(n):
 def test_passes_never_need_a_kernel_of_more_directions():
     assert all(1 <= pass_width(n) <= DIRECTIONS_PER_PASS for n in range(1, len(PARAMETERS) + 1))
     assert pass_width(3) == 3 and pass_width(len(PARAMETERS)) == DIRECTIONS_PER_PASS
+    for n in range(1, len(PARAMETERS) + 1):
+        assert sum(pass_widths(n)) == n and max(pass_widths(n)) == pass_width(n)
+        assert pass_widths(n)[:-1] == [DIRECTIONS_PER_PASS] * (len(pass_widths(n)) - 1)
 
 
 def test_sensitivities_in_passes_equal_single_directions_and_finite_differences():
@@ -111,7 +114,7 @@ def test_sensitivities_in_passes_equal_single_directions_and_finite_differences(
         y, dy = output_sensitivities(simulator, plants, indices)
     finally:
         lanes.sensitivity_kernel = original
-    assert built == {DIRECTIONS_PER_PASS}
+    assert built == {DIRECTIONS_PER_PASS, 2}  # two full passes, one of the remaining 2 directions
     _, raw = simulator.outputs(plants)
     np.testing.assert_array_equal(y, raw)
     scale = np.abs(dy).max(axis=(0, 1, 3))[None, None, :]

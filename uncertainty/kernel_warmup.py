@@ -11,9 +11,10 @@ calling thread only waits meanwhile, so CasADi is never used from two
 threads at once.
 
 The sensitivity kernels carry at most ``uncertainty.sensitivity.DIRECTIONS_PER_PASS``
-directions whatever the number of uncertain parameters, so what is compiled
-(and its time: about 16 s of gcc for the 4-direction kernel, 6 s for the
-polish of 22 parameters, on this project's machine) does not grow with them.
+directions whatever the number of uncertain parameters (full passes of that
+many, and one kernel of fewer for the remainder), so what is compiled (and its
+time: about 16 s of gcc for the 4-direction kernel, 6 s for the polish of 22
+parameters, on this project's machine) does not grow with them.
 """
 
 from concurrent.futures import ThreadPoolExecutor, TimeoutError
@@ -22,7 +23,7 @@ import numpy as np
 
 from generated import fivebar
 from uncertainty import lanes
-from uncertainty.sensitivity import pass_width
+from uncertainty.sensitivity import pass_widths
 
 #: A build still running after this many seconds is reported as compiling.
 NOTICE_AFTER_S = 1.0
@@ -66,6 +67,6 @@ def warm_kernels(simulator, plant, indices, progress=None):
     friction_only = nominal_friction and set(indices) <= set(fivebar.FRICTION_INDICES)
     for variant in sorted({nominal_friction, friction_only}):
         warm(lambda variant=variant: lanes.rollout_kernel(variant), "the roll-out", progress)
-    width = pass_width(len(indices))
-    warm(lambda: lanes.sensitivity_kernel(width, friction_only), f"the sensitivity kernel ({width} directions)",
-         progress)
+    for width in sorted(set(pass_widths(len(indices)))):
+        warm(lambda width=width: lanes.sensitivity_kernel(width, friction_only),
+             f"the sensitivity kernel ({width} directions)", progress)

@@ -9,11 +9,13 @@ are the lane-vectorised kernels of ``uncertainty.lanes``;
 A kernel carries a fixed number of directions, and its C grows (and gcc's time
 with it, faster than linearly) with that number: 4 directions compile in about
 half a minute, 22 in about five.  So at most ``DIRECTIONS_PER_PASS`` directions
-go through one kernel; more parameters run in passes over the same kernel,
-each pass with the next columns of the direction matrix (an input of the
-kernel, not compiled into it), the last one padded with zero columns.  Each
-pass repeats the roll-out itself (about a fifth of a pass's cost), and the
-kernels compiled never depend on the number of parameters.
+go through one kernel; more parameters run in passes, each pass with the
+next columns of the direction matrix (an input of the kernel, not compiled
+into it): full passes of ``DIRECTIONS_PER_PASS`` and, for the remainder, one
+pass of a kernel of that many directions (``pass_widths``).  Each pass repeats
+the roll-out itself (about a fifth of a full pass's cost), and the kernels
+compiled never carry more than ``DIRECTIONS_PER_PASS`` directions, whatever
+the number of parameters.
 """
 
 from functools import lru_cache
@@ -31,8 +33,19 @@ BATCH_BYTES = 64 * 2 ** 20
 
 
 def pass_width(n_directions):
-    """Directions per kernel call for ``n_directions`` parameters: all of them up to ``DIRECTIONS_PER_PASS``."""
+    """Directions of the widest pass for ``n_directions`` parameters: all of them up to ``DIRECTIONS_PER_PASS``."""
     return max(1, min(int(n_directions), DIRECTIONS_PER_PASS))
+
+
+def pass_widths(n_directions):
+    """Directions of each pass for ``n_directions`` parameters: full passes, then the remainder.
+
+    >>> pass_widths(10)
+    [4, 4, 2]
+    """
+    n = max(1, int(n_directions))
+    full, remainder = divmod(n, DIRECTIONS_PER_PASS)
+    return [DIRECTIONS_PER_PASS] * full + ([remainder] if remainder else [])
 
 
 def points_per_batch(n_directions, n_instants, largest=128, smallest=16):
@@ -97,17 +110,18 @@ def output_sensitivities(simulator, plants, indices, horizons=None):
     if m == 0:
         _run_pass(simulator, plants, friction_only, [], 0, y_all, None, horizons)
         return y_all.transpose(0, 2, 1), np.empty((len(plants), n + 1, 6, 0))
-    width = pass_width(m)
-    dy_rows = np.empty((len(plants), 6 * width, n + 1))
-    if width == m:  # one pass: the derivatives are a view of the kernel's output
-        _run_pass(simulator, plants, friction_only, indices, width, y_all, dy_rows, horizons)
+    if m <= DIRECTIONS_PER_PASS:  # one pass: the derivatives are a view of the kernel's output
+        dy_rows = np.empty((len(plants), 6 * m, n + 1))
+        _run_pass(simulator, plants, friction_only, indices, m, y_all, dy_rows, horizons)
         return y_all.transpose(0, 2, 1), dy_rows.reshape(len(plants), 6, m, n + 1).transpose(0, 3, 1, 2)
     dy_all = np.empty((len(plants), n + 1, 6, m))
-    for first in range(0, m, width):
+    first = 0
+    for width in pass_widths(m):
         columns = indices[first:first + width]
+        dy_rows = np.empty((len(plants), 6 * width, n + 1))
         _run_pass(simulator, plants, friction_only, columns, width, y_all, dy_rows, horizons)
-        dy_all[..., first:first + len(columns)] = \
-            dy_rows.reshape(len(plants), 6, width, n + 1).transpose(0, 3, 1, 2)[..., :len(columns)]
+        dy_all[..., first:first + width] = dy_rows.reshape(len(plants), 6, width, n + 1).transpose(0, 3, 1, 2)
+        first += width
     return y_all.transpose(0, 2, 1), dy_all
 
 
