@@ -131,25 +131,32 @@ class VertexRanking:
         ids = np.asarray(ids)
         top = self.objective.shape[-1]
         for side, sign in ((0, -1.0), (1, 1.0)):
-            candidates = np.concatenate([self.objective[:, a, :, side], np.moveaxis(sign * values, 0, -1)], axis=-1)
-            candidate_ids = np.concatenate([self.ids[:, a, :, side],
-                                            np.broadcast_to(ids, candidates.shape[:-1] + (len(ids),))], axis=-1)
+            batch = sign * np.asarray(values, dtype=float)  # (n, n_outputs, n_instants)
             # A corner added again must not take two places.
-            repeated = np.zeros(candidates.shape, dtype=bool)
             for slot in range(top):
-                repeated[..., top:] |= candidate_ids[..., top:] == candidate_ids[..., slot:slot + 1]
-            candidates = np.where(repeated, -np.inf, candidates)
+                batch = np.where(ids[:, None, None] == self.ids[None, :, a, :, side, slot], -np.inf, batch)
+            # The batch's own best ``top`` per bound, best first and the earliest of equals first (as a
+            # stable sort of the whole batch would give them), then merged with the ones kept.
+            best_ids, best_values = [], []
+            for _ in range(min(top, len(ids))):
+                which = np.argmax(batch, axis=0)
+                best_values.append(np.take_along_axis(batch, which[None], axis=0)[0])
+                best_ids.append(ids[which])
+                np.put_along_axis(batch, which[None], -np.inf, axis=0)
+            candidates = np.concatenate([self.objective[:, a, :, side], np.stack(best_values, axis=-1)], axis=-1)
+            candidate_ids = np.concatenate([self.ids[:, a, :, side], np.stack(best_ids, axis=-1)], axis=-1)
             order = np.argsort(-candidates, axis=-1, kind="stable")[..., :top]
             self.objective[:, a, :, side] = np.take_along_axis(candidates, order, axis=-1)
             self.ids[:, a, :, side] = np.where(np.isfinite(self.objective[:, a, :, side]),
                                                np.take_along_axis(candidate_ids, order, axis=-1), -1)
             # The gradients move with their corners; new corners have none yet.
-            has = np.concatenate([self.has_gradient[:, a, :, side], np.zeros(candidates.shape[:-1] + (len(ids),),
+            n_new = candidates.shape[-1] - top
+            has = np.concatenate([self.has_gradient[:, a, :, side], np.zeros(candidates.shape[:-1] + (n_new,),
                                                                              dtype=bool)], axis=-1)
             self.has_gradient[:, a, :, side] = np.take_along_axis(has, order, axis=-1)
             if self.gradients is not None:
                 old = self.gradients[:, a, :, side]
-                padded = np.concatenate([old, np.zeros(old.shape[:-2] + (len(ids), old.shape[-1]), dtype=old.dtype)],
+                padded = np.concatenate([old, np.zeros(old.shape[:-2] + (n_new, old.shape[-1]), dtype=old.dtype)],
                                         axis=-2)
                 self.gradients[:, a, :, side] = np.take_along_axis(padded, order[..., None], axis=-2)
 
