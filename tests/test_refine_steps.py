@@ -1,8 +1,16 @@
-"""The refinement's gradient step (``uncertainty.refine.gradient_step``) against hand-computed moves."""
+"""The refinement's steps (gradient, parallel tangents) and its trust-region promise, against hand-computed moves."""
 
 import numpy as np
 
-from uncertainty.refine import ZERO_REACH, _zero_in_reach, gradient_step
+from uncertainty.refine import (
+    PARALLEL_TANGENTS,
+    ZERO_REACH,
+    _zero_in_reach,
+    gradient_step,
+    gradient_steps,
+    parallel_tangent_steps,
+    trust_region_gains,
+)
 
 BOX = np.array([[0.0, 2.0], [10.0, 20.0], [-1.0, 1.0]])
 
@@ -33,6 +41,60 @@ def test_no_feasible_move_gives_no_step():
     point = np.array([2.0, 20.0, -1.0])
     assert gradient_step(point, np.array([1.0, 1.0, -1.0]), BOX, 1.0, 0.25) is None
     assert gradient_step(point, np.zeros(3), BOX, 1.0, 0.25) is None
+
+
+def test_many_steps_at_once_equal_the_single_ones():
+    rng = np.random.default_rng(3)
+    points = BOX[:, 0] + rng.random((20, 3)) * (BOX[:, 1] - BOX[:, 0])
+    points[:5, 0] = BOX[0, 1]  # at an end, pushed further out by some gradients
+    gradients = rng.normal(size=(20, 3))
+    gradients[7] = 0.0
+    directions = np.where(rng.random(20) < 0.5, 1.0, -1.0)
+    radii = rng.uniform(0.01, 0.3, 20)
+    steps = gradient_steps(points, gradients, np.broadcast_to(BOX, (20, 3, 2)), directions, radii)
+    for i in range(20):
+        single = gradient_step(points[i], gradients[i], BOX, directions[i], radii[i])
+        if single is None:
+            assert np.all(np.isnan(steps[i]))
+        else:
+            np.testing.assert_array_equal(steps[i], single)
+
+
+def test_parallel_tangents_extend_the_last_two_moves_inside_the_box():
+    assert PARALLEL_TANGENTS == (1.0, 2.0, 4.0)
+    points = np.array([[1.0, 15.0, 0.0], [1.0, 15.0, 0.0], [1.5, 12.0, 0.5]])
+    earlier = np.array([[0.8, 14.0, 0.0], [np.nan, np.nan, np.nan], [1.5, 12.0, 0.5]])  # none, and no move
+    steps = parallel_tangent_steps(points, earlier, np.broadcast_to(BOX, (3, 3, 2))).reshape(3, 3, 3)
+    np.testing.assert_allclose(steps[:, 0], [[1.2, 16.0, 0.0], [1.4, 17.0, 0.0], [1.8, 19.0, 0.0]], rtol=1e-15)
+    assert np.all(np.isnan(steps[:, 1:]))
+    # Far enough out, the line leaves the box: clipped to it.
+    far = parallel_tangent_steps(np.array([[1.9, 19.0, 0.0]]), np.array([[1.0, 15.0, 0.0]]), BOX[None])
+    np.testing.assert_allclose(far[-1], [2.0, 20.0, 0.0])
+
+
+class _Certifier:
+    def __init__(self, gradients, scale):
+        self.gradients = gradients
+        self.scale = scale
+
+
+class _Arguments:
+    def __init__(self, arguments):
+        self.arguments = arguments
+
+
+def test_the_promise_in_a_trust_region_is_the_linear_gain_to_its_edges():
+    # One output, one level, one instant; a maximum (side 1) at the point below.
+    point = np.array([1.8, 15.0, 0.0])
+    arguments = np.zeros((1, 1, 1, 2, 3))
+    arguments[0, 0, 0, 1] = point
+    gradients = np.zeros((1, 1, 2, 1, 3))
+    gradients[0, 0, 1, 0] = [1.0, -0.5, 2.0]
+    radius = np.full((1, 1, 2, 1), 0.25)
+    promise = trust_region_gains(_Arguments(arguments), _Certifier(gradients, np.array([2.0])), BOX[None],
+                                 np.array([[0, 0, 1, 0]]), radius)
+    # Up in x0 to the box's end (0.2, not the radius' 0.5), down in x1 by 2.5, up in x2 by 0.5; over the scale 2.
+    np.testing.assert_allclose(promise, [(1.0 * 0.2 + 0.5 * 2.5 + 2.0 * 0.5) / 2.0], rtol=1e-14)
 
 
 class _Envelope:

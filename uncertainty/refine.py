@@ -1,31 +1,45 @@
 """Batched local refinement of uncertified bounds from exact sensitivities.
 
-Every bound whose incumbent fails the first-order test proposes one step from
-its incumbent, inside a trust region of its own (a fraction of the box width):
+Every bound whose incumbent fails the first-order test proposes a few points
+from its incumbent, inside a trust region of its own (a fraction of the box
+width):
 
-* along the scaled gradient of its objective (max or min of an output);
+* along the projected gradient of its objective (max or min of an output), to
+  the edge of its trust region;
+* once its incumbent has moved twice, along the line from its incumbent of two
+  moves ago through the present one, at ``PARALLEL_TANGENTS`` multiples of that
+  move: the parallel-tangents acceleration, which follows a narrow curved valley
+  (or ridge) where gradient steps only zig-zag across it;
 * for a minimum of e_sum = |e1| + |e2|, also the minimum-norm Newton step
   towards e1 = e2 = 0 of the linearised errors.
 
 All proposals are simulated together (each trajectory updates every bound it
-betters), the incumbents' sensitivities are refreshed, and trust regions of
-bounds that did not improve shrink.  Rounds stop when no bound is left to
-refine or nothing improves.
+betters), the incumbents' sensitivities of the bounds that stepped and
+improved are refreshed (those bettered in passing by another bound's proposal
+when they are next chosen, or at the end), and trust regions of bounds that did
+not improve shrink.  Bounds are chosen by what their linear model promises
+inside their trust regions, so one whose steps keep failing falls back, and is
+left once that promise is below the tolerance.  Rounds stop when no bound is
+left to refine or nothing improves.
 """
 
 import numpy as np
 import scipy.optimize
 import scipy.sparse
 
+from uncertainty.certify import first_order_gains
+
 #: First trust-region radius, as a fraction of the box width.
 INITIAL_RADIUS = 0.25
 SHRINK = 0.25
 MIN_RADIUS = 1e-4
-#: Bounds refined per round at most, largest first-order gain first: one
+#: Bounds refined per round at most, largest promise in the trust region first: one
 #: trajectory informs every instant, so neighbours of a refined bound often follow.
 MAX_ACTIVE = 600
 #: Rounds stop once no bound moves by more than this fraction of its output's peak.
 SETTLED = 1e-4
+#: Multiples of the last two moves of a bound's incumbent proposed along their line.
+PARALLEL_TANGENTS = (1.0, 2.0, 4.0)
 
 
 def gradient_step(point, gradient, box, direction, radius):
@@ -34,14 +48,59 @@ def gradient_step(point, gradient, box, direction, radius):
     The gradient is projected on the box first: a coordinate at an end of its
     interval that the gradient pushes outward does not move (else it would set
     the step's scale and be clipped back, leaving the others a fraction of it).
+    Returns None where no coordinate can move (``gradient_steps`` for many).
     """
-    width = box[:, 1] - box[:, 0]
-    scaled = direction * gradient * width
-    scaled = np.where(((point >= box[:, 1]) & (scaled > 0)) | ((point <= box[:, 0]) & (scaled < 0)), 0.0, scaled)
-    size = np.max(np.abs(scaled))
-    if not size > 0:
-        return None
-    return np.clip(point + radius * width * scaled / size, box[:, 0], box[:, 1])
+    step = gradient_steps(point[None], gradient[None], box[None], np.array([direction]), np.array([radius]))
+    return None if np.isnan(step[0, 0]) else step[0]
+
+
+def gradient_steps(points, gradients, boxes, directions, radii):
+    """``gradient_step`` of many points at once.
+
+    Parameters
+    ----------
+    points, gradients : ndarray (n, n_vars)
+    boxes : ndarray (n, n_vars, 2)
+    directions, radii : ndarray (n,)
+        1 for a maximum, -1 for a minimum; trust radii in box widths.
+
+    Returns
+    -------
+    numpy.ndarray (n, n_vars)
+        The steps' end points; rows of NaN where no coordinate can move.
+    """
+    lower, upper = boxes[..., 0], boxes[..., 1]
+    width = upper - lower
+    scaled = directions[:, None] * gradients * width
+    scaled = np.where(((points >= upper) & (scaled > 0)) | ((points <= lower) & (scaled < 0)), 0.0, scaled)
+    size = np.max(np.abs(scaled), axis=1)
+    movable = size > 0
+    steps = np.full(points.shape, np.nan)
+    steps[movable] = np.clip(points[movable] + radii[movable, None] * width[movable] * scaled[movable]
+                             / size[movable, None], lower[movable], upper[movable])
+    return steps
+
+
+def parallel_tangent_steps(points, earlier, boxes):
+    """Points along the line from ``earlier`` incumbents through ``points``, at ``PARALLEL_TANGENTS`` multiples.
+
+    Parameters
+    ----------
+    points, earlier : ndarray (n, n_vars)
+        Incumbents now and two moves ago (rows of NaN: none).
+    boxes : ndarray (n, n_vars, 2)
+
+    Returns
+    -------
+    numpy.ndarray (len(PARALLEL_TANGENTS) * n, n_vars)
+        The proposals, clipped to the boxes, one block of n per multiple; rows of
+        NaN where there is no earlier incumbent other than the present one.
+    """
+    move = points - earlier
+    usable = np.all(np.isfinite(move), axis=1) & np.any(move != 0, axis=1)
+    move[~usable] = np.nan
+    return np.vstack([np.empty((0, points.shape[1]))] +
+                     [np.clip(points + factor * move, boxes[..., 0], boxes[..., 1]) for factor in PARALLEL_TANGENTS])
 
 
 def zero_error_steps(points, errors, jacobians, boxes, radii):
@@ -66,6 +125,35 @@ def zero_error_steps(points, errors, jacobians, boxes, radii):
                       np.minimum(boxes[..., 1], points + radii[:, None] * width)], axis=-1)
     trust_width = np.where(trust[..., 1] > trust[..., 0], trust[..., 1] - trust[..., 0], 1.0)
     return _steps_towards_zero(points, errors, jacobians * trust_width[:, None, :], trust)
+
+
+def trust_region_gains(envelope, certifier, boxes, bounds, radius):
+    """First-order gain of each bound within its trust region, relative to its output's peak.
+
+    Parameters
+    ----------
+    envelope : uncertainty.envelope.Envelope
+    certifier : uncertainty.certify.BoundCertifier
+        Holds each bound's gradient at its incumbent.
+    boxes : ndarray (n_alpha, n_vars, 2)
+    bounds : ndarray (m, 4) of int
+        The bounds (output, level, lower/upper side, instant).
+    radius : ndarray
+        Trust-region radius of every bound (shaped like ``certifier.gains``), in box widths.
+
+    Returns
+    -------
+    numpy.ndarray (m,)
+        ``uncertainty.certify.first_order_gains`` over the box intersected with the
+        incumbent's trust region: what the linear model promises a step there.
+    """
+    o, a, side, k = bounds.T
+    points = envelope.arguments[o, a, k, side]
+    box = boxes[a]
+    reach = radius[o, a, side, k][:, None] * (box[..., 1] - box[..., 0])
+    trust = np.stack([np.maximum(box[..., 0], points - reach), np.minimum(box[..., 1], points + reach)], axis=-1)
+    direction = np.where(side == 1, 1.0, -1.0)
+    return first_order_gains(points, certifier.gradients[o, a, side, k], trust, direction) / certifier.scale[o]
 
 
 def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None, smooth_gain=None):
@@ -93,53 +181,91 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None, smo
     """
     envelope = study.envelope
     radius = np.full(certifier.gains.shape, INITIAL_RADIUS)
+    # Each bound's incumbents one and two moves ago (NaN: none yet), for the parallel tangents.
+    n_vars = envelope.arguments.shape[-1]
+    previous = np.full(certifier.gains.shape + (2, n_vars), np.nan)
+    # Bettered by a proposal of another bound and not refreshed since (``certifier.refresh`` at the end).
+    stale = np.zeros(certifier.gains.shape, dtype=bool)
     names = study.outputs
     n_simulated = n_improved = 0
     rounds = 0
     for rounds in range(1, max_rounds + 1):
-        open_bounds = (certifier.gains > tolerance) & (radius >= MIN_RADIUS)
-        active = np.argwhere(open_bounds)
+        active = _select(envelope, certifier, boxes, tolerance, radius, smooth_gain)
+        # Bounds bettered in passing by other bounds' proposals were not refreshed then: refresh the
+        # chosen ones now and choose again, with their gains and gradients at their incumbents.
+        if np.any(stale[tuple(active.T)]):
+            mask = np.zeros(stale.shape, dtype=bool)
+            mask[tuple(active.T)] = stale[tuple(active.T)]
+            certifier.refresh(mask)
+            stale &= ~mask
+            active = _select(envelope, certifier, boxes, tolerance, radius, smooth_gain)
         if active.size == 0:
             break
-        if len(active) > MAX_ACTIVE:
-            # Largest gain first, but a bound at a switching surface (its linear model promises more
-            # than ``smooth_gain``) after every other: a step cannot reach past the surface.
-            gains = certifier.gains[open_bounds]
-            priority = np.where(gains > smooth_gain, -1.0, gains) if smooth_gain is not None else gains
-            order = np.argsort(-priority, kind="stable")[:MAX_ACTIVE]
-            active = active[np.sort(order)]
-        proposals = []
-        for o, a, side, k in active:
-            step = gradient_step(envelope.arguments[o, a, k, side], certifier.gradients[o, a, side, k], boxes[a],
-                                 1.0 if side == 1 else -1.0, radius[o, a, side, k])
-            if step is not None:
-                proposals.append(step)
+        o, a, side, k = active.T
+        points = envelope.arguments[o, a, k, side]
+        box = boxes[a]
+        direction = np.where(side == 1, 1.0, -1.0)
+        proposals = [gradient_steps(points, certifier.gradients[o, a, side, k], box, direction, radius[o, a, side, k]),
+                     parallel_tangent_steps(points, previous[o, a, side, k, 1], box)]
+        # Each proposal runs to its bound's instant (at least: its run informs every bound up to its horizon).
+        horizons = [k, np.tile(k, len(PARALLEL_TANGENTS))]
         if "e_sum" in names:
             # Minima of e_sum also step towards e1 = e2 = 0, all at once.
             o, a, side, k = active[(active[:, 0] == names.index("e_sum")) & (active[:, 2] == 0)].T
             if o.size:
-                proposals.extend(zero_error_steps(envelope.arguments[o, a, k, side], certifier.errors[o, a, side, k],
+                proposals.append(zero_error_steps(envelope.arguments[o, a, k, side], certifier.errors[o, a, side, k],
                                                   certifier.error_jacobians[o, a, side, k], boxes[a],
                                                   radius[o, a, side, k]))
-        if not proposals:
+                horizons.append(k)
+        proposals, horizons = np.vstack(proposals), np.concatenate(horizons)
+        finite = np.all(np.isfinite(proposals), axis=1)
+        proposals, horizons = proposals[finite], horizons[finite]
+        if not len(proposals):
             break
         before = envelope.bounds.copy()
-        points = np.unique(np.array(proposals), axis=0)
-        study.simulate(points)
+        incumbents = envelope.arguments.transpose(0, 1, 3, 2, 4).copy()
+        points, inverse = np.unique(proposals, axis=0, return_inverse=True)
+        horizon = np.zeros(len(points), dtype=np.int64)
+        np.maximum.at(horizon, inverse.ravel(), horizons)
+        study.simulate(points, horizon)
         n_simulated += len(points)
         changed = (envelope.bounds != before).transpose(0, 1, 3, 2)
         n_improved += int(changed.sum())
         largest_move = np.max(np.abs(envelope.bounds - before) / certifier.scale[:, None, None, None])
-        stuck = np.zeros(changed.shape, dtype=bool)
-        stuck[tuple(active.T)] = True
-        stuck &= ~changed
-        radius[stuck] *= SHRINK
-        certifier.refresh(changed)
+        previous[changed, 1] = previous[changed, 0]
+        previous[changed, 0] = incumbents[changed]
+        o, a, side, k = active.T
+        chosen = np.zeros(changed.shape, dtype=bool)
+        chosen[o, a, side, k] = True
+        radius[chosen & ~changed] *= SHRINK
+        certifier.refresh(changed & chosen)
+        stale |= changed & ~chosen
         if progress is not None:
             progress("local refinement", rounds, max_rounds)
         if not changed.any() or largest_move < SETTLED:
             break
+    certifier.refresh(stale)
     return {"rounds": rounds, "simulations": n_simulated, "improved": n_improved}
+
+
+def _select(envelope, certifier, boxes, tolerance, radius, smooth_gain):
+    """The bounds (m, 4) a refinement round steps from: at most ``MAX_ACTIVE``, largest promise first.
+
+    A bound's promise is what its linear model could gain inside its trust
+    region (``trust_region_gains``).  A bound whose steps failed is left once
+    that is below the tolerance: its output bends away within a smaller step.
+    """
+    active = np.argwhere((certifier.gains > tolerance) & (radius >= MIN_RADIUS))
+    promise = trust_region_gains(envelope, certifier, boxes, active, radius)
+    keep = (radius[tuple(active.T)] >= INITIAL_RADIUS) | (promise > tolerance)
+    active, promise = active[keep], promise[keep]
+    if len(active) > MAX_ACTIVE:
+        # A bound at a switching surface (its linear model promises more than ``smooth_gain`` over
+        # the box) after every other: no step reaches past the surface.
+        gains = certifier.gains[tuple(active.T)]
+        priority = np.where(gains > smooth_gain, -1.0, promise) if smooth_gain is not None else promise
+        active = active[np.sort(np.argsort(-priority, kind="stable")[:MAX_ACTIVE])]
+    return active
 
 
 #: The zero-error search stops at |e1| + |e2| below this fraction of e_sum's peak width.
