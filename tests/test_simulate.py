@@ -69,27 +69,6 @@ def test_a_run_does_not_depend_on_its_batch(simulator, paper):
     np.testing.assert_array_equal(serial.e, together.e[:5])
 
 
-def test_runs_stopped_at_their_horizons_equal_whole_runs_up_to_there(simulator, paper):
-    rng = np.random.default_rng(4)
-    plants = np.array([friction_scaled(paper, rng.uniform(0.95, 1.05, 4)) for _ in range(11)])
-    plants[3, INDEX["m2_1"]] *= 1.02  # one plant runs the general roll-out, the others the friction-only one
-    horizons = rng.integers(0, simulator.settings.n_steps + 1, len(plants))
-    horizons[0] = 0
-    states, outputs = simulator.outputs(plants)
-    short_states, short_outputs = simulator.outputs(plants, horizons)
-    for i, k in enumerate(horizons):
-        np.testing.assert_array_equal(short_states[i, :k + 1], states[i, :k + 1])
-        np.testing.assert_array_equal(short_outputs[i, :k + 1], outputs[i, :k + 1])
-        # A run goes on to the largest horizon of its block, and no further.
-        ran = np.flatnonzero(np.isfinite(short_outputs[i, :, 0]))
-        assert ran[0] == 0 and np.all(np.diff(ran) == 1)
-        np.testing.assert_array_equal(short_outputs[i, ran], outputs[i, ran])
-    # Every horizon at the end (or beyond it) is a whole run.
-    np.testing.assert_array_equal(simulator.outputs(plants, np.full(len(plants), 10 ** 6))[1], outputs)
-    with pytest.raises(ValueError, match="horizons must be 11 non-negative instants"):
-        simulator.outputs(plants, np.full(len(plants), -1))
-
-
 def test_reference_is_on_the_circle_with_exact_derivatives(simulator, paper):
     t = simulator.times
     r = simulator.reference[:, ::2]

@@ -103,12 +103,9 @@ class Study:
         plants[:, self.indices] = points
         return plants
 
-    def _run(self, points, horizons=None):
-        """Raw outputs (n, n_t, 6) of points (n, n_vars); touches nothing shared (runs one batch ahead).
-
-        With ``horizons`` (n,), each run may stop at its own (NaN after: ``Simulator.outputs``).
-        """
-        return self.simulator.outputs(self.plants(np.atleast_2d(points)), horizons)[1]
+    def _run(self, points):
+        """Raw outputs (n, n_t, 6) of points (n, n_vars); touches nothing shared (runs one batch ahead)."""
+        return self.simulator.outputs(self.plants(np.atleast_2d(points)))[1]
 
     def _register(self, points, raw):
         """Count simulated points and update the envelope; returns their outputs (n, n_outputs, n_t)."""
@@ -118,14 +115,12 @@ class Study:
         self.envelope.update(points, values)
         return values
 
-    def simulate(self, points, horizons=None):
+    def simulate(self, points):
         """Simulate points (n, n_vars) and update the envelope.
 
-        With ``horizons`` (n,), point i's run may stop at instant ``horizons[i]``
-        (its outputs after the run's end are NaN and update nothing).
         Returns their outputs (n, n_outputs, n_t) and raw roll-out outputs (n, n_t, 6).
         """
-        raw = self._run(points, horizons)
+        raw = self._run(points)
         return self._register(points, raw), raw
 
     def simulate_batches(self, batches):

@@ -13,14 +13,16 @@ width):
 * for a minimum of e_sum = |e1| + |e2|, also the minimum-norm Newton step
   towards e1 = e2 = 0 of the linearised errors.
 
-All proposals are simulated together (each trajectory updates every bound it
-betters), the incumbents' sensitivities of the bounds that stepped and
-improved are refreshed (those bettered in passing by another bound's proposal
-when they are next chosen, or at the end), and trust regions of bounds that did
-not improve shrink.  Bounds are chosen by what their linear model promises
-inside their trust regions, so one whose steps keep failing falls back, and is
-left once that promise is below the tolerance.  Rounds stop when no bound is
-left to refine or nothing improves.
+All proposals are simulated together, as whole runs: each trajectory updates
+every bound it betters at every instant, and a smooth optimum that drifts with
+time is often found for the next instants by the run of the last one.  The
+incumbents' sensitivities of the bounds that stepped and improved are then
+refreshed (those bettered in passing by another bound's proposal when they are
+next chosen, or at the end), and trust regions of bounds that did not improve
+shrink.  Bounds are chosen by what their linear model promises inside their
+trust regions, so one whose steps keep failing falls back, and is left once
+that promise is below the tolerance.  Rounds stop when no bound is left to
+refine or nothing improves.
 """
 
 import numpy as np
@@ -207,8 +209,6 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None, smo
         direction = np.where(side == 1, 1.0, -1.0)
         proposals = [gradient_steps(points, certifier.gradients[o, a, side, k], box, direction, radius[o, a, side, k]),
                      parallel_tangent_steps(points, previous[o, a, side, k, 1], box)]
-        # Each proposal runs to its bound's instant (at least: its run informs every bound up to its horizon).
-        horizons = [k, np.tile(k, len(PARALLEL_TANGENTS))]
         if "e_sum" in names:
             # Minima of e_sum also step towards e1 = e2 = 0, all at once.
             o, a, side, k = active[(active[:, 0] == names.index("e_sum")) & (active[:, 2] == 0)].T
@@ -216,18 +216,14 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None, smo
                 proposals.append(zero_error_steps(envelope.arguments[o, a, k, side], certifier.errors[o, a, side, k],
                                                   certifier.error_jacobians[o, a, side, k], boxes[a],
                                                   radius[o, a, side, k]))
-                horizons.append(k)
-        proposals, horizons = np.vstack(proposals), np.concatenate(horizons)
-        finite = np.all(np.isfinite(proposals), axis=1)
-        proposals, horizons = proposals[finite], horizons[finite]
+        proposals = np.vstack(proposals)
+        proposals = proposals[np.all(np.isfinite(proposals), axis=1)]
         if not len(proposals):
             break
         before = envelope.bounds.copy()
         incumbents = envelope.arguments.transpose(0, 1, 3, 2, 4).copy()
-        points, inverse = np.unique(proposals, axis=0, return_inverse=True)
-        horizon = np.zeros(len(points), dtype=np.int64)
-        np.maximum.at(horizon, inverse.ravel(), horizons)
-        study.simulate(points, horizon)
+        points = np.unique(proposals, axis=0)
+        study.simulate(points)
         n_simulated += len(points)
         changed = (envelope.bounds != before).transpose(0, 1, 3, 2)
         n_improved += int(changed.sum())

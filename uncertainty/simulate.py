@@ -279,18 +279,12 @@ class Simulator:
         states, outputs = self.outputs(plant[None])
         return self._result(plant, states[0], outputs[0])
 
-    def outputs(self, plants, horizons=None):
+    def outputs(self, plants):
         """Raw states and outputs of a batch of runs.
 
         Parameters
         ----------
         plants : array_like (n_samples, n_parameters)
-        horizons : array_like (n_samples,) of int, optional
-            The last instant each run is needed to: it stops there, or later with
-            the other runs of its block of `uncertainty.lanes.WIDTH` (blocks are
-            formed in the order of the horizons and run to their largest); states
-            and outputs after the block's horizon are NaN.  Up to a run's horizon
-            they equal those of a whole run bit for bit.  Default: to the end.
 
         Returns
         -------
@@ -320,50 +314,18 @@ class Simulator:
         states = np.empty((n_samples, 6, n_instants))
         outputs = np.empty((n_samples, 6, n_instants))
         friction_only = self.friction_only_rows(plants)
-        if horizons is not None:
-            horizons = np.minimum(np.asarray(horizons, dtype=np.int64), n_instants - 1)
-            if horizons.shape != (n_samples,) or np.any(horizons < 0):
-                raise ValueError(f"horizons must be {n_samples} non-negative instants, got {horizons!r}")
-            if horizons.size and horizons.min() == n_instants - 1:
-                horizons = None
         x0, r, p_model, s, dt = self._shared
-        calls, copies = [], []
+        calls = []
         for variant in (True, False):
             rows = np.flatnonzero(friction_only == variant)
-            if not rows.size:
-                continue
-            kernel = lanes.rollout_kernel(variant)  # loaded (or built) before the threads start
-            if horizons is None:
-                calls += kernel.blocks(rows, x0, r, plants, p_model, s, dt, None, states, outputs)
-                continue
-            rows = rows[np.argsort(horizons[rows], kind="stable")]
-            for first in range(0, len(rows), lanes.WIDTH):
-                block = rows[first:first + lanes.WIDTH]
-                steps = max(int(horizons[block].max()), 1)
-                block_states, block_outputs = np.empty((len(block), 6, steps + 1)), np.empty((len(block), 6, steps + 1))
-                calls += kernel.blocks(np.arange(len(block)), x0, np.asfortranarray(r[:, :2 * steps + 1]),
-                                       np.ascontiguousarray(plants[block]), p_model, s, dt, None, block_states,
-                                       block_outputs)
-                copies.append((block, steps, block_states, block_outputs))
+            if rows.size:  # the kernel is loaded (or built) before the threads start
+                calls += lanes.rollout_kernel(variant).blocks(rows, x0, r, plants, p_model, s, dt, None,
+                                                              states, outputs)
         lanes.run_blocks(calls, self.n_threads)
-        if horizons is None:
-            self._check_finite(plants, states, outputs)
-        else:
-            states[...] = np.nan
-            outputs[...] = np.nan
-            for block, steps, block_states, block_outputs in copies:
-                labels = [f"plant {i} of {n_samples}" for i in block] if n_samples > 1 else None
-                self._check_finite(plants[block], block_states, block_outputs, labels)
-                states[block, :, :steps + 1] = block_states
-                outputs[block, :, :steps + 1] = block_outputs
-        return states.transpose(0, 2, 1), outputs.transpose(0, 2, 1)
-
-    def _check_finite(self, plants, states, outputs, labels=None):
-        """``uncertainty.validity.check_finite`` on runs (n, 6, n_instants run) of ``plants``."""
-        validity.check_finite(plants, self.times[:states.shape[2]], self.model_parameters,
+        validity.check_finite(plants, self.times, self.model_parameters,
                               ((fivebar.STATE, states), (fivebar.OUTPUTS, outputs)),
-                              joint_angles=lambda i: states[i, 0:2], margin=self.settings.singularity_margin,
-                              labels=labels)
+                              joint_angles=lambda i: states[i, 0:2], margin=self.settings.singularity_margin)
+        return states.transpose(0, 2, 1), outputs.transpose(0, 2, 1)
 
     def run_batch(self, plants):
         """Runs for every row of ``plants`` (n_samples x n_parameters); checked as in ``outputs``."""
