@@ -30,7 +30,7 @@ from bench import Table, reference_many
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 _ANALYSIS = """
-import json, sys, time
+import json, pathlib, re, sys, time
 import numpy as np
 import uncertainty
 from uncertainty.scenario import preset
@@ -44,8 +44,11 @@ start = time.perf_counter()
 result = uncertainty.analyze(scenario, progress=False)
 seconds = time.perf_counter() - start
 np.save(out, result.bounds)
+# VmHWM: the peak resident set of this process' own address space (the parent's ru_maxrss of a
+# forked child also counts the parent's high-water mark at the fork).
+peak = int(re.search(r"VmHWM:\\s*(\\d+) kB", pathlib.Path("/proc/self/status").read_text()).group(1)) / 1024
 print(json.dumps({"seconds": seconds, "n_simulations": result.n_simulations, "n_uncertain": len(result.uncertain),
-                  "counts": result.counts, "table": result.contribution_table(top=3)}))
+                  "counts": result.counts, "table": result.contribution_table(top=3), "peak_mib": peak}))
 """
 
 _COMPILE = """
@@ -66,7 +69,7 @@ print(json.dumps({"kernels": kernels, "total": time.perf_counter() - start}))
 
 
 def _child(code, arguments, environment=None):
-    """Run ``code`` in a fresh interpreter; returns (its JSON output, wall s, CPU s, peak RSS MiB)."""
+    """Run ``code`` in a fresh interpreter; returns (its JSON output, wall s, CPU s)."""
     env = dict(os.environ, **(environment or {}))
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
     start = time.perf_counter()
@@ -78,7 +81,7 @@ def _child(code, arguments, environment=None):
     process.returncode = os.waitstatus_to_exitcode(status)
     if process.returncode != 0:
         raise RuntimeError(f"child {arguments} failed ({process.returncode}):\n{err[-3000:]}")
-    return json.loads(out.strip().splitlines()[-1]), wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024
+    return json.loads(out.strip().splitlines()[-1]), wall, usage.ru_utime + usage.ru_stime
 
 
 def _compare(bounds, reference):
@@ -115,7 +118,7 @@ def run():
             path = pathlib.Path(tmp) / f"{name}.npy"
             runs[name] = (*_child(_ANALYSIS, [name, str(path)]), np.load(path))
         base = runs["paper"][0]["seconds"]
-        for name, (info, wall, cpu, rss, bounds) in runs.items():
+        for name, (info, wall, cpu, bounds) in runs.items():
             cells = ["-", "-", "-"]
             if name != "paper":
                 try:
@@ -130,11 +133,11 @@ def run():
                         notes.append(f"WARNING: reference {name} may be stale ({'; '.join(reference['stale'])}); "
                                      f"rebuild with `{reference_many.COMMAND} {name}`")
             table.add_row(name, str(info["n_uncertain"]), f"{info['seconds']:.1f}", f"{info['seconds'] / base:.2f}",
-                          f"{wall:.1f}", f"{cpu:.1f}", f"{rss:.0f}", f"{info['n_simulations']:,}", *cells)
+                          f"{wall:.1f}", f"{cpu:.1f}", f"{info['peak_mib']:.0f}", f"{info['n_simulations']:,}", *cells)
             notes.append(f"{name}: stages (s) {json.dumps(info['counts'].get('stage_seconds', {}))}; certified "
                          f"{info['counts'].get('certified')} of {info['counts'].get('bounds')}")
         with tempfile.TemporaryDirectory() as cache:
-            compiled, wall, cpu, _ = _child(_COMPILE, ["all"], {"FIVEBAR_CACHE_DIR": cache})
+            compiled, wall, cpu = _child(_COMPILE, ["all"], {"FIVEBAR_CACHE_DIR": cache})
         notes.append(f"first-run compilation of the 'all' scenario's kernels in an empty cache: "
                      f"{compiled['total']:.1f} s wall ({compiled['kernels']:.1f} s roll-outs and sensitivity "
                      f"kernel, the rest the IPOPT polish), {cpu:.1f} s CPU (gcc included)")
