@@ -101,8 +101,7 @@ def parallel_tangent_steps(points, earlier, boxes):
     move = points - earlier
     usable = np.all(np.isfinite(move), axis=1) & np.any(move != 0, axis=1)
     move[~usable] = np.nan
-    return np.vstack([np.empty((0, points.shape[1]))] +
-                     [np.clip(points + factor * move, boxes[..., 0], boxes[..., 1]) for factor in PARALLEL_TANGENTS])
+    return np.vstack([np.clip(points + factor * move, boxes[..., 0], boxes[..., 1]) for factor in PARALLEL_TANGENTS])
 
 
 def zero_error_steps(points, errors, jacobians, boxes, radii):

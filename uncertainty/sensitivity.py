@@ -34,7 +34,7 @@ BATCH_BYTES = 64 * 2 ** 20
 
 def pass_width(n_directions):
     """Directions of the widest pass for ``n_directions`` parameters: all of them up to ``DIRECTIONS_PER_PASS``."""
-    return max(1, min(int(n_directions), DIRECTIONS_PER_PASS))
+    return pass_widths(n_directions)[0]
 
 
 def pass_widths(n_directions):
@@ -108,30 +108,31 @@ def output_sensitivities(simulator, plants, indices, horizons=None):
         if horizons.size and horizons.min() == n:
             horizons = None
     if m == 0:
-        _run_pass(simulator, plants, friction_only, [], 0, y_all, None, horizons)
+        _run_pass(simulator, plants, friction_only, [], y_all, None, horizons)
         return y_all.transpose(0, 2, 1), np.empty((len(plants), n + 1, 6, 0))
     if m <= DIRECTIONS_PER_PASS:  # one pass: the derivatives are a view of the kernel's output
         dy_rows = np.empty((len(plants), 6 * m, n + 1))
-        _run_pass(simulator, plants, friction_only, indices, m, y_all, dy_rows, horizons)
+        _run_pass(simulator, plants, friction_only, indices, y_all, dy_rows, horizons)
         return y_all.transpose(0, 2, 1), dy_rows.reshape(len(plants), 6, m, n + 1).transpose(0, 3, 1, 2)
     dy_all = np.empty((len(plants), n + 1, 6, m))
     first = 0
     for width in pass_widths(m):
         columns = indices[first:first + width]
         dy_rows = np.empty((len(plants), 6 * width, n + 1))
-        _run_pass(simulator, plants, friction_only, columns, width, y_all, dy_rows, horizons)
+        _run_pass(simulator, plants, friction_only, columns, y_all, dy_rows, horizons)
         dy_all[..., first:first + width] = dy_rows.reshape(len(plants), 6, width, n + 1).transpose(0, 3, 1, 2)
         first += width
     return y_all.transpose(0, 2, 1), dy_all
 
 
-def _run_pass(simulator, plants, friction_only, columns, width, y_all, dy_rows, horizons=None):
+def _run_pass(simulator, plants, friction_only, columns, y_all, dy_rows, horizons=None):
     """One kernel call per block: outputs into ``y_all``, derivatives along ``columns`` into ``dy_rows``.
 
-    The kernel has ``width`` directions; columns beyond ``len(columns)`` are zero.
+    The kernel has ``len(columns)`` directions (at most ``DIRECTIONS_PER_PASS``).
     With ``horizons``, each block of plants (in the order of their horizons) runs
     to its largest horizon, into arrays of its own, copied into place after.
     """
+    width = len(columns)
     directions = np.zeros((fivebar.N_PARAMETERS, width), order="F")
     for j, index in enumerate(columns):
         directions[index, j] = 1.0
@@ -157,24 +158,22 @@ def _run_pass(simulator, plants, friction_only, columns, width, y_all, dy_rows, 
             copies.append((block, steps, y_block, dy_block))
     lanes.run_blocks(calls, simulator.n_threads)
     if horizons is None:
-        _check_finite(simulator, plants, np.arange(len(plants)), columns, width, y_all, dy_rows)
+        _check_finite(simulator, plants, np.arange(len(plants)), columns, y_all, dy_rows)
         return
     y_all[...] = np.nan
     if dy_rows is not None:
         dy_rows[...] = np.nan
     for block, steps, y_block, dy_block in copies:
-        _check_finite(simulator, plants, block, columns, width, y_block, dy_block)
+        _check_finite(simulator, plants, block, columns, y_block, dy_block)
         y_all[block, :, :steps + 1] = y_block
         if dy_block is not None:
             dy_rows[block, :, :steps + 1] = dy_block
 
 
-def _check_finite(simulator, plants, rows, columns, width, y, dy):
+def _check_finite(simulator, plants, rows, columns, y, dy):
     """``uncertainty.validity.check_finite`` on the runs of ``plants[rows]`` in ``y``, ``dy`` (as long as they ran)."""
     n_instants = y.shape[2]
-    parameters = [fivebar.PARAMETERS[index] for index in columns] + [None] * (width - len(columns))
-    derivatives = tuple(f"d{output}/d{parameter}" if parameter else "an unused direction"
-                        for output in fivebar.OUTPUTS for parameter in parameters)
+    derivatives = tuple(f"d{output}/d{fivebar.PARAMETERS[index]}" for output in fivebar.OUTPUTS for index in columns)
     arrays = ((fivebar.OUTPUTS, y),) + (((derivatives, dy),) if dy is not None else ())
     labels = ["the plant" if len(plants) == 1 else f"plant {i} of {len(plants)}" for i in rows]
     qd = simulator.reference[0:2, :2 * n_instants - 1:2]
