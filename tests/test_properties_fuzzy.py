@@ -39,7 +39,8 @@ def test_cut_ends_have_the_level_and_outside_is_below(number, alpha_level):
     assert number.membership(upper) >= alpha_level - rounding
     width = number.support[1] - number.support[0]
     if width > 0:
-        step = 1e-6 * width
+        # A millionth of the support, but at least a few ulps: a smaller step would round back onto the cut's end.
+        step = max(1e-6 * width, 4 * np.spacing(max(abs(lower), abs(upper), 1.0)))
         assert number.membership(lower - step) <= alpha_level + rounding
         assert number.membership(upper + step) <= alpha_level + rounding
 
