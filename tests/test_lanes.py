@@ -1,5 +1,7 @@
 """The lane-vectorised roll-outs: agreement with the scalar ones, lane independence, sensitivities."""
 
+import pathlib
+import platform
 import re
 import shutil
 import subprocess
@@ -157,10 +159,21 @@ def test_batches_threads_and_single_runs_give_the_same_bits(simulator, paper):
         np.testing.assert_array_equal(single.qa, states[i, :, 0:2])
 
 
+def _has_avx2():
+    """Whether this is an x86-64 Linux machine with AVX2, where GCC and glibc's libmvec give vector code."""
+    try:
+        flags = pathlib.Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    return platform.machine() == "x86_64" and re.search(r"^flags\s*:.*\bavx2\b", flags, re.M) is not None
+
+
 def test_the_vector_build_is_vector_code():
     for friction_only in (True, False):
         kernel = lanes.rollout_kernel(friction_only)
         if not kernel.vectorised:
+            # An AVX2 machine without vector code is a regression (3x slower analyses), not a skip.
+            assert not (_has_avx2() and lanes.compiler() is not None), "no vectorised build on an AVX2 machine"
             pytest.skip("no vectorised build on this machine (see the warning)")
         variants, scalar = lanes.math_imports(kernel.library)
         assert len(variants) == 1 and not scalar

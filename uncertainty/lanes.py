@@ -49,11 +49,14 @@ DRIVER = pathlib.Path(__file__).with_name("lanes_driver.c")
 #: Vector build: AVX-512 (or whatever the machine has) and libmvec's SIMD math.  -fno-builtin-sin/cos:
 #: GCC would otherwise fuse sin and cos into sincos, which has no SIMD declaration.  -ffp-contract=off:
 #: no fused multiply-adds (they cost no measurable time here), so that the vector and portable builds and
-#: the scalar roll-outs of uncertainty.compiled differ only by libmvec's last bits.  -z defs: a SIMD
-#: variant missing from this glibc fails the build (and falls back), not the loading.
+#: the scalar roll-outs of uncertainty.compiled differ only by libmvec's last bits.  -fno-trapping-math:
+#: without AVX-512's masked instructions GCC will not if-convert a branch of CasADi's selects that holds a
+#: division ("could trap"), so AVX2 machines got no vector code; it only lets both sides of a select be
+#: computed (no value changes).  -z defs: a SIMD variant missing from this glibc fails the build (and falls
+#: back), not the loading.
 VECTOR_FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fopenmp-simd", "-fno-math-errno",
-                "-ffp-contract=off", "-fno-builtin-sin", "-fno-builtin-cos", "-DFIVEBAR_SIMD_MATH", "-fPIC",
-                "-shared", "-Wl,-z,defs")
+                "-fno-trapping-math", "-ffp-contract=off", "-fno-builtin-sin", "-fno-builtin-cos",
+                "-DFIVEBAR_SIMD_MATH", "-fPIC", "-shared", "-Wl,-z,defs")
 VECTOR_LIBRARIES = ("-lmvec", "-lm")
 #: Fallback: the same source as portable code calling the scalar math of libm.
 PORTABLE_FLAGS = ("-O3", "-fopenmp-simd", "-fno-math-errno", "-ffp-contract=off", "-fPIC", "-shared")
