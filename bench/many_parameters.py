@@ -13,6 +13,9 @@ its own, read by ``os.wait4``):
   reference's; "beyond": outside, i.e. the reference missed it);
 * the first-run compilation of the ``all`` scenario's kernels (the roll-outs,
   the sensitivity kernel, the IPOPT polish) in an empty cache directory.
+
+Before any analysis is timed, every kernel and IPOPT polish the analyses load
+is built into (or found in) the cache, so that no analysis time includes a build.
 """
 
 import json
@@ -57,7 +60,8 @@ from bench.reference_many import scenario as many
 from uncertainty.kernel_warmup import warm_kernels
 from uncertainty.parameters import INDEX
 from uncertainty.polish import BoundPolisher
-scenario = many(sys.argv[1])
+from uncertainty.scenario import preset
+scenario = preset("paper") if sys.argv[1] == "paper" else many(sys.argv[1])
 simulator = scenario.simulator()
 indices = [INDEX[name] for name in scenario.uncertain]
 start = time.perf_counter()
@@ -114,7 +118,12 @@ def run():
     notes = []
     with tempfile.TemporaryDirectory() as tmp:
         runs = {}
-        for name in ("paper", *reference_many.SCENARIOS):
+        names = ("paper", *reference_many.SCENARIOS)
+        for name in names:
+            # Every kernel and IPOPT polish an analysis loads is built (or found) before any is timed;
+            # the first-run compilation is measured apart, below.
+            _child(_COMPILE, [name])
+        for name in names:
             path = pathlib.Path(tmp) / f"{name}.npy"
             runs[name] = (*_child(_ANALYSIS, [name, str(path)]), np.load(path))
         base = runs["paper"][0]["seconds"]

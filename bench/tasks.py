@@ -8,7 +8,7 @@ time, its simulations and the ratio of its wall time to the preset's.  Issue
 10 asks that the pick-and-place example analyse in at most twice the preset's
 time; the last note says whether it did in this run.
 
-The compiled roll-outs and sensitivity kernels every scenario needs are loaded
+The compiled roll-outs, sensitivity kernels and IPOPT polish every scenario needs are loaded
 (built once, if the cache lacks them) before anything is timed.  The machine's
 load average is printed before and after: the analyses use every usable CPU,
 so a busy machine stretches every time, and the ratios less than the times.
@@ -23,6 +23,7 @@ import numpy as np
 import uncertainty
 from bench import Table
 from uncertainty.parameters import INDEX
+from uncertainty.polish import BoundPolisher
 from uncertainty.scenario import load, preset
 from uncertainty.sensitivity import output_sensitivities
 
@@ -41,7 +42,8 @@ def scenarios():
 
 
 def warm_up(scenario):
-    """Load (or build) the kernels an analysis of ``scenario`` runs, so that no timing includes a build."""
+    """Load (or build) the kernels and the IPOPT polish an analysis of ``scenario`` runs, so that no timing
+    includes a build."""
     simulator = scenario.simulator()
     names = scenario.uncertain
     indices = [INDEX[name] for name in names]
@@ -50,6 +52,7 @@ def warm_up(scenario):
         plants[row, INDEX[name]] = number.support[1]  # one plant off the model in each uncertain parameter
     simulator.outputs(plants)
     output_sensitivities(simulator, plants, indices)
+    BoundPolisher(simulator, scenario.robot, indices)
 
 
 def _load():
