@@ -228,14 +228,14 @@ def test_the_search_box_is_the_analysis_alpha_0_box(searched):
     np.testing.assert_array_equal(result.boxes[0], problem.box)
 
 
-#: The analysis does not yet meet issue 10's 1e-3 on this example (its closing notes give the
-#: figures): interior extremes at the onset of the Coulomb smoothing (t = 0.06-0.13 s) and while
-#: the joints hunt at the place point.  Strict: a run that passes fails here, to be unmarked.
-NOT_YET_EXACT = pytest.mark.xfail(strict=True, reason="issue 10: bounds off the independent search by 1-2e-3 "
-                                                      "of the peak at a few instants")
+#: The grid, compared at every instant, still beats two bounds by more than 1e-3 of the peak: the
+#: minima of x_P at t = 0.125 s (in a narrow curved valley of the (v2, d2) face) and of y_P at
+#: 0.146 s, instants the Nelder-Mead searches do not cover.  Strict: a run that passes fails here,
+#: to be unmarked.
+NOT_YET_EXACT = pytest.mark.xfail(strict=True, reason="issue 10: two bounds off the grid by 1.3-2.2e-3 of the "
+                                                      "peak at instants outside the 20 searched")
 
 
-@NOT_YET_EXACT
 def test_every_bound_agrees_with_the_independent_search(searched):
     result, problem, instants = searched["result"], searched["problem"], searched["instants"]
     t = result.t[instants]

@@ -1,14 +1,20 @@
-"""The refinement's steps (gradient, parallel tangents) and its trust-region promise, against hand-computed moves."""
+"""The refinement's steps (gradient, compass, parallel tangents) and its trust-region promise, against hand-computed
+moves; the refinement itself on a ridge, where only moves of one coordinate rise."""
 
 import numpy as np
 
+from uncertainty.certify import first_order_gains
+from uncertainty.envelope import Envelope
 from uncertainty.refine import (
+    INITIAL_RADIUS,
     PARALLEL_TANGENTS,
     ZERO_REACH,
     _zero_in_reach,
+    compass_steps,
     gradient_step,
     gradient_steps,
     parallel_tangent_steps,
+    refine,
     trust_region_gains,
 )
 
@@ -58,6 +64,116 @@ def test_many_steps_at_once_equal_the_single_ones():
             assert np.all(np.isnan(steps[i]))
         else:
             np.testing.assert_array_equal(steps[i], single)
+
+
+def test_compass_moves_one_coordinate_the_way_its_gradient_component_rises():
+    point = np.array([[1.0, 15.0, 0.0]])
+    gradient = np.array([[2.0, -0.1, 0.0]])  # x2: no slope, no move
+    steps = compass_steps(point, gradient, BOX[None], np.array([1.0]), np.array([0.25]))
+    assert steps.shape == (3, 3)
+    np.testing.assert_allclose(steps[0], [1.0 + 0.25 * 2.0, 15.0, 0.0], rtol=1e-15)
+    np.testing.assert_allclose(steps[1], [1.0, 15.0 - 0.25 * 10.0, 0.0], rtol=1e-15)
+    assert np.all(np.isnan(steps[2]))
+    # A minimum moves the other way.
+    steps = compass_steps(point, gradient, BOX[None], np.array([-1.0]), np.array([0.25]))
+    np.testing.assert_allclose(steps[:2], [[0.5, 15.0, 0.0], [1.0, 17.5, 0.0]], rtol=1e-15)
+
+
+def test_compass_moves_are_clipped_to_the_box_and_none_leaves_an_end_outward():
+    points = np.array([[1.9, 20.0, 0.0], [0.5, 12.0, 0.0]])
+    gradients = np.array([[1.0, 1.0, -1.0], [-1.0, 1.0, 1.0]])
+    steps = compass_steps(points, gradients, np.broadcast_to(BOX, (2, 3, 2)), np.array([1.0, 1.0]),
+                          np.array([0.25, 0.5])).reshape(3, 2, 3)  # block j moves coordinate j
+    np.testing.assert_allclose(steps[0, 0], [2.0, 20.0, 0.0])  # clipped at x0's upper end
+    assert np.all(np.isnan(steps[1, 0]))  # x1 at its upper end, rising outward: no move
+    np.testing.assert_allclose(steps[2, 0], [1.9, 20.0, -0.5])
+    np.testing.assert_allclose(steps[:, 1], [[0.0, 12.0, 0.0], [0.5, 17.0, 0.0], [0.5, 12.0, 1.0]])
+
+
+def test_no_compass_move_promises_less_than_the_least_gain():
+    point = np.array([[1.0, 15.0, 0.0]])
+    gradient = np.array([[2.0, -0.1, 0.01]])  # first-order gains at radius 0.25: 1.0, 0.25, 0.005
+    steps = compass_steps(point, gradient, BOX[None], np.array([1.0]), np.array([0.25]), least_gain=0.01)
+    assert np.all(np.isfinite(steps[:2])) and np.all(np.isnan(steps[2]))
+    # The gain of a move clipped at the box's end is that of the clipped move: x0 moves by 0.1 only.
+    steps = compass_steps(np.array([[1.9, 15.0, 0.0]]), gradient, BOX[None], np.array([1.0]), np.array([0.25]),
+                          least_gain=np.array([0.3]))
+    assert np.all(np.isnan(steps))
+
+
+class _RidgeStudy:
+    """Two instants of one output over the unit square: a ridge along x0 = 0.5 at instant 0, a slope at instant 1.
+
+    Instant 0: f = 0.1 x1 - |x0 - 0.5|, whose maximum over the box is on the ridge, at (0.5, 1).  From an
+    incumbent just off the ridge the gradient is (-1, 0.1) (scaled: it is the box's), and the gradient step
+    crosses the ridge and falls at every radius; moving x1 alone rises.  Instant 1: f = x0 + x1, which
+    gradient steps climb for a few rounds (a refinement round stops once no bound improves).
+    """
+
+    outputs = ("xp",)
+    indices = [0, 1]
+
+    def __init__(self, box):
+        self.envelope = Envelope(box[None], 1, 2)
+
+    @staticmethod
+    def values(points):
+        points = np.atleast_2d(points)
+        return np.stack([0.1 * points[:, 1] - np.abs(points[:, 0] - 0.5), points[:, 0] + points[:, 1]], axis=-1)
+
+    @staticmethod
+    def gradients(points):
+        points = np.atleast_2d(points)
+        ridge = np.stack([-np.sign(points[:, 0] - 0.5), np.full(len(points), 0.1)], axis=-1)
+        return np.stack([ridge, np.ones_like(ridge)], axis=1)  # (n, instant, variable)
+
+    def simulate(self, points):
+        values = self.values(points)[:, None, :]
+        self.envelope.update(np.atleast_2d(points), values)
+        return values, None
+
+
+class _RidgeCertifier:
+    """The first-order test of ``uncertainty.certify.BoundCertifier``, from the analytic gradients."""
+
+    def __init__(self, study, box):
+        self.study, self.box = study, box
+        self.scale = study.envelope.peak_widths()
+        self.gains = np.zeros((1, 1, 2, 2))
+        self.gradients = np.zeros(self.gains.shape + (2,))
+        self.errors = np.zeros(self.gains.shape + (2,))
+        self.error_jacobians = np.zeros(self.gains.shape + (2, 2))
+
+    def refresh(self, mask=None):
+        mask = np.ones(self.gains.shape, dtype=bool) if mask is None else mask
+        for o, a, side, k in np.argwhere(mask):
+            point = self.study.envelope.arguments[o, a, k, side]
+            gradient = self.study.gradients(point)[0, k]
+            self.gradients[o, a, side, k] = gradient
+            direction = 1.0 if side else -1.0
+            self.gains[o, a, side, k] = first_order_gains(point[None], gradient[None], self.box, direction)[0] / \
+                self.scale[o]
+
+
+def test_the_refinement_climbs_a_ridge_along_the_coordinate_that_rises():
+    box = np.array([[0.0, 1.0], [0.0, 1.0]])
+    study = _RidgeStudy(box)
+    on_ridge = np.array([0.5 + 1e-9, 0.2])
+    study.simulate(np.array([on_ridge, [0.0, 0.0]]))
+    certifier = _RidgeCertifier(study, box)
+    certifier.refresh()
+    start = study.envelope.bounds[0, 0, 0, 1]
+    # The gradient step falls at the first radius, and at every smaller one.
+    for radius in (INITIAL_RADIUS, INITIAL_RADIUS / 4, INITIAL_RADIUS / 16):
+        step = gradient_step(on_ridge, certifier.gradients[0, 0, 1, 0], box, 1.0, radius)
+        assert study.values(step)[0, 0] < start
+    refine(study, certifier, box[None], tolerance=1e-4)
+    climbed = study.envelope.bounds[0, 0, 0, 1]
+    incumbent = study.envelope.arguments[0, 0, 0, 1]
+    # Up the ridge by at least 5 moves of x1 by a sixteenth of the box (0.1 / 16 each), never past its top.
+    assert climbed >= start + 5 * 0.1 / 16
+    assert climbed <= 0.1
+    assert incumbent[0] == on_ridge[0]
 
 
 def test_parallel_tangents_extend_the_last_two_moves_inside_the_box():

@@ -6,6 +6,11 @@ width):
 
 * along the projected gradient of its objective (max or min of an output), to
   the edge of its trust region;
+* once its gradient step has failed (its trust region shrunk), also one
+  coordinate at a time, each the way its gradient component rises, by the
+  radius: on a ridge (a crease of the output across some coordinates) the
+  gradient is dominated by the coordinates across it and every gradient step
+  falls, while moves along the others still rise;
 * once its incumbent has moved twice, along the line from its incumbent of two
   moves ago through the present one, at ``PARALLEL_TANGENTS`` multiples of that
   move: the parallel-tangents acceleration, which follows a narrow curved valley
@@ -81,6 +86,44 @@ def gradient_steps(points, gradients, boxes, directions, radii):
     steps[movable] = np.clip(points[movable] + radii[movable, None] * width[movable] * scaled[movable]
                              / size[movable, None], lower[movable], upper[movable])
     return steps
+
+
+def compass_steps(points, gradients, boxes, directions, radii, least_gain=0.0):
+    """One-coordinate moves of ``radii`` box widths, each coordinate the way its gradient component rises.
+
+    For incumbents on a ridge (a crease of the output across some coordinates),
+    where the gradient step falls because its largest components cross the
+    ridge while moves along the others still rise.
+
+    Parameters
+    ----------
+    points, gradients : ndarray (n, n_vars)
+    boxes : ndarray (n, n_vars, 2)
+    directions, radii : ndarray (n,)
+        1 for a maximum, -1 for a minimum; trust radii in box widths.
+    least_gain : float or ndarray (n,)
+        A move is proposed only where its first-order gain (the gradient
+        component times the move, clipped to the box) exceeds this.
+
+    Returns
+    -------
+    numpy.ndarray (n * n_vars, n_vars)
+        Block j of n rows moves coordinate j, clipped to the box; rows of NaN
+        where that coordinate cannot move the way it rises by more than ``least_gain``.
+    """
+    lower, upper = boxes[..., 0], boxes[..., 1]
+    width = upper - lower
+    rising = np.sign(directions[:, None] * gradients)
+    moved_to = np.clip(points + rising * radii[:, None] * width, lower, upper)
+    gain = np.abs(gradients) * np.abs(moved_to - points)
+    movable = gain > np.broadcast_to(np.asarray(least_gain, dtype=float), radii.shape)[:, None]
+    blocks = []
+    for j in range(points.shape[1]):
+        moved = points.copy()
+        moved[:, j] = moved_to[:, j]
+        moved[~movable[:, j]] = np.nan
+        blocks.append(moved)
+    return np.vstack(blocks)
 
 
 def parallel_tangent_steps(points, earlier, boxes):
@@ -208,6 +251,13 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None, smo
         direction = np.where(side == 1, 1.0, -1.0)
         proposals = [gradient_steps(points, certifier.gradients[o, a, side, k], box, direction, radius[o, a, side, k]),
                      parallel_tangent_steps(points, previous[o, a, side, k, 1], box)]
+        # Bounds whose gradient step fell before (a shrunk radius) also move one coordinate at a time,
+        # along the coordinates whose move promises more than the tolerance.
+        failed = radius[o, a, side, k] < INITIAL_RADIUS
+        if np.any(failed):
+            proposals.append(compass_steps(points[failed], certifier.gradients[o, a, side, k][failed], box[failed],
+                                           direction[failed], radius[o, a, side, k][failed],
+                                           least_gain=tolerance * certifier.scale[o[failed]]))
         if "e_sum" in names:
             # Minima of e_sum also step towards e1 = e2 = 0, all at once.
             o, a, side, k = active[(active[:, 0] == names.index("e_sum")) & (active[:, 2] == 0)].T
