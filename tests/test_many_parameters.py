@@ -5,7 +5,9 @@
   one ``scipy.optimize.linprog`` per problem, up to 22 variables;
 * sensitivities in passes of at most 4 directions against single-direction
   runs and finite differences, with no kernel of more directions built;
-* the corner ranking against a brute-force sort, and the corner ascent and
+* the corner ranking against a brute-force sort; its stored sensitivities,
+  which the certification takes at incumbents that are corners, equal to its
+  own runs' on a synthetic response; the corner ascent and
   ranked edges on a synthetic response of 8 and 14 parameters whose supremum
   is known: it sits at a switching surface that edges cut, reached as one
   coordinate tends to the surface from below;
@@ -22,6 +24,7 @@ from scipy.optimize import linprog
 
 import uncertainty
 from uncertainty import edge_ranking, lanes
+from uncertainty.certify import BoundCertifier
 from uncertainty.edge_ranking import VertexRanking, search_corners_and_edges
 from uncertainty.envelope import Envelope, output_values
 from uncertainty.parameters import INDEX, PARAMETERS
@@ -159,6 +162,66 @@ def test_stored_gradients_move_with_their_corners():
     assert not held[:, 0, :, 1, 0].any() and held[:, 0, :, 1, 1:].all() and held[:, 0, :, 0].all()
 
 
+def test_corners_run_in_chunks_by_horizon_each_as_far_as_its_last_entry():
+    ids = np.array([7, 3, 7, 9, 3, 1, 9, 4])
+    instants = np.array([5, 2, 40, 0, 1, 30, 3, 2])
+    chunks, horizons = edge_ranking._chunks_by_horizon(ids, instants, size=2)
+    # Horizons: 9 -> 3, 3 -> 2, 4 -> 2, 1 -> 30, 7 -> 40; in that order (ties by id), two a chunk, each sorted.
+    assert [chunk.tolist() for chunk in chunks] == [[3, 4], [1, 9], [7]]
+    assert [horizon.tolist() for horizon in horizons] == [[2, 2], [30, 3], [40]]
+    assert sorted(np.concatenate(chunks).tolist()) == sorted(set(ids.tolist()))
+
+
+def test_stored_sensitivities_are_found_at_incumbents_that_are_corners_holding_their_entry():
+    rng = np.random.default_rng(4)
+    ranking = VertexRanking(2, 1, 5, top=2)
+    points = np.unique(rng.integers(0, 2, size=(30, 6)).astype(float), axis=0)
+    ranking.add(0, points, rng.normal(size=(len(points), 2, 5)))
+    entries = np.argwhere(ranking.ids >= 0)
+    ids = ranking.ids[tuple(entries.T)]
+    # Sensitivities that name their corner and entry: gradient = id, e = (id, instant), de = slot.
+    ranking.store_gradients(entries[:-1], ids[:-1, None] * np.ones((1, 6)),
+                            np.column_stack([ids[:-1], entries[:-1, 2]]).astype(float),
+                            entries[:-1, 4, None, None] * np.ones((1, 2, 6)))
+    ranking.store_gradients(entries[-1:], np.ones((1, 6)))  # a gradient alone: not enough for the certification
+    o, a, k, side, slot = entries.T
+    incumbents = np.array(ranking.points)[ids]
+    covered, e, de, gradient = ranking.sensitivities_at(o, a, side, k, incumbents)
+    assert covered[:-1].all() and not covered[-1]
+    np.testing.assert_array_equal(gradient[:, 0], ids[:-1])
+    np.testing.assert_array_equal(e, np.column_stack([ids[:-1], k[:-1]]))
+    np.testing.assert_array_equal(de[:, 0, 0], slot[:-1])
+    # An incumbent that is no corner of the level, or a corner that does not hold the bound's entry: not covered.
+    other = ranking.ids[0, 0, 0, 1, 0]
+    stranger = np.flatnonzero(~np.isin(np.arange(len(ranking.points)), ranking.ids[0, 0, 0, 1]))[0]
+    covered, *_ = ranking.sensitivities_at(np.array([0, 0, 0]), np.array([0, 0, 0]), np.array([1, 1, 1]),
+                                           np.array([0, 0, 0]), np.array([np.full(6, 0.5), ranking.points[stranger],
+                                                                          ranking.points[other]]))
+    assert covered.tolist() == [False, False, True]
+    # A better corner added later moves the stored ones to the next slot, with their sensitivities.
+    ranking.add(0, np.array([[0.5] * 6]), np.full((1, 2, 5), 10.0))
+    covered, e, _, gradient = ranking.sensitivities_at(np.array([0]), np.array([0]), np.array([1]), np.array([0]),
+                                                       ranking.points[other][None])
+    assert covered.tolist() == [True] and gradient[0, 0] == other and e[0, 0] == other
+
+
+def test_the_certification_takes_the_corners_sensitivities_as_its_own_runs_give_them():
+    n_vars = 8
+    rng = np.random.default_rng(5)
+    study = SyntheticStudy(n_vars, rng.normal(size=(4, n_vars)) * 0.01)
+    nominal = output_values(synthetic_raw(study.scenario.robot[None], study.coefficients)[0], study.outputs)[0]
+    *_, ranking = search_corners_and_edges(study, study.boxes, [0], nominal, np.array([True, True]))
+    certifiers = [BoundCertifier(study, study.boxes, [0]) for _ in range(2)]
+    runs = []
+    for certifier, known in zip(certifiers, (None, ranking.sensitivities_at)):
+        before = study.n_simulations
+        certifier.refresh(known=known)
+        runs.append(study.n_simulations - before)
+    for name in ("gains", "gradients", "errors", "error_jacobians"):
+        np.testing.assert_array_equal(getattr(certifiers[1], name), getattr(certifiers[0], name))
+    assert runs[1] < runs[0] / 2
+
+
 #: The synthetic switching surface: x0 = SURFACE + TILT x1.
 SURFACE, TILT, CAP = 0.3, 0.1, 1e-12
 
@@ -218,9 +281,14 @@ class SyntheticStudy:
             values, raw, _ = self._values(points)
             yield points, values, raw
 
-    def sensitivity_batches(self, batches):
+    def sensitivity_batches(self, batches, horizons=None):
+        """Like the study's: with ``horizons``, outputs and gradients after each point's horizon are NaN."""
+        horizons = iter(horizons) if horizons is not None else None
         for points in batches:
             _, raw, gradient = self._values(points)
+            if horizons is not None:
+                after = np.arange(raw.shape[1])[None, :] > np.asarray(next(horizons))[:, None]
+                raw[after], gradient[after] = np.nan, np.nan
             yield points, raw, gradient
 
 
@@ -233,7 +301,7 @@ def test_ranked_edges_find_the_supremum_at_a_switching_surface(n_vars):
     study = SyntheticStudy(n_vars, coefficients)
     lower_outputs = np.array([True, True])
     nominal = output_values(synthetic_raw(study.scenario.robot[None], coefficients)[0], study.outputs)[0]
-    counts, _, _ = search_corners_and_edges(study, study.boxes, [0], nominal, lower_outputs)
+    counts, _, _, _ = search_corners_and_edges(study, study.boxes, [0], nominal, lower_outputs)
     bounds = study.envelope.bounds[:, 0]
     # Linear bounds: the corners the coefficients' signs point to.
     for k in (0, 2):

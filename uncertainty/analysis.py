@@ -312,16 +312,18 @@ def _polish(study, certifier, boxes, budget, progress):
     return n_polished, n_improved
 
 
-def _certify_and_polish(study, boxes, levels, budget, progress, timer):
+def _certify_and_polish(study, boxes, levels, budget, progress, timer, known=None):
     """Certify every bound's incumbent, refine the uncertified ones, polish the worst (``_polish``).
 
-    Returns the certifier (with every bound's gradient at its incumbent) and the
-    counts of ``meta.json``; each stage's time goes to ``timer``.
+    ``known``: sensitivities at incumbents computed before
+    (``BoundCertifier.refresh``).  Returns the certifier (with every bound's
+    gradient at its incumbent) and the counts of ``meta.json``; each stage's
+    time goes to ``timer``.
     """
     envelope = study.envelope
     certifier = BoundCertifier(study, boxes, levels)
     with timer("certification"):
-        certifier.refresh()
+        certifier.refresh(known=known)
     progress("certification", 1, 1)
     n_bounds = len(study.outputs) * len(levels) * 2 * envelope.bounds.shape[2]
     uncertified_at_start = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
@@ -410,11 +412,11 @@ def analyze(scenario, progress=None, polish_budget=20, stages=STAGES):
     report("seeds (nominal, box edges)", 1, 1)
     segments = {"simulations": 0, "at_floor": 0}
     ranked = {}
-    starts = start_values = None
+    starts = start_values = ranking = None
     if lattice is None and levels and "segments" in stages:
         # Too many parameters for every edge: corners and the edges the gradients rank.
         with timer("ranked_edges"):
-            ranked, starts, start_values = search_corners_and_edges(study, boxes, levels, nominal_values[0],
+            ranked, starts, start_values, ranking = search_corners_and_edges(study, boxes, levels, nominal_values[0],
                                                                     lower_outputs, progress=report)
     elif lattice is not None:
         if "segments" in stages:
@@ -439,7 +441,8 @@ def analyze(scenario, progress=None, polish_budget=20, stages=STAGES):
     counts = {"bounds": 0, "certified": 0, "polished": 0, "improved_by_polish": 0, "uncertified_left": None}
     gradients = None
     if scenario.analysis.polish and "certification" in stages:
-        certifier, counts = _certify_and_polish(study, boxes, levels, polish_budget, report, timer)
+        known = ranking.sensitivities_at if ranking is not None else None
+        certifier, counts = _certify_and_polish(study, boxes, levels, polish_budget, report, timer, known)
         gradients = certifier.gradients.transpose(0, 1, 3, 2, 4)
     with timer("contributions"):
         if gradients is None:

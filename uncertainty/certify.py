@@ -117,10 +117,20 @@ class BoundCertifier:
         self.error_jacobians = np.zeros(self.gains.shape + (2, n_vars))
         self.gradients = np.zeros(self.gains.shape + (n_vars,))
 
-    def refresh(self, mask=None):
+    def refresh(self, mask=None, known=None):
         """Recompute the gains of the bounds in ``mask`` (o, a, side, k), or of all.
 
         From the incumbents' sensitivities (``incumbent_sensitivities``).
+
+        Parameters
+        ----------
+        mask : ndarray of bool, shaped like ``gains``, optional
+        known : callable, optional
+            ``known(o, a, side, k, points)`` returns, for bounds whose incumbents'
+            sensitivities were computed before (at the same points and instants,
+            so the same numbers), ``(covered, e, de, gradient)`` as
+            ``uncertainty.edge_ranking.VertexRanking.sensitivities_at`` does;
+            only the other bounds' incumbents are run.
         """
         envelope = self.study.envelope
         if mask is None:
@@ -140,17 +150,23 @@ class BoundCertifier:
             return
         o, a, side, k = selected.T
         points = envelope.arguments[o, a, k, side]
-        is_sum = np.array([name == "e_sum" for name in names])[o]
-        direction = np.where(side == 1, 1.0, -1.0)
+        if known is not None:
+            covered, e, de, gradient = known(o, a, side, k, points)
+            self._take(o[covered], a[covered], side[covered], k[covered], points[covered], e, de, gradient)
+            o, a, side, k, points = o[~covered], a[~covered], side[~covered], k[~covered], points[~covered]
         for chunk, e, de, gradient in incumbent_sensitivities(self.study, o, a, side, k):
-            where = tuple(column[chunk] for column in (o, a, side, k))
-            self.errors[where], self.error_jacobians[where], self.gradients[where] = e, de, gradient
-            gains = first_order_gains(points[chunk], gradient, self.boxes[a[chunk]], direction[chunk]) / \
-                self.scale[o[chunk]]
-            minimum_of_sum = is_sum[chunk] & (direction[chunk] < 0)
-            # |e1| + |e2| >= 0: a minimum cannot fall by more than its value.
-            value = np.abs(e).sum(axis=1) / self.scale[o[chunk]]
-            gains = np.where(minimum_of_sum, np.minimum(gains, value), gains)
-            kink = minimum_of_sum & np.any(np.abs(e) < 1e-14, axis=1) & np.any(np.abs(de).sum(axis=2) > 0, axis=1)
-            self.gains[where] = np.where(kink, np.inf, gains)
+            self._take(o[chunk], a[chunk], side[chunk], k[chunk], points[chunk], e, de, gradient)
+
+    def _take(self, o, a, side, k, points, e, de, gradient):
+        """Keep the errors, their Jacobian and the objective's gradient at the bounds' incumbents; set their gains."""
+        where = (o, a, side, k)
+        self.errors[where], self.error_jacobians[where], self.gradients[where] = e, de, gradient
+        direction = np.where(side == 1, 1.0, -1.0)
+        gains = first_order_gains(points, gradient, self.boxes[a], direction) / self.scale[o]
+        minimum_of_sum = (np.asarray(self.study.outputs)[o] == "e_sum") & (direction < 0)
+        # |e1| + |e2| >= 0: a minimum cannot fall by more than its value.
+        value = np.abs(e).sum(axis=1) / self.scale[o]
+        gains = np.where(minimum_of_sum, np.minimum(gains, value), gains)
+        kink = minimum_of_sum & np.any(np.abs(e) < 1e-14, axis=1) & np.any(np.abs(de).sum(axis=2) > 0, axis=1)
+        self.gains[where] = np.where(kink, np.inf, gains)
 

@@ -99,18 +99,68 @@ class VertexRanking:
         self.keep_output = keep_output
         #: Per corner, its values of output ``keep_output`` at every instant (single precision), if asked.
         self.kept = []
-        #: Per entry, the gradient of its objective's output at its corner, once computed (``store_gradients``).
-        self.gradients = None
+        #: Per entry, once computed (``store_gradients``): the gradient of its objective's output at its
+        #: corner, then (where given) e1, e2 and their gradients there, packed (n_vars + 2 + 2 n_vars).
+        self._stored = None
         self.has_gradient = np.zeros(shape, dtype=bool)
+        #: Entries whose errors and error gradients are stored too (``sensitivities_at``).
+        self.has_errors = np.zeros(shape, dtype=bool)
         self._known = {}
 
-    def store_gradients(self, entries, gradients):
-        """Keep the gradients (m, n_vars) of the entries (m, 5): (output, level, instant, side, slot)."""
-        if self.gradients is None:
-            self.gradients = np.zeros(self.ids.shape + (gradients.shape[1],), dtype=np.float32)
+    @property
+    def gradients(self):
+        """Per entry, the gradient of its objective's output at its corner (where ``has_gradient``), or None."""
+        return None if self._stored is None else self._stored[..., :self._n_vars]
+
+    def store_gradients(self, entries, gradients, errors=None, error_jacobians=None):
+        """Keep the gradients (m, n_vars) of the entries (m, 5): (output, level, instant, side, slot).
+
+        With ``errors`` (m, 2) and ``error_jacobians`` (m, 2, n_vars), e1, e2 and
+        their gradients at the entries' corners and instants, kept for ``sensitivities_at``.
+        """
+        m, n_vars = gradients.shape
+        if self._stored is None:
+            self._n_vars = n_vars
+            self._stored = np.zeros(self.ids.shape + (3 * n_vars + 2,))
         where = tuple(entries.T)
-        self.gradients[where] = gradients
+        self._stored[where + (slice(0, n_vars),)] = gradients
         self.has_gradient[where] = True
+        if errors is not None:
+            self._stored[where + (slice(n_vars, n_vars + 2),)] = errors
+            self._stored[where + (slice(n_vars + 2, None),)] = np.asarray(error_jacobians).reshape(m, 2 * n_vars)
+            self.has_errors[where] = True
+
+    def sensitivities_at(self, o, a, side, k, points):
+        """The stored sensitivities of bounds whose incumbent is a corner holding their entry.
+
+        Parameters
+        ----------
+        o, a, side, k : ndarray (m,) of int
+            The bounds: output, level, lower (0) or upper (1), instant.
+        points : ndarray (m, n_vars)
+            Their incumbents.
+
+        Returns
+        -------
+        (numpy.ndarray, numpy.ndarray, numpy.ndarray, numpy.ndarray)
+            ``covered`` (m,) bool: the incumbent is a corner of level a whose
+            entry for the bound holds its errors; and for the covered bounds
+            (e1, e2) (c, 2), their gradients (c, 2, n_vars) and the gradient
+            of the bound's output (c, n_vars), as the corner's sensitivity run gave them.
+        """
+        n_vars = np.shape(points)[1]
+        covered = np.zeros(len(o), dtype=bool)
+        if self._stored is None or len(o) == 0:
+            return covered, np.empty((0, 2)), np.empty((0, 2, n_vars)), np.empty((0, n_vars))
+        keys, inverse = np.unique(np.column_stack([a, points]), axis=0, return_inverse=True)
+        corner = np.array([self._known.get((int(key[0]), np.ascontiguousarray(key[1:]).tobytes()), -1)
+                           for key in keys], dtype=np.int64)[inverse.ravel()]
+        holds = (self.ids[o, a, k, side] == corner[:, None]) & self.has_errors[o, a, k, side] & (corner[:, None] >= 0)
+        covered = holds.any(axis=1)
+        slot = np.argmax(holds, axis=1)[covered]
+        stored = self._stored[o[covered], a[covered], k[covered], side[covered], slot]
+        return (covered, stored[:, n_vars:n_vars + 2], stored[:, n_vars + 2:].reshape(-1, 2, n_vars),
+                stored[:, :n_vars])
 
     def known(self, a, point):
         """Whether ``point`` has been added as a corner of level ``a``."""
@@ -154,11 +204,14 @@ class VertexRanking:
             has = np.concatenate([self.has_gradient[:, a, :, side], np.zeros(candidates.shape[:-1] + (n_new,),
                                                                              dtype=bool)], axis=-1)
             self.has_gradient[:, a, :, side] = np.take_along_axis(has, order, axis=-1)
-            if self.gradients is not None:
-                old = self.gradients[:, a, :, side]
+            has = np.concatenate([self.has_errors[:, a, :, side], np.zeros(candidates.shape[:-1] + (n_new,),
+                                                                           dtype=bool)], axis=-1)
+            self.has_errors[:, a, :, side] = np.take_along_axis(has, order, axis=-1)
+            if self._stored is not None:
+                old = self._stored[:, a, :, side]
                 padded = np.concatenate([old, np.zeros(old.shape[:-2] + (n_new, old.shape[-1]), dtype=old.dtype)],
                                         axis=-2)
-                self.gradients[:, a, :, side] = np.take_along_axis(padded, order[..., None], axis=-2)
+                self._stored[:, a, :, side] = np.take_along_axis(padded, order[..., None], axis=-2)
 
 
 def _add_corners(study, ranking, a, points):
@@ -182,12 +235,48 @@ def _objective_gradients(study, y, dy, rows_of_bounds, instants):
     return output_gradients(np.asarray(study.outputs)[output], y[point, instants, 0:2], dy[point, instants])
 
 
+def _store_entries(study, ranking, entries, vertex, chunk, y, dy):
+    """Store, for the entries (m, 5) held by corners ``vertex`` of a batch ``chunk``, their sensitivities there.
+
+    Returns the gradients (m, n_vars) of the entries' outputs.
+    """
+    point, k = np.searchsorted(chunk, vertex), entries[:, 2]
+    gradient = _objective_gradients(study, y, dy, (point, entries[:, 0]), k)
+    ranking.store_gradients(entries, gradient, y[point, k, 0:2], dy[point, k, 0:2])
+    return gradient
+
+
 def _bounds_at(ranking, slots, vertex_ids):
     """Entries (o, a, k, side, slot) of the ranking whose corner is one of ``vertex_ids``, and which one."""
     selected = ranking.ids[..., :slots]
     where = np.isin(selected, vertex_ids)
     entries = np.argwhere(where)
     return entries, selected[where]
+
+
+def _chunks_by_horizon(ids, instants, size):
+    """Corner ids in chunks of at most ``size`` for sensitivity runs, each run only as far as it is needed.
+
+    ``ids`` and ``instants`` pair every entry that needs a corner's gradient with
+    its instant.  A corner's run goes to the last instant of its entries (its
+    outputs up to there equal those of its whole run, simulated before): the
+    corners are chunked in the order of those horizons, each chunk sorted by id.
+
+    Returns
+    -------
+    (list of ndarray, list of ndarray)
+        The chunks of distinct ids and, beside each, the horizon of every id in it.
+    """
+    vertices, inverse = np.unique(ids, return_inverse=True)
+    horizon = np.zeros(len(vertices), dtype=np.int64)
+    np.maximum.at(horizon, inverse.ravel(), instants)
+    order = np.argsort(horizon, kind="stable")
+    chunks, horizons = [], []
+    for s in range(0, len(order), size):
+        part = np.sort(order[s:s + size])  # the vertices are sorted, so each chunk is
+        chunks.append(vertices[part])
+        horizons.append(horizon[part])
+    return chunks, horizons
 
 
 def _corner_ascent(study, ranking, boxes, levels, lower_outputs, progress):
@@ -216,23 +305,24 @@ def _corner_ascent(study, ranking, boxes, levels, lower_outputs, progress):
     ascended = set()
     for round_ in range(1, ASCENT_ROUNDS + 1):
         best = np.unique(ranking.ids[..., 0][ranking.ids[..., 0] >= 0])
-        best = np.array([v for v in best if v not in ascended])
+        best = np.array([v for v in best if v not in ascended], dtype=np.int64)
         if best.size == 0:
             break
         ascended |= set(best.tolist())
         proposals = {a: [] for a in levels}
-        batch = points_per_batch(n_vars, n_instants)
-        chunks = [best[s:s + batch] for s in range(0, len(best), batch)]
-        runs = study.sensitivity_batches(np.array([ranking.points[v] for v in chunk]) for chunk in chunks)
+        # Each corner's gradients are needed up to the last instant of the entries it holds.
+        held = np.isin(ranking.ids, best)
+        chunks, horizons = _chunks_by_horizon(ranking.ids[held], np.argwhere(held)[:, 2],
+                                              points_per_batch(n_vars, n_instants))
+        runs = study.sensitivity_batches((np.array([ranking.points[v] for v in chunk]) for chunk in chunks),
+                                         horizons=horizons)
         for chunk, (_, y, dy) in zip(chunks, runs):
             sensitivity_runs += len(chunk)
             # Every entry these corners hold keeps its gradient (for the ranked edges); the best ones ascend.
             entries, vertex = _bounds_at(ranking, ranking.ids.shape[-1], chunk)
             keep = (entries[:, 3] == 1) | lower_outputs[entries[:, 0]]
             entries, vertex = entries[keep], vertex[keep]
-            gradient = _objective_gradients(study, y, dy, (np.searchsorted(chunk, vertex), entries[:, 0]),
-                                            entries[:, 2])
-            ranking.store_gradients(entries, gradient)
+            gradient = _store_entries(study, ranking, entries, vertex, chunk, y, dy)
             best_slot = entries[:, 4] == 0
             entries, vertex, gradient = entries[best_slot], vertex[best_slot], gradient[best_slot]
             o, a_, side = entries[:, 0], entries[:, 1], entries[:, 3]
@@ -268,25 +358,24 @@ def _ranked_edges(study, ranking, boxes, levels, lower_outputs):
     served = ranking.ids >= 0
     served[~lower_outputs, :, :, 0] = False  # lower bounds not searched here
     missing = served & ~ranking.has_gradient
-    vertices = np.unique(ranking.ids[missing])
     n_instants = envelope.bounds.shape[2]
-    batch = points_per_batch(n_vars, n_instants)
-    chunks = [vertices[s:s + batch] for s in range(0, len(vertices), batch)]
-    runs = study.sensitivity_batches(np.array([ranking.points[v] for v in chunk]) for chunk in chunks)
+    chunks, horizons = _chunks_by_horizon(ranking.ids[missing], np.argwhere(missing)[:, 2],
+                                          points_per_batch(n_vars, n_instants))
+    runs = study.sensitivity_batches((np.array([ranking.points[v] for v in chunk]) for chunk in chunks),
+                                     horizons=horizons)
     n_runs = 0
     for chunk, (_, y, dy) in zip(chunks, runs):
         n_runs += len(chunk)
         entries, vertex = _bounds_at(ranking, ranking.ids.shape[-1], chunk)
         keep = missing[tuple(entries.T)]
         entries, vertex = entries[keep], vertex[keep]
-        ranking.store_gradients(entries, _objective_gradients(study, y, dy, (np.searchsorted(chunk, vertex),
-                                                                             entries[:, 0]), entries[:, 2]))
+        _store_entries(study, ranking, entries, vertex, chunk, y, dy)
     edges = {a: [] for a in levels}
     entries = np.argwhere(served)
     if len(entries):
         o, a_, k, side, slot = entries.T
         vertex = ranking.ids[served]
-        gradient = ranking.gradients[served].astype(float)
+        gradient = ranking.gradients[served]
         sign = np.where(side == 1, 1.0, -1.0)
         value = ranking.objective[served]
         incumbent = sign * envelope.bounds[o, a_, k, side]
@@ -369,13 +458,15 @@ def search_corners_and_edges(study, boxes, levels, base, lower_outputs, progress
 
     Returns
     -------
-    (dict, numpy.ndarray, numpy.ndarray)
+    (dict, numpy.ndarray, numpy.ndarray, VertexRanking)
         Counts (``corners``, ``corner_simulations``, ``ascent_sensitivity_runs``,
         ``ranked_edges``, ``edge_simulations``, ``edge_sensitivity_runs``,
         ``edge_intervals_at_floor``); the starting points of the zero-error
         search, the distinct corners among the best for a minimum of e_sum and
         the points of the edges' first lattice (None without e_sum), and their
-        e_sum at every instant (single precision).
+        e_sum at every instant (single precision); the ranking, whose
+        ``sensitivities_at`` spares the certification a run at every incumbent
+        that is a corner whose sensitivities were computed here.
     """
     envelope = study.envelope
     n_vars = len(study.indices)
@@ -397,15 +488,15 @@ def search_corners_and_edges(study, boxes, levels, base, lower_outputs, progress
     counts["edge_simulations"], counts["edge_intervals_at_floor"], points, values = _search_edges(
         study, edges, base, lower_outputs, progress, keep_output=o_sum)
     if o_sum is None:
-        return counts, None, None
+        return counts, None, None, ranking
     # Starting points of the zero-error search: the best corners for a minimum of e_sum and the edges' lattice.
     ids = np.unique(ranking.ids[o_sum, :, :, 0][ranking.ids[o_sum, :, :, 0] >= 0])
     if ids.size == 0 and points is None:
-        return counts, None, None
+        return counts, None, None, ranking
     starts = [np.array([ranking.points[v] for v in ids]).reshape(-1, n_vars)]
     start_values = [np.array([ranking.kept[v] for v in ids]).reshape(len(ids), envelope.bounds.shape[2])]
     if points is not None:
         starts.append(points)
         start_values.append(values)
     starts, first = np.unique(np.vstack(starts), axis=0, return_index=True)
-    return counts, starts, np.vstack(start_values)[first]
+    return counts, starts, np.vstack(start_values)[first], ranking
