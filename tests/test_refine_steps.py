@@ -132,6 +132,11 @@ class _RidgeStudy:
         self.envelope.update(np.atleast_2d(points), values)
         return values, None
 
+    def simulate_batches(self, batches):
+        for points in batches:
+            values, raw = self.simulate(points)
+            yield points, values, raw
+
 
 class _RidgeCertifier:
     """The first-order test of ``uncertainty.certify.BoundCertifier``, from the analytic gradients."""

@@ -416,8 +416,8 @@ def analyze(scenario, progress=None, polish_budget=20, stages=STAGES):
     if lattice is None and levels and "segments" in stages:
         # Too many parameters for every edge: corners and the edges the gradients rank.
         with timer("ranked_edges"):
-            ranked, starts, start_values, ranking = search_corners_and_edges(study, boxes, levels, nominal_values[0],
-                                                                    lower_outputs, progress=report)
+            ranked, starts, start_values, ranking = search_corners_and_edges(
+                study, boxes, levels, nominal_values[0], lower_outputs, progress=report)
     elif lattice is not None:
         if "segments" in stages:
             with timer("segments"):

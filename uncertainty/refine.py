@@ -272,7 +272,9 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None, smo
         before = envelope.bounds.copy()
         incumbents = envelope.arguments.transpose(0, 1, 3, 2, 4).copy()
         points = np.unique(proposals, axis=0)
-        study.simulate(points)
+        # In batches: thousands of whole runs at once would hold their outputs all together.
+        for _ in study.simulate_batches(points[s:s + CHUNK] for s in range(0, len(points), CHUNK)):
+            pass
         n_simulated += len(points)
         changed = (envelope.bounds != before).transpose(0, 1, 3, 2)
         n_improved += int(changed.sum())
