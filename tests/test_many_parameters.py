@@ -155,7 +155,8 @@ def test_stored_gradients_move_with_their_corners():
     points = np.unique(rng.integers(0, 2, size=(30, 6)).astype(float), axis=0)
     ranking.add(0, points, rng.normal(size=(len(points), 2, 5)))
     first = np.argwhere(ranking.ids >= 0)
-    ranking.store_gradients(first, ranking.ids[tuple(first.T)][:, None] * np.ones((1, 6)))  # gradient = its id
+    ranking.store_gradients(first, ranking.ids[tuple(first.T)][:, None] * np.ones((1, 6)),  # gradient = its id
+                            np.zeros((len(first), 2)), np.zeros((len(first), 2, 6)))
     ranking.add(0, np.array([[0.5] * 6]), np.full((1, 2, 5), 10.0))  # the best of every maximum, worst minimum
     held = ranking.has_gradient
     np.testing.assert_array_equal(ranking.gradients[held][:, 0], ranking.ids[held])
@@ -183,7 +184,7 @@ def test_stored_sensitivities_are_found_at_incumbents_that_are_corners_holding_t
     ranking.store_gradients(entries[:-1], ids[:-1, None] * np.ones((1, 6)),
                             np.column_stack([ids[:-1], entries[:-1, 2]]).astype(float),
                             entries[:-1, 4, None, None] * np.ones((1, 2, 6)))
-    ranking.store_gradients(entries[-1:], np.ones((1, 6)))  # a gradient alone: not enough for the certification
+    # The last entry's corner has no sensitivities stored for it: not covered.
     o, a, k, side, slot = entries.T
     incumbents = np.array(ranking.points)[ids]
     covered, e, de, gradient = ranking.sensitivities_at(o, a, side, k, incumbents)

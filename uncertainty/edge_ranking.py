@@ -100,11 +100,9 @@ class VertexRanking:
         #: Per corner, its values of output ``keep_output`` at every instant (single precision), if asked.
         self.kept = []
         #: Per entry, once computed (``store_gradients``): the gradient of its objective's output at its
-        #: corner, then (where given) e1, e2 and their gradients there, packed (n_vars + 2 + 2 n_vars).
+        #: corner, then e1, e2 and their gradients there, packed (n_vars + 2 + 2 n_vars).
         self._stored = None
         self.has_gradient = np.zeros(shape, dtype=bool)
-        #: Entries whose errors and error gradients are stored too (``sensitivities_at``).
-        self.has_errors = np.zeros(shape, dtype=bool)
         self._known = {}
 
     @property
@@ -112,11 +110,12 @@ class VertexRanking:
         """Per entry, the gradient of its objective's output at its corner (where ``has_gradient``), or None."""
         return None if self._stored is None else self._stored[..., :self._n_vars]
 
-    def store_gradients(self, entries, gradients, errors=None, error_jacobians=None):
-        """Keep the gradients (m, n_vars) of the entries (m, 5): (output, level, instant, side, slot).
+    def store_gradients(self, entries, gradients, errors, error_jacobians):
+        """Keep the sensitivities of the entries (m, 5): (output, level, instant, side, slot).
 
-        With ``errors`` (m, 2) and ``error_jacobians`` (m, 2, n_vars), e1, e2 and
-        their gradients at the entries' corners and instants, kept for ``sensitivities_at``.
+        ``gradients`` (m, n_vars) of the entries' outputs, ``errors`` (m, 2) and
+        ``error_jacobians`` (m, 2, n_vars): e1, e2 and their gradients, at the
+        entries' corners and instants (for ``sensitivities_at``).
         """
         m, n_vars = gradients.shape
         if self._stored is None:
@@ -124,11 +123,9 @@ class VertexRanking:
             self._stored = np.zeros(self.ids.shape + (3 * n_vars + 2,))
         where = tuple(entries.T)
         self._stored[where + (slice(0, n_vars),)] = gradients
+        self._stored[where + (slice(n_vars, n_vars + 2),)] = errors
+        self._stored[where + (slice(n_vars + 2, None),)] = np.asarray(error_jacobians).reshape(m, 2 * n_vars)
         self.has_gradient[where] = True
-        if errors is not None:
-            self._stored[where + (slice(n_vars, n_vars + 2),)] = errors
-            self._stored[where + (slice(n_vars + 2, None),)] = np.asarray(error_jacobians).reshape(m, 2 * n_vars)
-            self.has_errors[where] = True
 
     def sensitivities_at(self, o, a, side, k, points):
         """The stored sensitivities of bounds whose incumbent is a corner holding their entry.
@@ -144,7 +141,7 @@ class VertexRanking:
         -------
         (numpy.ndarray, numpy.ndarray, numpy.ndarray, numpy.ndarray)
             ``covered`` (m,) bool: the incumbent is a corner of level a whose
-            entry for the bound holds its errors; and for the covered bounds
+            entry for the bound holds its sensitivities; and for the covered bounds
             (e1, e2) (c, 2), their gradients (c, 2, n_vars) and the gradient
             of the bound's output (c, n_vars), as the corner's sensitivity run gave them.
         """
@@ -155,7 +152,7 @@ class VertexRanking:
         keys, inverse = np.unique(np.column_stack([a, points]), axis=0, return_inverse=True)
         corner = np.array([self._known.get((int(key[0]), np.ascontiguousarray(key[1:]).tobytes()), -1)
                            for key in keys], dtype=np.int64)[inverse.ravel()]
-        holds = (self.ids[o, a, k, side] == corner[:, None]) & self.has_errors[o, a, k, side] & (corner[:, None] >= 0)
+        holds = (self.ids[o, a, k, side] == corner[:, None]) & self.has_gradient[o, a, k, side] & (corner[:, None] >= 0)
         covered = holds.any(axis=1)
         slot = np.argmax(holds, axis=1)[covered]
         stored = self._stored[o[covered], a[covered], k[covered], side[covered], slot]
@@ -204,9 +201,6 @@ class VertexRanking:
             has = np.concatenate([self.has_gradient[:, a, :, side], np.zeros(candidates.shape[:-1] + (n_new,),
                                                                              dtype=bool)], axis=-1)
             self.has_gradient[:, a, :, side] = np.take_along_axis(has, order, axis=-1)
-            has = np.concatenate([self.has_errors[:, a, :, side], np.zeros(candidates.shape[:-1] + (n_new,),
-                                                                           dtype=bool)], axis=-1)
-            self.has_errors[:, a, :, side] = np.take_along_axis(has, order, axis=-1)
             if self._stored is not None:
                 old = self._stored[:, a, :, side]
                 padded = np.concatenate([old, np.zeros(old.shape[:-2] + (n_new, old.shape[-1]), dtype=old.dtype)],
