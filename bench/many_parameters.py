@@ -12,7 +12,8 @@ its own, read by ``os.wait4``):
   the worst differences go ("short": the analysis' bound lies inside the
   reference's; "beyond": outside, i.e. the reference missed it);
 * the first-run compilation of the ``all`` scenario's kernels (the roll-outs,
-  the sensitivity kernel, the IPOPT polish) in an empty cache directory.
+  the sensitivity kernels, the adjoint sweeps, the IPOPT polish) in an empty
+  cache directory.
 
 Before any analysis is timed, every kernel and IPOPT polish the analyses load
 is built into (or found in) the cache, so that no analysis time includes a build.
@@ -148,8 +149,8 @@ def run():
         with tempfile.TemporaryDirectory() as cache:
             compiled, wall, cpu = _child(_COMPILE, ["all"], {"FIVEBAR_CACHE_DIR": cache})
         notes.append(f"first-run compilation of the 'all' scenario's kernels in an empty cache: "
-                     f"{compiled['total']:.1f} s wall ({compiled['kernels']:.1f} s roll-outs and sensitivity "
-                     f"kernel, the rest the IPOPT polish), {cpu:.1f} s CPU (gcc included)")
+                     f"{compiled['total']:.1f} s wall ({compiled['kernels']:.1f} s the roll-outs, sensitivity "
+                     f"kernels and adjoint sweeps, the rest the IPOPT polish), {cpu:.1f} s CPU (gcc included)")
         notes.append(f"top 3 shares of the 'all' scenario:\n{runs['all'][0]['table']}")
     notes.append("error: over outputs, alpha = 0 and 0.5 and the reference's instants (all for 8 and 12, 20 for "
                  "'all'), |bound - reference| / the reference's peak width; short = inside the reference, beyond = "

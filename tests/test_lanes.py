@@ -196,7 +196,7 @@ def test_portable_build_is_bit_identical_to_the_scalar_rollout(simulator, paper,
     monkeypatch.setattr(lanes, "VECTOR_FLAGS", lanes.VECTOR_FLAGS + ("-fno-such-option",))
     step, output = lanes.rollout_functions(True)
     with pytest.warns(UserWarning, match="vectorised build unavailable"):
-        kernel = lanes.LaneKernel("lanes_test", step, output, 6)
+        kernel = lanes.LaneKernel.from_functions("lanes_test", step, output, 6)
     assert not kernel.vectorised and list(tmp_path.glob("*.failed"))
     plants = friction_plants(paper, 10, np.random.default_rng(16))
     n_instants = simulator.settings.n_steps + 1

@@ -257,6 +257,7 @@ class SyntheticStudy:
     """What ``search_corners_and_edges`` uses of ``uncertainty.analysis.Study``, on ``synthetic_raw``."""
 
     outputs = ("e1", "e2")
+    adjoint = False  # every gradient from forward-sensitivity runs (``sensitivity_batches``)
 
     def __init__(self, n_vars, coefficients):
         self.indices = list(range(n_vars))

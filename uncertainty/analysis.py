@@ -34,7 +34,8 @@ import time
 
 import numpy as np
 
-from uncertainty import de, validity
+from uncertainty import adjoint, de, validity
+from uncertainty.adjoint import instant_gradients
 from uncertainty.certify import CERTIFY_TOLERANCE, BoundCertifier
 from uncertainty.contributions import first_order_contributions, incumbent_gradients
 from uncertainty.edge_ranking import search_corners_and_edges
@@ -95,8 +96,10 @@ class Study:
         self.indices = list(indices)
         self.outputs = scenario.analysis.outputs
         self.n_simulations = 0
-        #: Of those, runs with forward sensitivities.
+        #: Of those, runs with sensitivities (forward, or an adjoint sweep).
         self.n_sensitivity_runs = 0
+        #: Gradients at one instant per run by the adjoint sweep (``uncertainty.adjoint``), where cheaper.
+        self.adjoint = adjoint.preferred(self.indices)
 
     def plants(self, points):
         plants = np.tile(self.scenario.robot, (len(points), 1))
@@ -165,6 +168,9 @@ class Study:
             Errors (n, 2) and Jacobians (n, 2, n_vars).
         """
         points = np.atleast_2d(points)
+        if self.adjoint:
+            y, gradients = self.instant_sensitivities(points, instants)
+            return y[:, 0:2], gradients
         errors = np.empty((len(points), 2))
         jacobians = np.empty((len(points), 2, len(self.indices)))
         chunk = points_per_batch(len(self.indices), self.envelope.bounds.shape[2])
@@ -176,6 +182,39 @@ class Study:
             rows = np.arange(len(y))
             errors[part], jacobians[part] = y[rows, instants[part], 0:2], dy[rows, instants[part], 0:2, :]
         return errors, jacobians
+
+    def instant_sensitivities(self, points, instants, rows=None):
+        """Raw outputs of point i at instant ``instants[i]``; gradients of e1, e2 (and raw output ``rows[i]``) there.
+
+        By the adjoint sweep (``uncertainty.adjoint.instant_gradients``), in
+        chunks, each run while the caller's thread registers the one before.
+        The runs update the envelope (as far as they ran) and count as
+        simulations and sensitivity runs.
+
+        Returns
+        -------
+        (numpy.ndarray, numpy.ndarray)
+            Raw outputs (n, 6) and gradients (n, 2, n_vars) of e1, e2, or with
+            ``rows`` (n, 3, n_vars): then the third of raw output ``rows[i]``.
+        """
+        points = np.atleast_2d(points)
+        instants = np.asarray(instants, dtype=np.int64)
+        seeds = np.zeros((len(points), 2 if rows is None else 3, 6))
+        seeds[:, 0, 0] = seeds[:, 1, 1] = 1.0
+        if rows is not None:
+            seeds[np.arange(len(points)), 2, np.asarray(rows, dtype=np.int64)] = 1.0
+        y = np.empty((len(points), 6))
+        gradients = np.empty((len(points), seeds.shape[1], len(self.indices)))
+
+        def run(part):
+            return instant_gradients(self.simulator, self.plants(points[part]), instants[part], seeds[part])
+
+        parts = (slice(s, s + CHUNK) for s in range(0, len(points), CHUNK))
+        for part, (raw, y_at, gradient) in ahead(run, parts):
+            self._register(points[part], raw)
+            self.n_sensitivity_runs += len(raw)
+            y[part], gradients[part] = y_at, gradient[:, :, self.indices]
+        return y, gradients
 
     def raw_at(self, points, instants):
         """Simulate points (n, n_vars) in chunks, updating the envelope.

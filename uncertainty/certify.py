@@ -8,12 +8,16 @@ conditions of its box problem, to that tolerance.
 
 import numpy as np
 
-from uncertainty.envelope import output_gradients
-from uncertainty.sensitivity import points_per_batch
+from uncertainty.envelope import RAW_ROWS, output_gradients
+from uncertainty.sensitivity import pass_widths, points_per_batch
 
 #: A bound is certified when the first-order gain its incumbent could still make
 #: over the box is at most this fraction of the output's envelope peak.
 CERTIFY_TOLERANCE = 1e-4
+
+#: Adjoint sweeps that cost about one pass of forward sensitivities (``uncertainty.adjoint``): a
+#: point holding at most this many (instant, output) pairs per pass is swept, not run forward.
+SWEEPS_PER_PASS = 2
 
 #: Incumbents whose sensitivities are computed at once (about 0.5 MB each).
 CHUNK = 128
@@ -25,6 +29,11 @@ def incumbent_sensitivities(study, o, a, side, k, chunk=CHUNK):
     Each distinct incumbent is run once, with forward sensitivities, up to the
     last instant of the bounds it holds; runs of similar horizons share a batch
     of at most ``chunk`` points (so memory does not grow with their number).
+    Where the study takes gradients by the adjoint (``Study.adjoint``), an
+    incumbent that holds bounds at no more instants than a forward run would
+    take passes (``uncertainty.sensitivity.pass_widths``) has one adjoint sweep
+    per instant and output instead (``Study.instant_sensitivities``): a sweep
+    costs about one pass.
 
     Parameters
     ----------
@@ -40,6 +49,79 @@ def incumbent_sensitivities(study, o, a, side, k, chunk=CHUNK):
         those (e1, e2) (n, 2), d(e1, e2)/dx (n, 2, n_vars) and the gradient of
         the bound's output (n, n_vars) at the incumbent.
     """
+    if not study.adjoint:
+        yield from _forward_sensitivities(study, o, a, side, k, chunk)
+        return
+    unique, inverse = np.unique(study.envelope.arguments[o, a, k, side], axis=0, return_inverse=True)
+    swept, e, de, gradient = swept_sensitivities(study, inverse.ravel(), unique, k, np.asarray(study.outputs)[o])
+    if np.any(swept):
+        yield swept, e, de, gradient
+    forward = np.flatnonzero(~swept)
+    if forward.size:
+        for served, e, de, gradient in _forward_sensitivities(study, o[forward], a[forward], side[forward],
+                                                             k[forward], chunk):
+            mask = np.zeros(len(o), dtype=bool)
+            mask[forward[served]] = True
+            yield mask, e, de, gradient
+
+
+def swept_sensitivities(study, ids, points, k, names):
+    """Errors, their Jacobian and the objective's gradient by adjoint sweeps, where a point holds few instants.
+
+    An entry (a bound, or a corner's ranking entry) is swept when its point
+    holds entries at no more distinct (instant, output) pairs than a forward
+    run would take passes (``uncertainty.sensitivity.pass_widths``): a sweep
+    costs about one pass.  One sweep per distinct (point, instant, output),
+    by ``Study.instant_sensitivities``.
+
+    Parameters
+    ----------
+    study : uncertainty.analysis.Study
+    ids : ndarray (m,) of int
+        The point of each entry, a row of ``points``.
+    points : ndarray (n_points, n_vars)
+    k : ndarray (m,) of int
+        The instant of each entry.
+    names : ndarray (m,) of str
+        The output of each entry.
+
+    Returns
+    -------
+    (numpy.ndarray, numpy.ndarray, numpy.ndarray, numpy.ndarray)
+        The entries swept (a boolean mask over the m), and for those (e1, e2)
+        (n, 2), d(e1, e2)/dx (n, 2, n_vars) and the gradient of the entry's output (n, n_vars).
+    """
+    ids, k = np.asarray(ids, dtype=np.int64), np.asarray(k, dtype=np.int64)
+    # The third seed's raw output: x_P or y_P; e1, e2 and e_sum need only the first two seeds.
+    rows = np.array([RAW_ROWS[name] if RAW_ROWS.get(name, 0) >= 2 else 0 for name in names], dtype=np.int64)
+    n_vars = len(study.indices)
+    if len(ids) == 0:
+        return np.zeros(0, dtype=bool), np.empty((0, 2)), np.empty((0, 2, n_vars)), np.empty((0, n_vars))
+    sweeps, sweep = np.unique(np.column_stack([ids, k, rows]), axis=0, return_inverse=True)
+    sweep = sweep.ravel()
+    per_point = np.bincount(sweeps[:, 0], minlength=len(points))
+    swept = per_point[ids] <= SWEEPS_PER_PASS * len(pass_widths(n_vars))
+    if not np.any(swept):
+        return swept, np.empty((0, 2)), np.empty((0, 2, n_vars)), np.empty((0, n_vars))
+    needed = np.unique(sweep[swept])
+    # Sweeps of x_P or y_P carry a third seed; those of e1, e2, e_sum only the two errors'.
+    y, gradients = np.empty((len(needed), 6)), np.zeros((len(needed), 3, n_vars))
+    with_row = sweeps[needed, 2] >= 2
+    for part, rows_of_part in ((~with_row, None), (with_row, sweeps[needed[with_row], 2])):
+        if np.any(part):
+            y[part], gradients[part, :2 if rows_of_part is None else 3] = study.instant_sensitivities(
+                np.asarray(points)[sweeps[needed[part], 0]], sweeps[needed[part], 1], rows_of_part)
+    at = np.searchsorted(needed, sweep[swept])
+    e, de = y[at, 0:2], gradients[at, 0:2]
+    sensitivities = np.zeros((len(at), 6, n_vars))
+    sensitivities[:, 0:2] = de
+    third = np.flatnonzero(rows[swept] >= 2)
+    sensitivities[third, rows[swept][third]] = gradients[at[third], 2]
+    return swept, e, de, output_gradients(np.asarray(names)[swept], e, sensitivities)
+
+
+def _forward_sensitivities(study, o, a, side, k, chunk):
+    """``incumbent_sensitivities`` by forward-sensitivity runs of every distinct incumbent."""
     envelope = study.envelope
     unique, inverse = np.unique(envelope.arguments[o, a, k, side], axis=0, return_inverse=True)
     inverse = inverse.ravel()

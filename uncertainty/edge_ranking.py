@@ -39,6 +39,7 @@ fifth best for the others.
 
 import numpy as np
 
+from uncertainty.certify import swept_sensitivities
 from uncertainty.envelope import output_gradients
 from uncertainty.lines import refine_segments, segment_lattice
 from uncertainty.seeds import corners
@@ -240,6 +241,40 @@ def _store_entries(study, ranking, entries, vertex, chunk, y, dy):
     return gradient
 
 
+def _entry_gradients(study, ranking, entries, vertex):
+    """Compute and store the sensitivities of ranking entries (m, 5) at their corners ``vertex`` (m,).
+
+    By adjoint sweeps where the study takes them and a corner holds few
+    instants (``uncertainty.certify.swept_sensitivities``), the others by
+    forward-sensitivity runs of each corner, each only as far as the last
+    instant of its entries (``_chunks_by_horizon``).
+
+    Returns
+    -------
+    (numpy.ndarray, int)
+        The gradients (m, n_vars) of the entries' outputs, and the sensitivity runs made.
+    """
+    n_vars, n_instants = len(study.indices), study.envelope.bounds.shape[2]
+    gradient = np.empty((len(entries), n_vars))
+    forward = np.ones(len(entries), dtype=bool)
+    n_runs = 0
+    if study.adjoint and len(entries):
+        before = study.n_sensitivity_runs
+        swept, e, de, swept_gradient = swept_sensitivities(study, vertex, np.asarray(ranking.points), entries[:, 2],
+                                                           np.asarray(study.outputs)[entries[:, 0]])
+        ranking.store_gradients(entries[swept], swept_gradient, e, de)
+        gradient[swept], forward = swept_gradient, ~swept
+        n_runs += study.n_sensitivity_runs - before
+    chunks, horizons = _chunks_by_horizon(vertex[forward], entries[forward, 2], points_per_batch(n_vars, n_instants))
+    runs = study.sensitivity_batches((np.array([ranking.points[v] for v in chunk]) for chunk in chunks),
+                                     horizons=horizons)
+    for chunk, (_, y, dy) in zip(chunks, runs):
+        n_runs += len(chunk)
+        mine = forward & np.isin(vertex, chunk)
+        gradient[mine] = _store_entries(study, ranking, entries[mine], vertex[mine], chunk, y, dy)
+    return gradient, n_runs
+
+
 def _bounds_at(ranking, slots, vertex_ids):
     """Entries (o, a, k, side, slot) of the ranking whose corner is one of ``vertex_ids``, and which one."""
     selected = ranking.ids[..., :slots]
@@ -304,29 +339,22 @@ def _corner_ascent(study, ranking, boxes, levels, lower_outputs, progress):
             break
         ascended |= set(best.tolist())
         proposals = {a: [] for a in levels}
-        # Each corner's gradients are needed up to the last instant of the entries it holds.
-        held = np.isin(ranking.ids, best)
-        chunks, horizons = _chunks_by_horizon(ranking.ids[held], np.argwhere(held)[:, 2],
-                                              points_per_batch(n_vars, n_instants))
-        runs = study.sensitivity_batches((np.array([ranking.points[v] for v in chunk]) for chunk in chunks),
-                                         horizons=horizons)
-        for chunk, (_, y, dy) in zip(chunks, runs):
-            sensitivity_runs += len(chunk)
-            # Every entry these corners hold keeps its gradient (for the ranked edges); the best ones ascend.
-            entries, vertex = _bounds_at(ranking, ranking.ids.shape[-1], chunk)
-            keep = (entries[:, 3] == 1) | lower_outputs[entries[:, 0]]
-            entries, vertex = entries[keep], vertex[keep]
-            gradient = _store_entries(study, ranking, entries, vertex, chunk, y, dy)
-            best_slot = entries[:, 4] == 0
-            entries, vertex, gradient = entries[best_slot], vertex[best_slot], gradient[best_slot]
-            o, a_, side = entries[:, 0], entries[:, 1], entries[:, 3]
-            sign = np.where(side == 1, 1.0, -1.0)[:, None]
-            for a in levels:
-                mine = a_ == a
-                box = boxes[a]
-                current = np.array([ranking.points[v] for v in vertex[mine]]).reshape(-1, n_vars)
-                g = sign[mine] * gradient[mine]
-                proposals[a].append(np.where(g > 0, box[:, 1], np.where(g < 0, box[:, 0], current)))
+        # Every entry these corners hold keeps its gradient (for the ranked edges); the best ones ascend.
+        entries, vertex = _bounds_at(ranking, ranking.ids.shape[-1], best)
+        keep = (entries[:, 3] == 1) | lower_outputs[entries[:, 0]]
+        entries, vertex = entries[keep], vertex[keep]
+        gradient, runs = _entry_gradients(study, ranking, entries, vertex)
+        sensitivity_runs += runs
+        best_slot = entries[:, 4] == 0
+        entries, vertex, gradient = entries[best_slot], vertex[best_slot], gradient[best_slot]
+        o, a_, side = entries[:, 0], entries[:, 1], entries[:, 3]
+        sign = np.where(side == 1, 1.0, -1.0)[:, None]
+        for a in levels:
+            mine = a_ == a
+            box = boxes[a]
+            current = np.array([ranking.points[v] for v in vertex[mine]]).reshape(-1, n_vars)
+            g = sign[mine] * gradient[mine]
+            proposals[a].append(np.where(g > 0, box[:, 1], np.where(g < 0, box[:, 0], current)))
         added = sum(_add_corners(study, ranking, a, np.vstack(proposals[a])) for a in levels if proposals[a])
         simulated += added
         if progress is not None:
@@ -352,18 +380,7 @@ def _ranked_edges(study, ranking, boxes, levels, lower_outputs):
     served = ranking.ids >= 0
     served[~lower_outputs, :, :, 0] = False  # lower bounds not searched here
     missing = served & ~ranking.has_gradient
-    n_instants = envelope.bounds.shape[2]
-    chunks, horizons = _chunks_by_horizon(ranking.ids[missing], np.argwhere(missing)[:, 2],
-                                          points_per_batch(n_vars, n_instants))
-    runs = study.sensitivity_batches((np.array([ranking.points[v] for v in chunk]) for chunk in chunks),
-                                     horizons=horizons)
-    n_runs = 0
-    for chunk, (_, y, dy) in zip(chunks, runs):
-        n_runs += len(chunk)
-        entries, vertex = _bounds_at(ranking, ranking.ids.shape[-1], chunk)
-        keep = missing[tuple(entries.T)]
-        entries, vertex = entries[keep], vertex[keep]
-        _store_entries(study, ranking, entries, vertex, chunk, y, dy)
+    _, n_runs = _entry_gradients(study, ranking, np.argwhere(missing), ranking.ids[missing])
     edges = {a: [] for a in levels}
     entries = np.argwhere(served)
     if len(entries):

@@ -12,17 +12,21 @@ threads at once.
 
 The sensitivity kernels carry at most ``uncertainty.sensitivity.DIRECTIONS_PER_PASS``
 directions whatever the number of uncertain parameters (full passes of that
-many, and one kernel of fewer for the remainder), so what is compiled (and its
-time: about 16 s of gcc for the 4-direction kernel, 6 s for the polish of 22
-parameters, on this project's machine) does not grow with them.
+many, and one kernel of fewer for the remainder), and the adjoint sweep
+(``uncertainty.adjoint``) differentiates with respect to every parameter at
+once, so what is compiled does not grow with them.  ``warm_kernels``
+generates the C of every kernel an analysis needs (CasADi, one thread), then
+runs the compilers side by side, one per core.
 """
 
+import functools
+import os
 from concurrent.futures import ThreadPoolExecutor, TimeoutError
 
 import numpy as np
 
 from generated import fivebar
-from uncertainty import lanes
+from uncertainty import adjoint, lanes
 from uncertainty.sensitivity import pass_widths
 
 #: A build still running after this many seconds is reported as compiling.
@@ -65,8 +69,21 @@ def warm_kernels(simulator, plant, indices, progress=None):
     # Plants that differ from the model in friction only run the friction-only variants.
     nominal_friction = bool(simulator.friction_only_rows(np.asarray(plant)[None])[0])
     friction_only = nominal_friction and set(indices) <= set(fivebar.FRICTION_INDICES)
-    for variant in sorted({nominal_friction, friction_only}):
-        warm(lambda variant=variant: lanes.rollout_kernel(variant), "the roll-out", progress)
-    for width in sorted(set(pass_widths(len(indices)))):
-        warm(lambda width=width: lanes.sensitivity_kernel(width, friction_only),
-             f"the sensitivity kernel ({width} directions)", progress)
+    variants = sorted({nominal_friction, friction_only})
+    kernels = [("the roll-out", functools.partial(lanes.rollout_source, variant),
+                functools.partial(lanes.rollout_kernel, variant)) for variant in variants]
+    kernels += [(f"the sensitivity kernel ({width} directions)",
+                 functools.partial(lanes.sensitivity_source, width, friction_only),
+                 functools.partial(lanes.sensitivity_kernel, width, friction_only))
+                for width in sorted(set(pass_widths(len(indices))))]
+    if adjoint.preferred(indices):
+        kernels += [(f"the adjoint sweep ({n_seeds} seeds)", functools.partial(adjoint.adjoint_source, n_seeds),
+                     functools.partial(adjoint.adjoint_kernel, n_seeds)) for n_seeds in (2, adjoint.N_SEEDS)]
+
+    def build_and_load():
+        sources = [source() for _, source, _ in kernels]  # CasADi's code generation, in this thread alone
+        with ThreadPoolExecutor(max(1, min(len(sources), os.cpu_count() or 1))) as pool:  # the compilers side by side
+            list(pool.map(lambda named: lanes.prebuild(*named), sources))
+        return [load() for _, _, load in kernels]
+
+    warm(build_and_load, ", ".join(label for label, _, _ in kernels), progress)

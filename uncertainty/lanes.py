@@ -153,7 +153,8 @@ def lane_kernel(function, c_name, lane_inputs):
             f"  for (int lane = 0; lane < W; ++lane) {{\n{indented}\n  }}\n}}\n")
 
 
-def _symbols(n_directions):
+def kernel_symbols(n_directions):
+    """The kernels' symbolic inputs: x, r3, r, p_plant, p_model, s, dt and directions (n_parameters x n_directions)."""
     x, r3, r = ca.SX.sym("x", 6), ca.SX.sym("r3", 18), ca.SX.sym("r", 6)
     p, p_model = ca.SX.sym("p_plant", fivebar.N_PARAMETERS), ca.SX.sym("p_model", fivebar.N_PARAMETERS)
     s, dt = ca.SX.sym("s", 5), ca.SX.sym("dt")
@@ -176,7 +177,7 @@ def rollout_functions(friction_only):
         ``(x, r, p_plant, p_model, s, directions) -> y``, SX, with an empty
         ``directions`` (n_parameters x 0) kept for the driver's common signature.
     """
-    x, r3, r, p, p_model, s, dt, directions = _symbols(0)
+    x, r3, r, p, p_model, s, dt, directions = kernel_symbols(0)
     step = fivebar.rk4_step_friction_only if friction_only else fivebar.rk4_step
     x_next = step(x, r3, p, p_model, s, dt)
     y = fivebar.closed_loop_outputs(x, r, p, p_model, s)
@@ -200,7 +201,7 @@ def sensitivity_functions(n_directions, friction_only):
         ``(z, r, p_plant, p_model, s, directions) -> (y, vec(dy^T))`` stacked.
     """
     m = int(n_directions)
-    x, r3, r, p, p_model, s, dt, directions = _symbols(m)
+    x, r3, r, p, p_model, s, dt, directions = kernel_symbols(m)
     sens = ca.SX.sym("S", 6, m)
     step = fivebar.rk4_step_friction_only if friction_only else fivebar.rk4_step
     x_next = step(x, r3, p, p_model, s, dt)
@@ -231,14 +232,33 @@ def kernel_source(step, output, n_outputs_first):
     """
     lanes = (True, False, True, False, False, False, False)
     kernels = [lane_kernel(step, "lanes_step", lanes), lane_kernel(output, "lanes_output", lanes[:5] + lanes[6:])]
+    return library_source(kernels, f"{step.name()}, {output.name()}", DRIVER.read_text(),
+                          {"nx": step.nnz_out(0), "nx0": 6, "ny": output.nnz_out(0), "ny1": n_outputs_first})
+
+
+def library_source(kernels, names, driver, sizes, macros=""):
+    """One C file: the header (with the SIMD declarations the kernels need), the kernels, a driver.
+
+    Parameters
+    ----------
+    kernels : sequence of str
+        Lane kernels (`lane_kernel`).
+    names : str
+        What the header's comment says they are.
+    driver : str
+        C appended after the kernels.
+    sizes : dict
+        The header's ``nx``, ``nx0``, ``ny``, ``ny1`` (the roll-out driver's sizes).
+    macros : str
+        More C after the header's definitions, before the kernels.
+    """
     used = sorted({name for kernel in kernels for name in _CALL.findall(kernel) if name in _SIMD_MATH})
     declarations = "\n".join(
         f"double {name}({', '.join(['double'] * (2 if name in ('atan2', 'pow') else 1))}) "
         f"__attribute__((simd(\"notinbranch\"), const));" for name in used)
-    header = _HEADER % {"names": f"{step.name()}, {output.name()}", "casadi": ca.__version__, "width": WIDTH,
-                        "n_parameters": fivebar.N_PARAMETERS, "nx": step.nnz_out(0), "nx0": 6,
-                        "ny": output.nnz_out(0), "ny1": n_outputs_first, "simd_declarations": declarations}
-    return header + "\n" + "\n".join(kernels) + "\n" + DRIVER.read_text()
+    header = _HEADER % {"names": names, "casadi": ca.__version__, "width": WIDTH,
+                        "n_parameters": fivebar.N_PARAMETERS, "simd_declarations": declarations, **sizes}
+    return header + macros + "\n" + "\n".join(kernels) + "\n" + driver
 
 
 @functools.lru_cache(maxsize=4)
@@ -401,6 +421,16 @@ def build_kernel(name, source):
     return library, False
 
 
+def prebuild(name, source):
+    """Build one lane library into the cache as `build_kernel` would (no warning; `build_kernel` gives it).
+
+    Runs only the compiler, no CasADi, so that several builds can run side by side in threads.
+    """
+    library, _ = _compile(name, source, VECTOR_FLAGS, VECTOR_LIBRARIES, _vectorised)
+    if library is None:
+        _compile(name, source, PORTABLE_FLAGS, PORTABLE_LIBRARIES, None)
+
+
 _INT = ctypes.c_longlong
 _POINTER = ctypes.c_void_p
 
@@ -412,23 +442,31 @@ class LaneKernel:
     ----------
     name : str
         Library name in the cache.
-    step, output : casadi.Function
-        As returned by `rollout_functions` or `sensitivity_functions`.
-    n_outputs_first : int
-        Leading outputs written to ``out_y1``; the others go to ``out_y2``.
+    source : str
+        Its C (`kernel_source`).
+    n_outputs : (int, int)
+        Outputs written to ``out_y1`` and to ``out_y2``.
+    n_directions : int
+        Columns of the calls' ``directions``.
     """
 
-    def __init__(self, name, step, output, n_outputs_first):
+    def __init__(self, name, source, n_outputs, n_directions):
         self.name = name
-        self.n_outputs = (n_outputs_first, output.nnz_out(0) - n_outputs_first)
-        self.n_directions = step.size_in(6)[1]
-        self.library, self.vectorised = build_kernel(name, kernel_source(step, output, n_outputs_first))
+        self.n_outputs = tuple(int(n) for n in n_outputs)
+        self.n_directions = int(n_directions)
+        self.library, self.vectorised = build_kernel(name, source)
         self._dll = ctypes.CDLL(str(self.library))
         if self._dll.fivebar_lanes_width() != WIDTH:
             raise RuntimeError(f"{self.library} has {self._dll.fivebar_lanes_width()} lanes, not {WIDTH}")
         self._entry = self._dll.fivebar_lanes_rollout
         self._entry.restype = ctypes.c_int
         self._entry.argtypes = [_INT, _INT] + [_POINTER] * 11
+
+    @classmethod
+    def from_functions(cls, name, step, output, n_outputs_first):
+        """The kernel of ``step`` and ``output`` (as `rollout_functions` or `sensitivity_functions` return them)."""
+        return cls(name, kernel_source(step, output, n_outputs_first),
+                   (n_outputs_first, output.nnz_out(0) - n_outputs_first), step.size_in(6)[1])
 
     def blocks(self, rows, x0, r, plants, p_model, s, dt, directions, out_states, out_y1, out_y2=None):
         """Calls that run ``plants[rows]`` into ``out_*[rows]``, one per block of `WIDTH` rows.
@@ -504,6 +542,21 @@ def run_blocks(calls, n_threads):
 
 
 @functools.lru_cache(maxsize=4)
+def rollout_source(friction_only):
+    """Library name and C of the plain lane roll-out (`rollout_kernel`), generated once per process."""
+    step, output = rollout_functions(friction_only)
+    return f"lanes_rollout{'_friction' if friction_only else ''}", kernel_source(step, output, 6)
+
+
+@functools.lru_cache(maxsize=16)
+def sensitivity_source(n_directions, friction_only):
+    """Library name and C of the lane sensitivity roll-out (`sensitivity_kernel`), generated once per process."""
+    step, output = sensitivity_functions(n_directions, friction_only)
+    return (f"lanes_sensitivity{'_friction' if friction_only else ''}_{int(n_directions)}",
+            kernel_source(step, output, 6))
+
+
+@functools.lru_cache(maxsize=4)
 def rollout_kernel(friction_only):
     """The lane roll-out of states and outputs (``generated.fivebar.rk4_rollout`` in lanes).
 
@@ -517,8 +570,8 @@ def rollout_kernel(friction_only):
     LaneKernel
         Outputs: ``out_states`` (x) and ``out_y1`` (y); the number of steps is an argument of each call.
     """
-    step, output = rollout_functions(friction_only)
-    return LaneKernel(f"lanes_rollout{'_friction' if friction_only else ''}", step, output, 6)
+    name, source = rollout_source(friction_only)
+    return LaneKernel(name, source, (6, 0), 0)
 
 
 @functools.lru_cache(maxsize=16)
@@ -537,6 +590,5 @@ def sensitivity_kernel(n_directions, friction_only):
     LaneKernel
         Outputs: ``out_y1`` (y, 6 per instant) and ``out_y2`` (dy, 6 x n_directions per instant, row-major).
     """
-    step, output = sensitivity_functions(n_directions, friction_only)
-    return LaneKernel(f"lanes_sensitivity{'_friction' if friction_only else ''}_{int(n_directions)}",
-                      step, output, 6)
+    name, source = sensitivity_source(n_directions, friction_only)
+    return LaneKernel(name, source, (6, 6 * int(n_directions)), n_directions)

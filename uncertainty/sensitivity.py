@@ -114,15 +114,17 @@ def output_sensitivities(simulator, plants, indices, horizons=None):
         dy_rows = np.empty((len(plants), 6 * m, n + 1))
         _run_pass(simulator, plants, friction_only, indices, y_all, dy_rows, horizons)
         return y_all.transpose(0, 2, 1), dy_rows.reshape(len(plants), 6, m, n + 1).transpose(0, 3, 1, 2)
-    dy_all = np.empty((len(plants), n + 1, 6, m))
+    # Laid out like one pass's (each derivative's time series contiguous): a pass's block is copied
+    # whole series at a time, and the result is a view, as for one pass.
+    dy_all = np.empty((len(plants), 6, m, n + 1))
     first = 0
     for width in pass_widths(m):
         columns = indices[first:first + width]
         dy_rows = np.empty((len(plants), 6 * width, n + 1))
         _run_pass(simulator, plants, friction_only, columns, y_all, dy_rows, horizons)
-        dy_all[..., first:first + width] = dy_rows.reshape(len(plants), 6, width, n + 1).transpose(0, 3, 1, 2)
+        dy_all[:, :, first:first + width, :] = dy_rows.reshape(len(plants), 6, width, n + 1)
         first += width
-    return y_all.transpose(0, 2, 1), dy_all
+    return y_all.transpose(0, 2, 1), dy_all.transpose(0, 3, 1, 2)
 
 
 def _run_pass(simulator, plants, friction_only, columns, y_all, dy_rows, horizons=None):
@@ -160,14 +162,13 @@ def _run_pass(simulator, plants, friction_only, columns, y_all, dy_rows, horizon
     if horizons is None:
         _check_finite(simulator, plants, np.arange(len(plants)), columns, y_all, dy_rows)
         return
-    y_all[...] = np.nan
-    if dy_rows is not None:
-        dy_rows[...] = np.nan
-    for block, steps, y_block, dy_block in copies:
+    for block, steps, y_block, dy_block in copies:  # the blocks cover every row
         _check_finite(simulator, plants, block, columns, y_block, dy_block)
         y_all[block, :, :steps + 1] = y_block
+        y_all[block, :, steps + 1:] = np.nan
         if dy_block is not None:
             dy_rows[block, :, :steps + 1] = dy_block
+            dy_rows[block, :, steps + 1:] = np.nan
 
 
 def _check_finite(simulator, plants, rows, columns, y, dy):

@@ -1,0 +1,208 @@
+"""The adjoint sweep: gradients at one instant per run, against forward sensitivities and finite differences."""
+
+import numpy as np
+import pytest
+
+from generated import fivebar
+from uncertainty import adjoint, certify
+from uncertainty.analysis import Study
+from uncertainty.envelope import Envelope
+from uncertainty.parameters import INDEX, PARAMETERS
+from uncertainty.scenario import from_dict
+from uncertainty.sensitivity import output_sensitivities
+from uncertainty.validity import NonFiniteError
+
+NAMES = ["v1", "d2", "m1_1", "m2_2", "r1_2", "l2_1", "I1_1", "xa_2", "m_payload", "g_y"]
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return from_dict({"preset": "paper", "trajectory": {"duration": 0.3}, "robot": {"m_payload": 0.3, "g_y": -9.81}})
+
+
+@pytest.fixture(scope="module")
+def simulator(scenario):
+    return scenario.simulator()
+
+
+def random_plants(scenario, n, rng):
+    indices = [INDEX[name] for name in NAMES]
+    plants = np.tile(scenario.robot, (n, 1))
+    plants[:, indices] *= 1.0 + 0.03 * (2.0 * rng.random((n, len(indices))) - 1.0)
+    return plants
+
+
+def test_adjoint_gradients_equal_forward_sensitivities(scenario, simulator):
+    """Every parameter at once, random instants (the first and last among them) and random output weights."""
+    rng = np.random.default_rng(21)
+    n, n_instants = 19, simulator.settings.n_steps + 1  # not a whole number of blocks
+    plants = random_plants(scenario, n, rng)
+    instants = rng.integers(0, n_instants, n)
+    instants[:2] = [0, n_instants - 1]
+    seeds = rng.normal(size=(n, adjoint.N_SEEDS, 6))
+    raw, y_at, gradients = adjoint.instant_gradients(simulator, plants, instants, seeds)
+    _, outputs = simulator.outputs(plants)
+    # The roll-out the sweep linearises about: a whole run's, bit for bit, as far as its block ran.
+    ran = np.isfinite(raw).all(axis=2)
+    assert all(ran[i, :instants[i] + 1].all() for i in range(n)) and ran[1].all()
+    assert np.all(ran[:, :-1] >= ran[:, 1:])  # NaN only after the last instant run
+    np.testing.assert_array_equal(raw[ran], outputs[ran])
+    np.testing.assert_array_equal(y_at, outputs[np.arange(n), instants])
+    everything = list(range(fivebar.N_PARAMETERS))
+    _, dy = output_sensitivities(simulator, plants, everything)
+    forward = np.einsum("nsj,njv->nsv", seeds, dy[np.arange(n), instants])
+    scale = np.abs(forward).max(axis=2, keepdims=True)
+    assert np.all(scale[2:] > 0)
+    np.testing.assert_allclose(gradients / np.where(scale > 0, scale, 1.0), forward / np.where(scale > 0, scale, 1.0),
+                               rtol=0, atol=1e-11)
+
+
+def test_adjoint_gradients_agree_with_finite_differences(scenario, simulator):
+    rng = np.random.default_rng(22)
+    plants = random_plants(scenario, 4, rng)
+    instants = np.array([37, 150, 299, 211])
+    seeds = np.zeros((4, adjoint.N_SEEDS, 6))
+    seeds[:, 0, 0] = seeds[:, 1, 1] = 1.0
+    seeds[:, 2, 2 + np.arange(4) % 2] = 1.0  # x_P, y_P
+    _, y_at, gradients = adjoint.instant_gradients(simulator, plants, instants, seeds)
+    for name in ("m2_2", "l2_1", "m_payload", "d2"):
+        j = INDEX[name]
+        step = 1e-6 * abs(plants[0, j])
+        shifted = plants.copy()
+        shifted[:, j] += step
+        difference = (simulator.outputs(shifted)[1][np.arange(4), instants] - y_at) / step
+        expected = np.einsum("nsj,nj->ns", seeds, difference)
+        np.testing.assert_allclose(gradients[:, :, j], expected, rtol=1e-3,
+                                   atol=1e-3 * np.abs(gradients).max(), err_msg=name)
+
+
+def test_study_gradients_by_adjoint_equal_forward_runs(scenario, monkeypatch):
+    """``Study.error_sensitivities`` and the certifier's sensitivities, adjoint against forward runs."""
+    names = NAMES[:6]
+    indices = [INDEX[name] for name in names]
+    assert adjoint.preferred(indices)
+    simulator = scenario.simulator()
+    box = np.column_stack([scenario.robot[indices] * 0.97, scenario.robot[indices] * 1.03])
+    n_instants = simulator.settings.n_steps + 1
+    outputs = ("e1", "e2", "e_sum", "xp", "yp")
+
+    def study():
+        s = Study(scenario, simulator, Envelope(box[None], len(outputs), n_instants), indices)
+        s.outputs = outputs
+        return s
+
+    rng = np.random.default_rng(23)
+    points = box[:, 0] + rng.random((13, len(indices))) * (box[:, 1] - box[:, 0])
+    instants = rng.integers(1, n_instants, 13)
+    by_adjoint, by_forward = study(), study()
+    by_forward.adjoint = False
+    e_a, j_a = by_adjoint.error_sensitivities(points, instants)
+    e_f, j_f = by_forward.error_sensitivities(points, instants)
+    np.testing.assert_array_equal(e_a, e_f)
+    np.testing.assert_allclose(j_a, j_f, rtol=0, atol=1e-11 * np.abs(j_f).max())
+    assert by_adjoint.n_sensitivity_runs == by_forward.n_sensitivity_runs == 13
+    # Bounds of every output at incumbents holding one, two or many instants.
+    for s in (by_adjoint, by_forward):
+        s.simulate(points)
+    o = np.repeat(np.arange(len(outputs)), 8)
+    k = rng.integers(1, n_instants, len(o))
+    side = rng.integers(0, 2, len(o))
+    a = np.zeros(len(o), dtype=np.int64)
+    # Point 0 holds ten bounds (a forward run), the others a few each (adjoint sweeps).
+    holder = np.where(np.arange(len(o)) < 10, 0, np.arange(len(o)) % 13)
+    for s in (by_adjoint, by_forward):  # the same incumbents in both
+        s.envelope.arguments[o, a, k, side] = points[holder]
+    forward_runs = []
+    original = certify._forward_sensitivities
+
+    def recording(study, o, a, side, k, chunk):
+        forward_runs.append((study is by_adjoint, len(np.unique(study.envelope.arguments[o, a, k, side], axis=0))))
+        yield from original(study, o, a, side, k, chunk)
+
+    monkeypatch.setattr(certify, "_forward_sensitivities", recording)
+    results = []
+    for s in (by_adjoint, by_forward):
+        e, de, g = np.empty((len(o), 2)), np.empty((len(o), 2, len(indices))), np.empty((len(o), len(indices)))
+        for served, e_part, de_part, g_part in certify.incumbent_sensitivities(s, o, a, side, k):
+            e[served], de[served], g[served] = e_part, de_part, g_part
+        results.append((e, de, g))
+    assert forward_runs == [(True, 1), (False, 13)]
+    (e_a, de_a, g_a), (e_f, de_f, g_f) = results
+    np.testing.assert_array_equal(e_a, e_f)
+    np.testing.assert_allclose(de_a, de_f, rtol=0, atol=1e-11 * np.abs(de_f).max())
+    np.testing.assert_allclose(g_a, g_f, rtol=0, atol=1e-11 * np.abs(g_f).max())
+
+
+def test_swept_points_are_those_holding_few_instants(scenario):
+    indices = [INDEX[name] for name in NAMES[:6]]  # two passes: points of up to 4 (instant, output) pairs swept
+    simulator = scenario.simulator()
+    box = np.column_stack([scenario.robot[indices] * 0.97, scenario.robot[indices] * 1.03])
+    study = Study(scenario, simulator, Envelope(box[None], 5, simulator.settings.n_steps + 1), indices)
+    points = np.array([box[:, 0], box[:, 1]])
+    ids = np.array([0, 0, 0, 0, 0, 1, 1, 1, 1])
+    k = np.array([10, 20, 30, 40, 50, 10, 10, 20, 20])
+    names = np.array(["e1", "xp", "e2", "e1", "yp", "e1", "e2", "e_sum", "xp"])
+    swept, e, de, gradient = certify.swept_sensitivities(study, ids, points, k, names)
+    np.testing.assert_array_equal(swept, ids == 1)  # point 0: 5 pairs; point 1: (10, e), (20, e), (20, x_P)
+    assert study.n_sensitivity_runs == 3  # one sweep per pair
+    assert e.shape == (4, 2) and de.shape == (4, 2, 6) and gradient.shape == (4, 6)
+    np.testing.assert_array_equal(gradient[0], de[0, 0])
+    np.testing.assert_array_equal(gradient[1], de[1, 1])
+    np.testing.assert_array_equal(gradient[2], np.where(e[2] >= 0, 1.0, -1.0) @ de[2])
+
+
+def test_the_adjoint_is_preferred_where_forward_runs_cost_more():
+    friction = [INDEX[name] for name in ("v1", "v2", "d1", "d2")]
+    assert not adjoint.preferred(friction)
+    assert not adjoint.preferred(friction[:2])
+    assert adjoint.preferred(friction + [INDEX["m_payload"]])  # two passes
+    assert adjoint.preferred([INDEX["m1_1"]])  # the general kernel
+    assert adjoint.preferred(range(len(PARAMETERS)))
+
+
+def test_the_kernel_refuses_bad_arguments(simulator):
+    kernel = adjoint.adjoint_kernel()
+    n, n_instants = 3, simulator.settings.n_steps + 1
+    _, r, p_model, s, dt = simulator._shared
+    plants = np.tile(simulator.model_parameters, (n, 1))
+    states = np.zeros((n, 6, n_instants))
+    seeds, grad = np.zeros((n, adjoint.N_SEEDS, 6)), np.zeros((n, adjoint.N_SEEDS, fivebar.N_PARAMETERS))
+    targets = np.array([0, 5, n_instants - 1], dtype=np.int64)
+    with pytest.raises(ValueError, match="targets must lie in"):
+        kernel.blocks(np.array([0, 5, n_instants], dtype=np.int64), states, r, plants, p_model, s, dt, seeds, grad)
+    with pytest.raises(ValueError, match="seeds must be"):
+        kernel.blocks(targets, states, r, plants, p_model, s, dt, seeds[:, :2], grad)
+    with pytest.raises(ValueError, match="targets must be"):
+        kernel.blocks(targets.astype(float), states, r, plants, p_model, s, dt, seeds, grad)
+    with pytest.raises(ValueError, match="states must be"):
+        kernel.blocks(targets, states.transpose(0, 2, 1), r, plants, p_model, s, dt, seeds, grad)
+
+
+def test_a_non_finite_gradient_is_refused(scenario, simulator):
+    plants = random_plants(scenario, 2, np.random.default_rng(24))
+    seeds = np.zeros((2, adjoint.N_SEEDS, 6))
+    seeds[1, 0, 0] = np.inf
+    with pytest.raises(NonFiniteError, match="plant 1 of 2: the adjoint sweep from t = 0.1 s"):
+        adjoint.instant_gradients(simulator, plants, np.array([50, 100]), seeds)
+
+
+def test_a_non_finite_roll_out_names_its_row_in_the_whole_batch(scenario, simulator, monkeypatch):
+    """Blocks run in the order of the instants; the error names the row of the plant in the caller's batch."""
+    plants = random_plants(scenario, 12, np.random.default_rng(25))
+    instants = np.arange(12)[::-1] * 20 + 5  # the last rows run first
+    marked = plants[5, INDEX["v1"]]
+    original = adjoint._in_order
+
+    def injecting(calls):
+        original(calls)
+        _, rows, arrays = calls[0].args  # the block's roll-out: (n_steps, rows, arrays of LaneKernel.blocks)
+        hit = np.flatnonzero(arrays[2][:, INDEX["v1"]] == marked)
+        if hit.size:
+            arrays[8][hit[0], 2, 40] = np.nan  # x_P at t = 0.04 s
+
+    monkeypatch.setattr(adjoint, "_in_order", injecting)
+    seeds = np.zeros((12, 2, 6))
+    with pytest.raises(NonFiniteError, match=r"^plant 5 of 12 \(.*\): the roll-out produced xp = nan at t = 0\.04 s"
+                       ) as caught:
+        adjoint.instant_gradients(simulator, plants, instants, seeds)
+    assert caught.value.index == 5
