@@ -322,6 +322,75 @@ def test_ranked_edges_find_the_supremum_at_a_switching_surface(n_vars):
         assert counts["corners"] < 2 ** n_vars / 10  # found by the ascent, not enumerated
 
 
+class _HopCertifier:
+    """What ``edge_hops`` uses of ``uncertainty.certify.BoundCertifier``: gains, gradients, scale, refresh."""
+
+    def __init__(self, study, gains, gradients):
+        self.gains, self.gradients = gains, gradients
+        self.scale = study.envelope.peak_widths()
+        self.refreshed = []
+
+    def refresh(self, mask=None, known=None):
+        self.refreshed.append(mask.copy())
+
+
+def test_an_edge_hop_reaches_the_switching_surface_on_the_parallel_edge():
+    """The incumbent lies on an edge with x1 at the wrong end; the hop flips x1 and finds the surface there."""
+    n_vars = 5
+    coefficients = np.zeros((4, n_vars))
+    # At instant 1, x1 rises more than its moving the surface away costs, 0.2 from the surface.
+    coefficients[1] = [0.0, 0.003, 0.001, -0.001, 0.0005]
+    coefficients[0, 0] = coefficients[2, 0] = coefficients[3, 0] = 1e-3
+    study = SyntheticStudy(n_vars, coefficients)
+    on_edge = np.array([SURFACE - 0.2, 0.0, 1.0, 0.0, 1.0])  # x0 free
+    study._values(np.vstack([on_edge, np.full(n_vars, 0.5), np.zeros(n_vars), np.ones(n_vars)]))
+    o, a, k, side = 0, 0, 1, 1
+    assert np.array_equal(study.envelope.arguments[o, a, k, side], on_edge)
+    gains = np.zeros((2, 1, 2, 3))
+    gains[o, a, side, k] = 1.0  # uncertified
+    gradients = np.zeros((2, 1, 2, 3, n_vars))
+    gradients[o, a, side, k] = synthetic_raw(on_edge[None], coefficients)[1][0, k, 0]
+    certifier = _HopCertifier(study, gains, gradients)
+    nominal = output_values(synthetic_raw(study.scenario.robot[None], coefficients)[0], study.outputs)[0]
+    before = study.envelope.bounds[o, a, k, side]
+    counts = edge_ranking.edge_hops(study, certifier, study.boxes, [0], nominal, np.array([True, True]), 1e-4)
+    assert counts["edge_hops"] == 1 and counts["edge_hop_simulations"] > 0
+    # The supremum: x1 = 1 (and x2 = 1, x4 = 1, x3 = 0 where they already are), x0 -> SURFACE + TILT from below.
+    best = np.array([SURFACE + TILT - CAP, 1.0, 1.0, 0.0, 1.0])
+    supremum = best @ coefficients[1] + 0.1 + 0.01 * np.log10(1.0 / CAP)
+    after = study.envelope.bounds[o, a, k, side]
+    assert after > before + 0.1
+    assert supremum - 1e-9 <= after <= supremum + 1e-15
+    assert len(certifier.refreshed) == 1 and certifier.refreshed[0][o, a, side, k]
+
+
+def test_no_edge_hop_without_a_first_order_promise():
+    """Certified bounds, corner incumbents, and a promise beyond ``HOP_MAX_PROMISE`` make no hop."""
+    n_vars = 4
+    coefficients = np.zeros((4, n_vars))
+    coefficients[1, 1] = 0.003
+    study = SyntheticStudy(n_vars, coefficients)
+    on_edge = np.array([SURFACE - 0.2, 0.0, 1.0, 0.0])
+    study._values(np.vstack([on_edge, np.ones(n_vars)]))
+    nominal = output_values(synthetic_raw(study.scenario.robot[None], coefficients)[0], study.outputs)[0]
+    gradients = np.zeros((2, 1, 2, 3, n_vars))
+    gradients[0, 0, 1, 1] = synthetic_raw(on_edge[None], coefficients)[1][0, 1, 0]
+    certified = _HopCertifier(study, np.zeros((2, 1, 2, 3)), gradients)
+    simulations = study.n_simulations
+    counts = edge_ranking.edge_hops(study, certified, study.boxes, [0], nominal, np.array([True, True]), 1e-4)
+    assert counts == {"edge_hops": 0, "edge_hop_simulations": 0} and study.n_simulations == simulations
+    gains = np.zeros((2, 1, 2, 3))
+    gains[0, 0, 1, 1] = 1.0
+    steep = gradients.copy()
+    steep[0, 0, 1, 1, 1] = 2.0 * edge_ranking.HOP_MAX_PROMISE * certified.scale[0]
+    counts = edge_ranking.edge_hops(study, _HopCertifier(study, gains, steep), study.boxes, [0], nominal,
+                                    np.array([True, True]), 1e-4)
+    assert counts["edge_hops"] == 0
+    counts = edge_ranking.edge_hops(study, _HopCertifier(study, gains, gradients), study.boxes, [0], nominal,
+                                    np.array([True, True]), 1e-4)
+    assert counts["edge_hops"] == 1
+
+
 def many_scenario(name):
     from bench.reference_many import scenario
 

@@ -38,7 +38,7 @@ from uncertainty import adjoint, de, validity
 from uncertainty.adjoint import instant_gradients
 from uncertainty.certify import CERTIFY_TOLERANCE, BoundCertifier
 from uncertainty.contributions import first_order_contributions, incumbent_gradients
-from uncertainty.edge_ranking import search_corners_and_edges
+from uncertainty.edge_ranking import edge_hops, search_corners_and_edges
 from uncertainty.envelope import Envelope, output_values
 from uncertainty.fuzzy import alpha_cut_box
 from uncertainty.kernel_warmup import warm, warm_kernels
@@ -351,7 +351,7 @@ def _polish(study, certifier, boxes, budget, progress):
     return n_polished, n_improved
 
 
-def _certify_and_polish(study, boxes, levels, budget, progress, timer, known=None):
+def _certify_and_polish(study, boxes, levels, budget, progress, timer, known=None, edge_search=None):
     """Certify every bound's incumbent, refine the uncertified ones, polish the worst (``_polish``).
 
     ``known``: sensitivities at incumbents computed before
@@ -366,6 +366,10 @@ def _certify_and_polish(study, boxes, levels, budget, progress, timer, known=Non
     progress("certification", 1, 1)
     n_bounds = len(study.outputs) * len(levels) * 2 * envelope.bounds.shape[2]
     uncertified_at_start = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
+    hops = {}
+    if edge_search is not None:
+        with timer("edge_hops"):
+            hops = edge_hops(study, certifier, boxes, levels, *edge_search, CERTIFY_TOLERANCE, progress=progress)
     with timer("refinement"):
         refinement = refine(study, certifier, boxes, CERTIFY_TOLERANCE, progress=progress, smooth_gain=MAX_POLISH_GAIN)
     uncertified_after_refinement = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
@@ -379,7 +383,7 @@ def _certify_and_polish(study, boxes, levels, budget, progress, timer, known=Non
             "uncertified_after_refinement": uncertified_after_refinement,
             "polished": n_polished, "improved_by_polish": n_improved, "uncertified_left": remaining,
             "uncertified_at_switching_surfaces": at_switching_surfaces,
-            "certify_tolerance": CERTIFY_TOLERANCE}
+            "certify_tolerance": CERTIFY_TOLERANCE, **hops}
 
 
 def analyze(scenario, progress=None, polish_budget=20, stages=STAGES):
@@ -481,7 +485,9 @@ def analyze(scenario, progress=None, polish_budget=20, stages=STAGES):
     gradients = None
     if scenario.analysis.polish and "certification" in stages:
         known = ranking.sensitivities_at if ranking is not None else None
-        certifier, counts = _certify_and_polish(study, boxes, levels, polish_budget, report, timer, known)
+        edge_search = (nominal_values[0], lower_outputs) if ranking is not None else None
+        certifier, counts = _certify_and_polish(study, boxes, levels, polish_budget, report, timer, known,
+                                                edge_search)
         gradients = certifier.gradients.transpose(0, 1, 3, 2, 4)
     with timer("contributions"):
         if gradients is None:

@@ -68,6 +68,11 @@ SEGMENT_MAX_REACH = 1e-2
 #: Intervals shorter than this fraction of their edge follow the jump they hold, as a bisection
 #: (``follow_below``).
 FOLLOW_BELOW = 2.0 ** -6
+#: An edge hop (``edge_hops``) is made where the first-order change of its flips is at most this
+#: fraction of the output's peak width: beyond, the gradient at the incumbent describes the steep
+#: growth towards the switching surface next to it, not the parallel edge (on the 12-parameter
+#: benchmark, a hop bettered 6 of 373 such bounds by more than 1e-4 of the peak, 28 of 71 below).
+HOP_MAX_PROMISE = 1e-2
 #: Simulations per batch.
 CHUNK = 256
 #: Edges per call of the segment bisection (memory: about EDGE_POINTS x 0.04 MB each).
@@ -449,6 +454,64 @@ def _search_edges(study, edges, base, lower_outputs, progress, keep_output=None)
     if keep_output is None or not kept_points:
         return simulations, at_floor, None, None
     return simulations, at_floor, np.vstack(kept_points), np.vstack(kept_values)
+
+
+def edge_hops(study, certifier, boxes, levels, base, lower_outputs, tolerance, progress=None):
+    """Search, for every uncertified bound whose incumbent lies on an edge, the parallel edge the gradient points to.
+
+    An incumbent on an edge (one coordinate inside its interval, every other at
+    an end) is typically the value reached at a switching surface that the edge
+    cuts.  Where the gradient there says the objective still rises towards the
+    other end of some of the fixed coordinates (a first-order change above
+    ``EDGE_GAIN_TOLERANCE`` of the output's peak width), the supremum lies
+    where the surface cuts the edge with those coordinates at their other ends:
+    that edge (along the same free coordinate) is searched like the ranked ones
+    (``_search_edges``).  The bounds it betters are certified again.
+
+    Returns
+    -------
+    dict
+        ``edge_hops`` (edges searched) and ``edge_hop_simulations``.
+    """
+    envelope = study.envelope
+    open_bounds = certifier.gains > tolerance
+    open_bounds[:, [a for a in range(len(boxes)) if a not in levels]] = False
+    open_bounds[~np.asarray(lower_outputs), :, 0] = False
+    o, a, side, k = np.nonzero(open_bounds)
+    if o.size == 0:
+        return {"edge_hops": 0, "edge_hop_simulations": 0}
+    points = envelope.arguments[o, a, k, side]
+    lower, upper = boxes[a][..., 0], boxes[a][..., 1]
+    width = upper - lower
+    slack = 1e-12 * np.maximum(np.abs(boxes[a]).max(axis=-1), 1.0)
+    at_lower, at_upper = points - lower <= slack, upper - points <= slack
+    inside = ~(at_lower | at_upper) & (width > 0)
+    on_edge = inside.sum(axis=1) == 1
+    other = np.where(at_lower, upper, lower)
+    direction = np.where(side == 1, 1.0, -1.0)[:, None]
+    change = direction * certifier.gradients[o, a, side, k] * (other - points)
+    flip = (change > EDGE_GAIN_TOLERANCE * certifier.scale[o][:, None]) & ~inside & (width > 0)
+    promise = np.where(flip, change, 0.0).sum(axis=1) / certifier.scale[o]
+    hop = on_edge & flip.any(axis=1) & (promise <= HOP_MAX_PROMISE)
+    edges = {}
+    for level in levels:
+        mine = np.flatnonzero(hop & (a == level))
+        if mine.size == 0:
+            continue
+        start = np.where(flip[mine], other[mine], points[mine])
+        free = np.argmax(inside[mine], axis=1)
+        rows = np.arange(len(mine))
+        end = start.copy()
+        start[rows, free], end[rows, free] = boxes[level][free, 0], boxes[level][free, 1]
+        pairs = np.unique(np.hstack([start, end]), axis=0)
+        edges[level] = (pairs[:, :start.shape[1]], pairs[:, start.shape[1]:])
+    if not edges:
+        return {"edge_hops": 0, "edge_hop_simulations": 0}
+    before = envelope.bounds.copy()
+    simulations, _, _, _ = _search_edges(study, edges, base, lower_outputs, progress)
+    changed = (envelope.bounds != before).transpose(0, 1, 3, 2)
+    certifier.refresh(changed)
+    return {"edge_hops": int(sum(len(starts) for starts, _ in edges.values())), "edge_hop_simulations": simulations}
 
 
 def search_corners_and_edges(study, boxes, levels, base, lower_outputs, progress=None):
