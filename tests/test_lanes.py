@@ -269,3 +269,31 @@ def test_a_sensitivity_matches_central_differences(simulator, paper):
     # about 1e-13 |y| / h (1e-8); a wrong derivative would be off by orders of magnitude.
     assert np.all(np.abs(dy[0, :, :, 1] - central).max(axis=0) <= 1e-5 * np.abs(central).max(axis=0))
     assert np.abs(central).max() > 0
+
+
+def test_kernel_sources_are_kept_and_generated_again_when_their_inputs_change(tmp_path, monkeypatch):
+    monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(tmp_path / "cache"))
+    model = tmp_path / "model.py"
+    model.write_text("one")
+    monkeypatch.setattr(lanes, "_SOURCE_INPUTS", (model,))
+    lanes._source_inputs_digest.cache_clear()
+    calls = []
+
+    def generate(text):
+        calls.append(text)
+        return text
+
+    assert lanes.stored_source("lanes_test", lambda: generate("first")) == "first"
+    assert lanes.stored_source("lanes_test", lambda: generate("second")) == "first"  # kept
+    assert calls == ["first"] and len(list((tmp_path / "cache").glob("lanes_test_*.c"))) == 1
+    model.write_text("two")
+    lanes._source_inputs_digest.cache_clear()
+    assert lanes.stored_source("lanes_test", lambda: generate("third")) == "third"  # its inputs changed
+    monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(model))  # a file, not a directory: nothing can be kept
+    assert lanes.stored_source("lanes_test", lambda: generate("fourth")) == "fourth"
+    lanes._source_inputs_digest.cache_clear()
+
+
+def test_every_kernel_source_input_exists():
+    for path in lanes._SOURCE_INPUTS:
+        assert path.is_file(), path

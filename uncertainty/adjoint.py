@@ -72,15 +72,20 @@ def adjoint_functions(n_seeds=N_SEEDS):
                         [ca.densify(out[0:6, :]), ca.densify(out[6:, :])], options))
 
 
-@functools.lru_cache(maxsize=2)
-def adjoint_source(n_seeds=N_SEEDS):
-    """Library name and C of the adjoint sweep (header, both kernels, driver), generated once per process."""
+def kernel_source(n_seeds=N_SEEDS):
+    """The whole C file of the adjoint sweep: header, both kernels, driver."""
     step, output = adjoint_functions(n_seeds)
     kernels = [lanes.lane_kernel(step, "lanes_step_adjoint", (True, False, True, False, False, False, True)),
                lanes.lane_kernel(output, "lanes_output_adjoint", (True, False, True, False, False, True))]
-    return f"lanes_adjoint_{int(n_seeds)}", lanes.library_source(
-        kernels, f"{step.name()}, {output.name()}", DRIVER.read_text(), {"nx": 6, "nx0": 6, "ny": 6, "ny1": 6},
-        f"#define NS {int(n_seeds)}\n")
+    return lanes.library_source(kernels, f"{step.name()}, {output.name()}", DRIVER.read_text(),
+                                {"nx": 6, "nx0": 6, "ny": 6, "ny1": 6}, f"#define NS {int(n_seeds)}\n")
+
+
+@functools.lru_cache(maxsize=2)
+def adjoint_source(n_seeds=N_SEEDS):
+    """Library name and C of the adjoint sweep, generated once (``uncertainty.lanes.stored_source``)."""
+    name = f"lanes_adjoint_{int(n_seeds)}"
+    return name, lanes.stored_source(name, lambda: kernel_source(n_seeds))
 
 
 class AdjointKernel:

@@ -541,19 +541,57 @@ def run_blocks(calls, n_threads):
         list(pool.map(lambda call: call(), calls))
 
 
+#: What the C of the lane kernels is generated from: a change to any of these files makes `stored_source`
+#: generate it again.
+_SOURCE_INPUTS = tuple(pathlib.Path(__file__).parent.parent / name for name in (
+    "generated/fivebar.py", "generated/expressions.py", "uncertainty/lanes.py", "uncertainty/lanes_driver.c",
+    "uncertainty/adjoint.py", "uncertainty/adjoint_driver.c"))
+
+
+@functools.lru_cache(maxsize=1)
+def _source_inputs_digest():
+    digest = hashlib.sha256(ca.__version__.encode())
+    for path in _SOURCE_INPUTS:
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def stored_source(name, generate):
+    """The C of library ``name``: from the cache when it was generated from the same inputs, else ``generate()``.
+
+    Generating the C of a kernel (CasADi's code generation and the lane
+    rewriting) takes up to half a second, and every analysis needs it for the
+    key of the compiled library; the text is kept in the cache directory
+    beside the libraries, keyed by ``name`` and a digest of the files it is
+    generated from (``_SOURCE_INPUTS``) and the CasADi version.
+    """
+    directory = cache_directory()
+    path = directory / f"{name}_{_source_inputs_digest()[:20]}.c"
+    try:
+        return path.read_text()
+    except OSError:
+        pass
+    source = generate()
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        _write_whole(path, source, directory)
+    except OSError:
+        pass  # a cache that cannot be written only costs the generation next time
+    return source
+
+
 @functools.lru_cache(maxsize=4)
 def rollout_source(friction_only):
-    """Library name and C of the plain lane roll-out (`rollout_kernel`), generated once per process."""
-    step, output = rollout_functions(friction_only)
-    return f"lanes_rollout{'_friction' if friction_only else ''}", kernel_source(step, output, 6)
+    """Library name and C of the plain lane roll-out (`rollout_kernel`), generated once (`stored_source`)."""
+    name = f"lanes_rollout{'_friction' if friction_only else ''}"
+    return name, stored_source(name, lambda: kernel_source(*rollout_functions(friction_only), 6))
 
 
 @functools.lru_cache(maxsize=16)
 def sensitivity_source(n_directions, friction_only):
-    """Library name and C of the lane sensitivity roll-out (`sensitivity_kernel`), generated once per process."""
-    step, output = sensitivity_functions(n_directions, friction_only)
-    return (f"lanes_sensitivity{'_friction' if friction_only else ''}_{int(n_directions)}",
-            kernel_source(step, output, 6))
+    """Library name and C of the lane sensitivity roll-out (`sensitivity_kernel`), generated once (`stored_source`)."""
+    name = f"lanes_sensitivity{'_friction' if friction_only else ''}_{int(n_directions)}"
+    return name, stored_source(name, lambda: kernel_source(*sensitivity_functions(n_directions, friction_only), 6))
 
 
 @functools.lru_cache(maxsize=4)
