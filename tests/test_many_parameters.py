@@ -353,8 +353,12 @@ def test_an_edge_hop_reaches_the_switching_surface_on_the_parallel_edge():
     certifier = _HopCertifier(study, gains, gradients)
     nominal = output_values(synthetic_raw(study.scenario.robot[None], coefficients)[0], study.outputs)[0]
     before = study.envelope.bounds[o, a, k, side]
-    counts = edge_ranking.edge_hops(study, certifier, study.boxes, [0], nominal, np.array([True, True]), 1e-4)
+    searched = {}
+    counts = edge_ranking.edge_hops(study, certifier, study.boxes, [0], nominal, np.array([True, True]), 1e-4,
+                                    searched=searched)
     assert counts["edge_hops"] == 1 and counts["edge_hop_simulations"] > 0
+    hopped = np.array([0.0, 1.0, 1.0, 0.0, 1.0]), np.array([1.0, 1.0, 1.0, 0.0, 1.0])
+    np.testing.assert_array_equal(np.hstack(searched[0]), np.hstack(hopped)[None])
     # The supremum: x1 = 1 (and x2 = 1, x4 = 1, x3 = 0 where they already are), x0 -> SURFACE + TILT from below.
     best = np.array([SURFACE + TILT - CAP, 1.0, 1.0, 0.0, 1.0])
     supremum = best @ coefficients[1] + 0.1 + 0.01 * np.log10(1.0 / CAP)
@@ -362,6 +366,11 @@ def test_an_edge_hop_reaches_the_switching_surface_on_the_parallel_edge():
     assert after > before + 0.1
     assert supremum - 1e-9 <= after <= supremum + 1e-15
     assert len(certifier.refreshed) == 1 and certifier.refreshed[0][o, a, side, k]
+    # An edge searched before (here: by this hop) is not searched again.
+    simulations = study.n_simulations
+    again = edge_ranking.edge_hops(study, certifier, study.boxes, [0], nominal, np.array([True, True]), 1e-4,
+                                   searched=searched)
+    assert again == {"edge_hops": 0, "edge_hop_simulations": 0} and study.n_simulations == simulations
 
 
 def test_no_edge_hop_without_a_first_order_promise():

@@ -355,7 +355,9 @@ def _certify_and_polish(study, boxes, levels, budget, progress, timer, known=Non
     """Certify every bound's incumbent, refine the uncertified ones, polish the worst (``_polish``).
 
     ``known``: sensitivities at incumbents computed before
-    (``BoundCertifier.refresh``).  Returns the certifier (with every bound's
+    (``BoundCertifier.refresh``).  ``edge_search``: (base, lower_outputs,
+    searched edges) of the ranked edges, for ``edge_hops`` after the
+    certification (None: no hops).  Returns the certifier (with every bound's
     gradient at its incumbent) and the counts of ``meta.json``; each stage's
     time goes to ``timer``.
     """
@@ -369,7 +371,9 @@ def _certify_and_polish(study, boxes, levels, budget, progress, timer, known=Non
     hops = {}
     if edge_search is not None:
         with timer("edge_hops"):
-            hops = edge_hops(study, certifier, boxes, levels, *edge_search, CERTIFY_TOLERANCE, progress=progress)
+            base, lower_outputs, searched = edge_search
+            hops = edge_hops(study, certifier, boxes, levels, base, lower_outputs, CERTIFY_TOLERANCE, searched=searched,
+                             progress=progress)
     with timer("refinement"):
         refinement = refine(study, certifier, boxes, CERTIFY_TOLERANCE, progress=progress, smooth_gain=MAX_POLISH_GAIN)
     uncertified_after_refinement = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
@@ -485,7 +489,7 @@ def analyze(scenario, progress=None, polish_budget=20, stages=STAGES):
     gradients = None
     if scenario.analysis.polish and "certification" in stages:
         known = ranking.sensitivities_at if ranking is not None else None
-        edge_search = (nominal_values[0], lower_outputs) if ranking is not None else None
+        edge_search = (nominal_values[0], lower_outputs, ranking.searched_edges) if ranking is not None else None
         certifier, counts = _certify_and_polish(study, boxes, levels, polish_budget, report, timer, known,
                                                 edge_search)
         gradients = certifier.gradients.transpose(0, 1, 3, 2, 4)

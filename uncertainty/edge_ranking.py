@@ -110,6 +110,8 @@ class VertexRanking:
         self._stored = None
         self.has_gradient = np.zeros(shape, dtype=bool)
         self._known = {}
+        #: The edges searched, {level: (starts, ends)} (``search_corners_and_edges``, ``edge_hops``).
+        self.searched_edges = {}
 
     @property
     def gradients(self):
@@ -456,7 +458,7 @@ def _search_edges(study, edges, base, lower_outputs, progress, keep_output=None)
     return simulations, at_floor, np.vstack(kept_points), np.vstack(kept_values)
 
 
-def edge_hops(study, certifier, boxes, levels, base, lower_outputs, tolerance, progress=None):
+def edge_hops(study, certifier, boxes, levels, base, lower_outputs, tolerance, searched=None, progress=None):
     """Search, for every uncertified bound whose incumbent lies on an edge, the parallel edge the gradient points to.
 
     An incumbent on an edge (one coordinate inside its interval, every other at
@@ -466,7 +468,9 @@ def edge_hops(study, certifier, boxes, levels, base, lower_outputs, tolerance, p
     ``EDGE_GAIN_TOLERANCE`` of the output's peak width), the supremum lies
     where the surface cuts the edge with those coordinates at their other ends:
     that edge (along the same free coordinate) is searched like the ranked ones
-    (``_search_edges``).  The bounds it betters are certified again.
+    (``_search_edges``), unless it is one of ``searched`` ({level: (starts,
+    ends)}, e.g. ``VertexRanking.searched_edges``; the edges searched here are
+    added to it).  The bounds it betters are certified again.
 
     Returns
     -------
@@ -504,9 +508,17 @@ def edge_hops(study, certifier, boxes, levels, base, lower_outputs, tolerance, p
         end = start.copy()
         start[rows, free], end[rows, free] = boxes[level][free, 0], boxes[level][free, 1]
         pairs = np.unique(np.hstack([start, end]), axis=0)
-        edges[level] = (pairs[:, :start.shape[1]], pairs[:, start.shape[1]:])
+        if searched is not None and level in searched:
+            done = {row.tobytes() for row in np.hstack(searched[level])}
+            pairs = pairs[[row.tobytes() not in done for row in pairs]]
+        if len(pairs):
+            edges[level] = (pairs[:, :start.shape[1]], pairs[:, start.shape[1]:])
     if not edges:
         return {"edge_hops": 0, "edge_hop_simulations": 0}
+    if searched is not None:
+        for level, (starts, ends) in edges.items():
+            known = searched.get(level, (np.empty((0, starts.shape[1])),) * 2)
+            searched[level] = (np.vstack([known[0], starts]), np.vstack([known[1], ends]))
     before = envelope.bounds.copy()
     simulations, _, _, _ = _search_edges(study, edges, base, lower_outputs, progress)
     changed = (envelope.bounds != before).transpose(0, 1, 3, 2)
@@ -558,6 +570,7 @@ def search_corners_and_edges(study, boxes, levels, base, lower_outputs, progress
             study, ranking, boxes, levels, lower_outputs, progress)
     counts["corners"] = len(ranking.points)
     edges, counts["edge_sensitivity_runs"] = _ranked_edges(study, ranking, boxes, levels, lower_outputs)
+    ranking.searched_edges = edges
     counts["ranked_edges"] = int(sum(len(starts) for starts, _ in edges.values()))
     counts["edge_simulations"], counts["edge_intervals_at_floor"], points, values = _search_edges(
         study, edges, base, lower_outputs, progress, keep_output=o_sum)
