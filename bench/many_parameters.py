@@ -66,7 +66,7 @@ scenario = preset("paper") if sys.argv[1] == "paper" else many(sys.argv[1])
 simulator = scenario.simulator()
 indices = [INDEX[name] for name in scenario.uncertain]
 start = time.perf_counter()
-warm_kernels(simulator, scenario.robot, indices)
+warm_kernels(simulator, scenario.robot, indices, polish=True)
 kernels = time.perf_counter() - start
 BoundPolisher(simulator, scenario.robot, indices)
 print(json.dumps({"kernels": kernels, "total": time.perf_counter() - start}))

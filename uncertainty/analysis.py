@@ -447,11 +447,11 @@ def analyze(scenario, progress=None, polish_budget=20, stages=STAGES):
     if unknown_stages:
         raise ValueError(f"stages: unknown {', '.join(map(repr, unknown_stages))}; known: {', '.join(STAGES)}")
     timer = StageTimer()
+    levels = [a for a in range(len(alpha_levels)) if np.any(boxes[a][:, 1] > boxes[a][:, 0])]
     with timer("compilation"):
-        warm_kernels(simulator, scenario.robot, indices, report)
+        warm_kernels(simulator, scenario.robot, indices, report, polish=scenario.analysis.polish and bool(levels))
     # The nominal point is the model's (robot's) value, which may lie anywhere in a number's support.
     nominal = np.asarray(scenario.robot, dtype=float)[indices]
-    levels = [a for a in range(len(alpha_levels)) if np.any(boxes[a][:, 1] > boxes[a][:, 0])]
     lower_outputs = np.array([name != "e_sum" for name in scenario.analysis.outputs])
     with timer("seeds"):
         nominal_values, _ = study.simulate(nominal[None])

@@ -97,11 +97,30 @@ def build_library(function, name=None, with_jacobian=False):
         The shared library, or None (with a warning) when no C compiler is
         available or compilation fails.
     """
+    library, job = library_build(function, name, with_jacobian)
+    if library is None or job is None:
+        return library
+    return library if job() else None
+
+
+def library_build(function, name=None, with_jacobian=False):
+    """The cached library of a CasADi function, and what builds it if it is not there yet.
+
+    The C is generated here (CasADi, in the calling thread); the returned job
+    only runs the compiler, so that several can run side by side in threads.
+
+    Returns
+    -------
+    (pathlib.Path or None, callable or None)
+        The library's path (None, with a warning, without a C compiler) and a
+        job without arguments that builds it and returns whether it could
+        (None when the library is already built).
+    """
     name = name or function.name()
     cc = compiler()
     if cc is None:
         warnings.warn("no C compiler found; running CasADi's virtual machine (slower)", stacklevel=3)
-        return None
+        return None, None
     if name != function.name():
         inputs = function.mx_in()
         function = ca.Function(name, inputs, function(inputs), function.name_in(), function.name_out())
@@ -112,32 +131,39 @@ def build_library(function, name=None, with_jacobian=False):
     directory = cache_directory()
     library = directory / f"{name}_{key}.so"
     if library.exists():
-        return library
-    directory.mkdir(parents=True, exist_ok=True)
-    with build_lock(library):
-        if library.exists():  # built by another process while this one waited for the lock
-            return library
-        with tempfile.TemporaryDirectory() as tmp:
-            source = pathlib.Path(tmp) / f"{name}.c"
-            generator = ca.CodeGenerator(source.name, {"with_header": False})
-            generator.add(function)
-            if with_jacobian:
-                generator.add(function.jacobian())  # named jac_<name>: casadi.external finds it
-            generator.generate(tmp + os.sep)
-            # A private partial file, renamed into place only once complete.
-            handle, partial = tempfile.mkstemp(prefix=f".{name}_", suffix=".so", dir=directory)
-            os.close(handle)
-            try:
-                result = subprocess.run([cc, *CFLAGS, str(source), "-o", partial, "-lm"],
-                                        capture_output=True, text=True)
-                if result.returncode != 0:
-                    warnings.warn(f"compiling {name} failed; running CasADi's virtual machine:\n"
-                                  f"{result.stderr[-2000:]}", stacklevel=3)
-                    return None
-                os.replace(partial, library)
-            finally:
-                remove_quietly(partial)
-    return library
+        return library, None
+    tmp = tempfile.mkdtemp()
+    source = pathlib.Path(tmp) / f"{name}.c"
+    generator = ca.CodeGenerator(source.name, {"with_header": False})
+    generator.add(function)
+    if with_jacobian:
+        generator.add(function.jacobian())  # named jac_<name>: casadi.external finds it
+    generator.generate(tmp + os.sep)
+
+    def build():
+        try:
+            directory.mkdir(parents=True, exist_ok=True)
+            with build_lock(library):
+                if library.exists():  # built by another process while this one waited for the lock
+                    return True
+                # A private partial file, renamed into place only once complete.
+                handle, partial = tempfile.mkstemp(prefix=f".{name}_", suffix=".so", dir=directory)
+                os.close(handle)
+                try:
+                    result = subprocess.run([cc, *CFLAGS, str(source), "-o", partial, "-lm"],
+                                            capture_output=True, text=True)
+                    if result.returncode != 0:
+                        warnings.warn(f"compiling {name} failed; running CasADi's virtual machine:\n"
+                                      f"{result.stderr[-2000:]}", stacklevel=3)
+                        return False
+                    os.replace(partial, library)
+                    return True
+                finally:
+                    remove_quietly(partial)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+    return library, build
 
 
 def compile_function(function, name=None, with_jacobian=False):

@@ -27,6 +27,8 @@ import numpy as np
 
 from generated import fivebar
 from uncertainty import adjoint, lanes
+from uncertainty.compiled import library_build
+from uncertainty.polish import selected_outputs
 from uncertainty.sensitivity import pass_widths
 
 #: A build still running after this many seconds is reported as compiling.
@@ -54,7 +56,7 @@ def warm(build, label, progress=None):
             return result
 
 
-def warm_kernels(simulator, plant, indices, progress=None):
+def warm_kernels(simulator, plant, indices, progress=None, polish=False):
     """Load or build the roll-out and sensitivity kernels an analysis of ``indices`` runs.
 
     Parameters
@@ -65,25 +67,41 @@ def warm_kernels(simulator, plant, indices, progress=None):
     indices : sequence of int
         The uncertain parameters.
     progress : callable, optional
+    polish : bool
+        When some kernel has to be built, also build the library of the IPOPT
+        polish (``uncertainty.polish.BoundPolisher``) beside them (not load it).
     """
     # Plants that differ from the model in friction only run the friction-only variants.
     nominal_friction = bool(simulator.friction_only_rows(np.asarray(plant)[None])[0])
     friction_only = nominal_friction and set(indices) <= set(fivebar.FRICTION_INDICES)
     variants = sorted({nominal_friction, friction_only})
-    kernels = [("the roll-out", functools.partial(lanes.rollout_source, variant),
-                functools.partial(lanes.rollout_kernel, variant)) for variant in variants]
-    kernels += [(f"the sensitivity kernel ({width} directions)",
-                 functools.partial(lanes.sensitivity_source, width, friction_only),
-                 functools.partial(lanes.sensitivity_kernel, width, friction_only))
-                for width in sorted(set(pass_widths(len(indices))))]
+    # Largest first: their compilers start first (the 4-direction kernel alone takes gcc about 40 s).
+    kernels = [(f"the sensitivity kernel ({width} directions)",
+                functools.partial(lanes.sensitivity_source, width, friction_only),
+                functools.partial(lanes.sensitivity_kernel, width, friction_only))
+               for width in sorted(set(pass_widths(len(indices))), reverse=True)]
     if adjoint.preferred(indices):
         kernels += [(f"the adjoint sweep ({n_seeds} seeds)", functools.partial(adjoint.adjoint_source, n_seeds),
-                     functools.partial(adjoint.adjoint_kernel, n_seeds)) for n_seeds in (2, adjoint.N_SEEDS)]
+                     functools.partial(adjoint.adjoint_kernel, n_seeds)) for n_seeds in (adjoint.N_SEEDS, 2)]
+    kernels += [("the roll-out", functools.partial(lanes.rollout_source, variant),
+                 functools.partial(lanes.rollout_kernel, variant)) for variant in variants]
 
     def build_and_load():
-        sources = [source() for _, source, _ in kernels]  # CasADi's code generation, in this thread alone
-        with ThreadPoolExecutor(max(1, min(len(sources), os.cpu_count() or 1))) as pool:  # the compilers side by side
-            list(pool.map(lambda named: lanes.prebuild(*named), sources))
+        # CasADi's code generation in this thread alone; each compiler starts as soon as its C is
+        # ready, side by side with the others.
+        with ThreadPoolExecutor(max(1, os.cpu_count() or 1)) as pool:
+            builds = []
+            for _, source, _ in kernels:
+                named = source()
+                if not lanes.built(*named):
+                    builds.append(pool.submit(lanes.prebuild, *named))
+            if polish and builds:  # a first run: the polish's build too (else it is found, or built, when needed)
+                _, job = library_build(selected_outputs(simulator, plant, indices), with_jacobian=True)
+                if job is not None:
+                    builds.append(pool.submit(job))
+            for build in builds:
+                build.result()
         return [load() for _, _, load in kernels]
 
-    warm(build_and_load, ", ".join(label for label, _, _ in kernels), progress)
+    labels = [label for label, _, _ in kernels] + (["the IPOPT polish"] if polish else [])
+    warm(build_and_load, ", ".join(labels), progress)

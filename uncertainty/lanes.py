@@ -308,9 +308,8 @@ def _compile(name, source, flags, libraries, check):
     cc = compiler()
     if cc is None:
         return None, "no C compiler found"
-    key = hashlib.sha256("\n".join([source, cc, *flags, *libraries, ca.__version__, _toolchain(cc)]).encode())
-    directory = cache_directory()
-    library = directory / f"{name}_{key.hexdigest()[:20]}.so"
+    library = _library_path(name, source, flags, libraries, cc)
+    directory = library.parent
     failed = library.with_suffix(".failed")
 
     def cached():
@@ -341,6 +340,23 @@ def _compile(name, source, flags, libraries, check):
         if lasting:
             _write_whole(failed, error, directory)
         return None, error
+
+
+def _library_path(name, source, flags, libraries, cc):
+    """Where the cache keeps the build of ``source`` with ``flags`` and ``libraries`` by compiler ``cc``."""
+    key = hashlib.sha256("\n".join([source, cc, *flags, *libraries, ca.__version__, _toolchain(cc)]).encode())
+    return cache_directory() / f"{name}_{key.hexdigest()[:20]}.so"
+
+
+def built(name, source):
+    """Whether the cache already holds the outcome of `build_kernel` for ``source`` (a build or a failure)."""
+    cc = compiler()
+    if cc is None:
+        return True  # nothing to build
+    vector = _library_path(name, source, VECTOR_FLAGS, VECTOR_LIBRARIES, cc)
+    portable = _library_path(name, source, PORTABLE_FLAGS, PORTABLE_LIBRARIES, cc)
+    return vector.exists() or (vector.with_suffix(".failed").exists() and
+                               (portable.exists() or portable.with_suffix(".failed").exists()))
 
 
 #: Prefix of the error of a library that was built but failed its check (a property of the code).

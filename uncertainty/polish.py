@@ -25,6 +25,29 @@ IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                  "ipopt.mu_strategy": "adaptive"}
 
 
+def selected_outputs(simulator, base_plant, indices):
+    """The roll-out the polish differentiates: (x, selection) -> selection^T vec(e1, e2, x_P, y_P over time).
+
+    ``x`` are the values of the parameters ``indices`` (the others those of
+    ``base_plant``), ``selection`` (4 n_instants x 2) two weightings of the
+    outputs; its library (with its Jacobian) is what `BoundPolisher` compiles.
+    """
+    indices = list(indices)
+    base_plant = np.asarray(base_plant, dtype=float)
+    friction_only = set(indices) <= set(fivebar.FRICTION_INDICES) and simulator.friction_only(base_plant)
+    n_steps = simulator.settings.n_steps
+    x = ca.MX.sym("x", len(indices))
+    plant = ca.MX(ca.DM(base_plant))
+    for j, index in enumerate(indices):
+        plant[index] = x[j]
+    _, y = fivebar.rk4_rollout(n_steps, friction_only)(simulator.initial_state, simulator.reference, plant,
+                                                       simulator.model_parameters, simulator.control_vector,
+                                                       simulator.settings.dt)
+    selection = ca.MX.sym("selection", len(OUTPUT_ROWS) * (n_steps + 1), 2)
+    name = f"polish_outputs_{'friction_' if friction_only else ''}{n_steps}_{len(indices)}"
+    return ca.Function(name, [x, selection], [ca.mtimes(selection.T, ca.vec(y[0:len(OUTPUT_ROWS), :]))])
+
+
 class BoundPolisher:
     """IPOPT problems over the uncertain parameters of one simulator.
 
@@ -40,23 +63,9 @@ class BoundPolisher:
     def __init__(self, simulator, base_plant, indices):
         self.indices = list(indices)
         self.base_plant = np.asarray(base_plant, dtype=float)
-        friction_only = set(self.indices) <= set(fivebar.FRICTION_INDICES) and \
-            simulator.friction_only(self.base_plant)
-        n_steps = simulator.settings.n_steps
-        self.n_instants = n_steps + 1
+        self.n_instants = simulator.settings.n_steps + 1
         n_selected = len(OUTPUT_ROWS) * self.n_instants
-        x = ca.MX.sym("x", len(self.indices))
-        plant = ca.MX(ca.DM(self.base_plant))
-        for j, index in enumerate(self.indices):
-            plant[index] = x[j]
-        _, y = fivebar.rk4_rollout(n_steps, friction_only)(simulator.initial_state, simulator.reference, plant,
-                                            simulator.model_parameters, simulator.control_vector,
-                                            simulator.settings.dt)
-        selection = ca.MX.sym("selection", n_selected, 2)
-        name = f"polish_outputs_{'friction_' if friction_only else ''}{n_steps}_{len(self.indices)}"
-        picked = ca.Function(name, [x, selection],
-                             [ca.mtimes(selection.T, ca.vec(y[0:len(OUTPUT_ROWS), :]))])
-        picked = compile_function(picked, with_jacobian=True)
+        picked = compile_function(selected_outputs(simulator, self.base_plant, self.indices), with_jacobian=True)
         # IPOPT works in the unit box u in [0, 1]^n (x = lower + u * width) on the
         # objective divided by the output's envelope width: unscaled, an objective
         # of 1e-3 rad under IPOPT's first barrier term (mu = 0.1) stays at the
