@@ -149,8 +149,9 @@ def run():
         with tempfile.TemporaryDirectory() as cache:
             compiled, wall, cpu = _child(_COMPILE, ["all"], {"FIVEBAR_CACHE_DIR": cache})
         notes.append(f"first-run compilation of the 'all' scenario's kernels in an empty cache: "
-                     f"{compiled['total']:.1f} s wall ({compiled['kernels']:.1f} s the roll-outs, sensitivity "
-                     f"kernels and adjoint sweeps, the rest the IPOPT polish), {cpu:.1f} s CPU (gcc included)")
+                     f"{compiled['total']:.1f} s wall ({compiled['kernels']:.1f} s building the roll-outs, "
+                     f"sensitivity kernels, adjoint sweeps and the polish's library side by side, the rest "
+                     f"setting up the IPOPT polish), {cpu:.1f} s CPU (gcc included)")
         notes.append(f"top 3 shares of the 'all' scenario:\n{runs['all'][0]['table']}")
     notes.append("error: over outputs, alpha = 0 and 0.5 and the reference's instants (all for 8 and 12, 20 for "
                  "'all'), |bound - reference| / the reference's peak width; short = inside the reference, beyond = "
