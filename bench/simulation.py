@@ -305,11 +305,11 @@ def time_run_loop(simulator, plants):
     return seconds, np.stack([result.e for result in results])
 
 
-def scalar_outputs(simulator, plants, friction_only, n_threads=GENERAL_THREADS):
+def scalar_outputs(simulator, plants, variant, n_threads=GENERAL_THREADS):
     """Outputs of a batch through the scalar compiled roll-out (one plant per call), as ``Simulator`` ran it
     before the lanes.
 
-    Calls ``_native_rollout(n_steps, friction_only)`` on the simulator's shared inputs per plant on a
+    Calls ``_native_rollout(n_steps, variant)`` on the simulator's shared inputs per plant on a
     thread pool.
 
     Returns
@@ -317,7 +317,7 @@ def scalar_outputs(simulator, plants, friction_only, n_threads=GENERAL_THREADS):
     numpy.ndarray
         Outputs of shape (n, n_instants, 6).
     """
-    rollout = _native_rollout(simulator.settings.n_steps, friction_only)
+    rollout = _native_rollout(simulator.settings.n_steps, variant)
     x0, r, p_model, s, dt = simulator._shared
     n_instants = simulator.settings.n_steps + 1
     states = np.empty((len(plants), n_instants, 6))
@@ -332,7 +332,7 @@ def scalar_outputs(simulator, plants, friction_only, n_threads=GENERAL_THREADS):
     return outputs
 
 
-def lane_outputs(simulator, plants, friction_only, n_threads=GENERAL_THREADS):
+def lane_outputs(simulator, plants, variant, n_threads=GENERAL_THREADS):
     """Outputs of a batch through one lane roll-out, forced (``Simulator`` picks it per plant).
 
     Returns
@@ -345,13 +345,13 @@ def lane_outputs(simulator, plants, friction_only, n_threads=GENERAL_THREADS):
     states = np.empty((len(plants), 6, n_instants))  # the kernels' layout: time series contiguous
     outputs = np.empty((len(plants), 6, n_instants))
     x0, r, p_model, s, dt = simulator._shared
-    kernel = lanes.rollout_kernel(friction_only)
+    kernel = lanes.rollout_kernel(variant)
     lanes.run_blocks(kernel.blocks(range(len(plants)), x0, r, plants, p_model, s, dt, None, states, outputs),
                      n_threads)
     return outputs.transpose(0, 2, 1)
 
 
-def time_forced(batch, simulator, plants, friction_only, n_threads=GENERAL_THREADS):
+def time_forced(batch, simulator, plants, variant, n_threads=GENERAL_THREADS):
     """Warm up once, then the best of `REPEATS` calls of ``batch`` (`scalar_outputs` or `lane_outputs`).
 
     Returns
@@ -360,9 +360,9 @@ def time_forced(batch, simulator, plants, friction_only, n_threads=GENERAL_THREA
         Warm-up time (s), best time (s) and e of shape (n, n_instants, 2).
     """
     start = time.perf_counter()
-    batch(simulator, plants[:1], friction_only, 1)
+    batch(simulator, plants[:1], variant, 1)
     warm_up = time.perf_counter() - start
-    seconds, outputs = best_of(lambda: batch(simulator, plants, friction_only, n_threads), REPEATS)
+    seconds, outputs = best_of(lambda: batch(simulator, plants, variant, n_threads), REPEATS)
     return warm_up, seconds, outputs[:, :, 0:2]
 
 
@@ -378,10 +378,10 @@ def time_sensitivities(simulator, plants, names):
     """
     indices = [INDEX[name] for name in names]
     n, m = simulator.settings.n_steps, len(indices)
-    friction_only = simulator.friction_only(plants) and set(names) <= set(FRICTION)
+    variant = "friction" if simulator.friction_only(plants) and set(names) <= set(FRICTION) else "general"
     directions = np.zeros((fivebar.N_PARAMETERS, m), order="F")
     directions[indices, range(m)] = 1.0
-    function = sensitivity_function(n, m, friction_only)
+    function = sensitivity_function(n, m, variant)
     x0, r, p_model, s, dt = simulator._shared
     dy_scalar = np.empty((len(plants), n + 1, 6, m))
 
@@ -406,7 +406,7 @@ def time_casadi_external(simulator, plants):
     Inputs are numpy arrays, so each call converts them to DM and the outputs
     back.  Warm-up call first, then the best of `REPEATS`; returns (seconds, e).
     """
-    rollout = compile_function(fivebar.rk4_rollout(simulator.settings.n_steps, True))
+    rollout = compile_function(fivebar.rk4_rollout(simulator.settings.n_steps, "friction"))
 
     def batch():
         return [np.asarray(rollout(*_rollout_arguments(simulator, plant))[1]).T[:, 0:2]
@@ -419,7 +419,7 @@ def time_casadi_external(simulator, plants):
 
 def time_casadi_vm(simulator, plants):
     """The generated friction-only roll-out in CasADi's virtual machine, once per plant; returns (seconds, e)."""
-    rollout = fivebar.rk4_rollout(simulator.settings.n_steps, True)
+    rollout = fivebar.rk4_rollout(simulator.settings.n_steps, "friction")
     start = time.perf_counter()
     errors = [np.asarray(rollout(*_rollout_arguments(simulator, plant))[1]).T[:, 0:2] for plant in plants]
     return time.perf_counter() - start, np.stack(errors)
@@ -474,12 +474,12 @@ def run():
 
     warm_up, batched_s, reference_errors = time_outputs(simulator, plants)
     _, single_thread_s, single_thread_errors = time_outputs(single, plants)
-    general_warm_up, general_s, general_errors = time_forced(lane_outputs, simulator, plants, False)
-    _, general_1_s, general_1_errors = time_forced(lane_outputs, simulator, plants, False, 1)
-    scalar_warm_up, scalar_s, scalar_errors = time_forced(scalar_outputs, simulator, plants, True)
-    _, scalar_1_s, scalar_1_errors = time_forced(scalar_outputs, simulator, plants, True, 1)
-    _, scalar_general_s, scalar_general_errors = time_forced(scalar_outputs, simulator, plants, False)
-    _, scalar_general_1_s, scalar_general_1_errors = time_forced(scalar_outputs, simulator, plants, False, 1)
+    general_warm_up, general_s, general_errors = time_forced(lane_outputs, simulator, plants, "general")
+    _, general_1_s, general_1_errors = time_forced(lane_outputs, simulator, plants, "general", 1)
+    scalar_warm_up, scalar_s, scalar_errors = time_forced(scalar_outputs, simulator, plants, "friction")
+    _, scalar_1_s, scalar_1_errors = time_forced(scalar_outputs, simulator, plants, "friction", 1)
+    _, scalar_general_s, scalar_general_errors = time_forced(scalar_outputs, simulator, plants, "general")
+    _, scalar_general_1_s, scalar_general_1_errors = time_forced(scalar_outputs, simulator, plants, "general", 1)
     loop_s, loop_errors = time_run_loop(simulator, plants)
     external_s, external_errors = time_casadi_external(simulator, plants)
     vm_s, vm_errors = time_casadi_vm(simulator, plants)
@@ -519,14 +519,14 @@ def run():
              all_rows)
     rows.add(f"scipy solve_ivp RK45 (rtol {PYFUZZY_IVP_OPTIONS['rtol']:g}, pyfuzzy-toolbox's default) + numpy RHS",
              loose_s, N_TRAJECTORIES, loose_errors, all_rows)
-    kernel = lanes.rollout_kernel(True)
+    kernel = lanes.rollout_kernel("friction")
     full_step_difference = np.abs(reference_errors - ivp_errors).max()
     half_step_difference = np.abs(half_step_errors - ivp_errors).max()
 
     table.notes.extend([
         f"every row measured on all {N_TRAJECTORIES} plants. Ours, before lanes and casadi.external: warm-up call "
         f"first, then best of {REPEATS}; the VM and solve_ivp: one pass.",
-        "friction-only rows: Simulator picks rk4_rollout(n, friction_only=True) itself (every plant equals the "
+        "friction-only rows: Simulator picks rk4_rollout(n, 'friction') itself (every plant equals the "
         "model but for v1 v2 d1 d2); casadi.external and the VM run that roll-out too.",
         f"lanes: {lanes.WIDTH} plants per block, {'vectorised (libmvec)' if kernel.vectorised else 'PORTABLE scalar'}"
         f" build {kernel.library.name}.",

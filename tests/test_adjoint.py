@@ -76,6 +76,27 @@ def test_adjoint_gradients_agree_with_finite_differences(scenario, simulator):
                                    atol=1e-3 * np.abs(gradients).max(), err_msg=name)
 
 
+def test_payload_variant_gradients_equal_the_general_ones(scenario, simulator):
+    """Plants off the model in friction and payload only: the payload step's sweep against the general one's."""
+    rng = np.random.default_rng(26)
+    names = ["v1", "v2", "d1", "d2", "m_payload"]
+    indices = [INDEX[name] for name in names]
+    plants = np.tile(scenario.robot, (11, 1))
+    plants[:, indices] *= 1.0 + 0.2 * (2.0 * rng.random((11, len(indices))) - 1.0)
+    assert np.all(simulator.variant_rows(plants, indices) == "payload")
+    assert np.all(simulator.variant_rows(plants, range(fivebar.N_PARAMETERS)) == "general")
+    instants = rng.integers(1, simulator.settings.n_steps + 1, 11)
+    seeds = rng.normal(size=(11, adjoint.N_SEEDS, 6))
+    _, y_payload, payload = adjoint.instant_gradients(simulator, plants, instants, seeds, indices)
+    _, y_general, general = adjoint.instant_gradients(simulator, plants, instants, seeds)
+    assert payload.shape == (11, adjoint.N_SEEDS, len(indices))
+    scale = np.abs(general[:, :, indices]).max(axis=2, keepdims=True)
+    # Rounding apart (two routes to the same dynamics): measured 1.3e-13 of each gradient's largest entry,
+    # and 2.8e-14 in the outputs (torques of about 100 N m among them).
+    np.testing.assert_allclose(payload / scale, general[:, :, indices] / scale, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(y_payload, y_general, rtol=0, atol=1e-13)
+
+
 def test_study_gradients_by_adjoint_equal_forward_runs(scenario, monkeypatch):
     """``Study.error_sensitivities`` and the certifier's sensitivities, adjoint against forward runs."""
     names = NAMES[:6]

@@ -104,7 +104,7 @@ def test_gravity_is_compensated_exactly_on_the_vertical_example():
     nominal = simulator.model_parameters[None]
     assert simulator.friction_only(nominal)
     error = simulator.run().e
-    _, general = lane_run(simulator, nominal, False)
+    _, general = lane_run(simulator, nominal, "general")
     flat = horizontal.simulator().run().e
     print(f"\nmax |e| with gravity, feed-forward on: {np.abs(error).max():.3e} rad (friction-only roll-out), "
           f"{np.abs(general[0, :, 0:2]).max():.3e} rad (general); without gravity {np.abs(flat).max():.3e} rad")
@@ -128,7 +128,7 @@ def test_without_feedforward_the_vertical_example_needs_no_gravity_model_error()
     vertical = load(EXAMPLES / "vertical_via_points.toml")
     horizontal = dataclasses.replace(vertical, robot=with_values(vertical.robot, {"g_y": 0.0}))
     simulator = vertical.simulator()
-    _, upright = lane_run(simulator, simulator.model_parameters[None], False)
+    _, upright = lane_run(simulator, simulator.model_parameters[None], "general")
     flat = horizontal.simulator().run().e
     assert np.abs(flat).max() > 1e-5
     assert np.abs(upright[0, :, 0:2] - flat).max() <= 1e-12

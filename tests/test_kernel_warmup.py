@@ -48,7 +48,7 @@ def test_the_polish_is_built_beside_the_kernels_only_when_a_kernel_is_built(monk
 
 def test_built_tells_a_cached_library_or_a_recorded_failure(tmp_path, monkeypatch):
     monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(tmp_path))
-    name, source = lanes.rollout_source(True)
+    name, source = lanes.rollout_source("friction")
     assert not lanes.built(name, source)
     vector = lanes._library_path(name, source, lanes.VECTOR_FLAGS, lanes.VECTOR_LIBRARIES, compiled.compiler())
     portable = lanes._library_path(name, source, lanes.PORTABLE_FLAGS, lanes.PORTABLE_LIBRARIES, compiled.compiler())

@@ -36,6 +36,13 @@ def friction_plants(paper, n, rng):
     return plants
 
 
+def payload_plants(paper, n, rng):
+    """Friction plants carrying a payload of up to 0.5 kg (the model carries none)."""
+    plants = friction_plants(paper, n, rng)
+    plants[:, INDEX["m_payload"]] = rng.uniform(0.05, 0.5, n)
+    return plants
+
+
 def general_plants(paper, n, rng):
     """Friction plants with one to three other parameters (masses, lengths, inertia, base) off by up to 2 %."""
     plants = friction_plants(paper, n, rng)
@@ -45,21 +52,25 @@ def general_plants(paper, n, rng):
     return plants
 
 
-def lane_run(simulator, plants, friction_only, rows=None):
+#: Plants of each roll-out variant (``generated.fivebar.VARIANTS``).
+PLANTS = {"friction": friction_plants, "payload": payload_plants, "general": general_plants}
+
+
+def lane_run(simulator, plants, variant, rows=None):
     """States and outputs of ``plants[rows]`` (default all) by the lane kernel, on one thread."""
     plants = np.ascontiguousarray(plants)
     rows = np.arange(len(plants)) if rows is None else rows
     n_instants = simulator.settings.n_steps + 1
     states, outputs = np.zeros((len(plants), 6, n_instants)), np.zeros((len(plants), 6, n_instants))
     x0, r, p_model, s, dt = simulator._shared
-    kernel = lanes.rollout_kernel(friction_only)
+    kernel = lanes.rollout_kernel(variant)
     lanes.run_blocks(kernel.blocks(rows, x0, r, plants, p_model, s, dt, None, states, outputs), 1)
     return states.transpose(0, 2, 1), outputs.transpose(0, 2, 1)
 
 
-def native_run(simulator, plants, friction_only):
+def native_run(simulator, plants, variant):
     """The same runs by the scalar compiled ``generated.fivebar.rk4_rollout``."""
-    rollout = _native_rollout(simulator.settings.n_steps, friction_only)
+    rollout = _native_rollout(simulator.settings.n_steps, variant)
     runs = [rollout(*simulator._shared[:2], plant, *simulator._shared[2:]) for plant in plants]
     return np.stack([x.T for x, _ in runs]), np.stack([y.T for _, y in runs])
 
@@ -69,13 +80,13 @@ def scaled_difference(a, b):
     return np.abs(a - b).max(axis=(0, 1)) / np.abs(b).max(axis=(0, 1))
 
 
-@pytest.mark.parametrize("friction_only", [True, False])
-def test_lane_kernel_agrees_with_the_scalar_rollout(simulator, paper, friction_only):
-    rng = np.random.default_rng(11 if friction_only else 12)
-    plants = (friction_plants if friction_only else general_plants)(paper, 20, rng)
-    assert np.all(simulator.friction_only_rows(plants) == friction_only)
-    states, outputs = lane_run(simulator, plants, friction_only)
-    native_states, native_outputs = native_run(simulator, plants, friction_only)
+@pytest.mark.parametrize("variant", list(fivebar.VARIANTS))
+def test_lane_kernel_agrees_with_the_scalar_rollout(simulator, paper, variant):
+    rng = np.random.default_rng({"friction": 11, "payload": 10, "general": 12}[variant])
+    plants = PLANTS[variant](paper, 20, rng)
+    assert np.all(simulator.variant_rows(plants) == variant)
+    states, outputs = lane_run(simulator, plants, variant)
+    native_states, native_outputs = native_run(simulator, plants, variant)
     # The vectorised sin, cos and tanh of libmvec differ from libm's in the last bits; the closed
     # loop amplifies that over the 2000 steps.  Measured worst (both step variants), relative to each
     # component's peak: states 8.2e-13 (dqa1), e 5.3e-13, P 6.3e-15.  tau reaches 8.0e-12: it takes the
@@ -87,28 +98,28 @@ def test_lane_kernel_agrees_with_the_scalar_rollout(simulator, paper, friction_o
     assert np.all(scaled_difference(outputs[:, :, 4:6], native_outputs[:, :, 4:6]) < 3e-11)
 
 
-@pytest.mark.parametrize("friction_only", [True, False])
-def test_exact_coulomb_sign_agrees_with_the_scalar_rollout(paper, friction_only):
+@pytest.mark.parametrize("variant", list(fivebar.VARIANTS))
+def test_exact_coulomb_sign_agrees_with_the_scalar_rollout(paper, variant):
     """eps = 0: the if_else of the smoothed sign takes its sign(v) branch (a select in the lanes)."""
     simulator = Simulator(Circle(), paper, settings=SimulationSettings(coulomb_smoothing=0.0))
-    plants = (friction_plants if friction_only else general_plants)(paper, 8, np.random.default_rng(19))
-    states, outputs = lane_run(simulator, plants, friction_only)
-    native_states, native_outputs = native_run(simulator, plants, friction_only)
+    plants = PLANTS[variant](paper, 8, np.random.default_rng(19))
+    states, outputs = lane_run(simulator, plants, variant)
+    native_states, native_outputs = native_run(simulator, plants, variant)
     # Without the steep tanh the differences stay smaller: measured worst 1.8e-13 of the peak (e1).
     assert np.all(scaled_difference(states, native_states) < 1e-12)
     assert np.all(scaled_difference(outputs, native_outputs) < 1e-12)
 
 
-@pytest.mark.parametrize("friction_only", [True, False])
-def test_every_step_and_output_agrees_with_casadi(simulator, paper, friction_only):
+@pytest.mark.parametrize("variant", list(fivebar.VARIANTS))
+def test_every_step_and_output_agrees_with_casadi(simulator, paper, variant):
     """Each step from the lane kernel's own states, and the outputs at them, by CasADi's virtual machine."""
     rng = np.random.default_rng(13)
-    plants = (friction_plants if friction_only else general_plants)(paper, 3, rng)
-    states, outputs = lane_run(simulator, plants, friction_only)
+    plants = PLANTS[variant](paper, 3, rng)
+    states, outputs = lane_run(simulator, plants, variant)
     n = simulator.settings.n_steps
     x0, r, p_model, s, dt = simulator._shared
     stages = np.vstack([r[:, 0:2 * n:2], r[:, 1:2 * n:2], r[:, 2:2 * n + 1:2]])
-    step = (fivebar.rk4_step_friction_only if friction_only else fivebar.rk4_step).map(n)
+    step = fivebar.RK4_STEPS[variant].map(n)
     output = fivebar.closed_loop_outputs.map(n + 1)
     for plant, x, y in zip(plants, states, outputs):
         x_next = np.asarray(step(x[:-1].T, stages, plant, p_model, s, dt)).T
@@ -119,22 +130,22 @@ def test_every_step_and_output_agrees_with_casadi(simulator, paper, friction_onl
         assert np.all(scaled_difference(y[None], y_casadi[None]) < 1e-14)
 
 
-@pytest.mark.parametrize("friction_only", [True, False])
-def test_a_run_is_bit_identical_in_every_lane(simulator, paper, friction_only):
+@pytest.mark.parametrize("variant", list(fivebar.VARIANTS))
+def test_a_run_is_bit_identical_in_every_lane(simulator, paper, variant):
     rng = np.random.default_rng(14)
-    make = friction_plants if friction_only else general_plants
+    make = PLANTS[variant]
     plant = make(paper, 3, rng)[2]
     expected = None
     for lane in range(lanes.WIDTH):
         block = make(paper, lanes.WIDTH, rng)  # new random neighbours each time
         block[lane] = plant
-        states, outputs = lane_run(simulator, block, friction_only)
+        states, outputs = lane_run(simulator, block, variant)
         if expected is None:
             expected = states[lane], outputs[lane]
         np.testing.assert_array_equal(states[lane], expected[0])
         np.testing.assert_array_equal(outputs[lane], expected[1])
     # and alone in its block (the other lanes repeat it), through the rows of a bigger array
-    states, outputs = lane_run(simulator, np.vstack([make(paper, 4, rng), plant]), friction_only, rows=[4])
+    states, outputs = lane_run(simulator, np.vstack([make(paper, 4, rng), plant]), variant, rows=[4])
     np.testing.assert_array_equal(states[4], expected[0])
     np.testing.assert_array_equal(outputs[4], expected[1])
     assert not np.any(states[:4])  # rows not asked for are not written
@@ -142,7 +153,9 @@ def test_a_run_is_bit_identical_in_every_lane(simulator, paper, friction_only):
 
 def test_batches_threads_and_single_runs_give_the_same_bits(simulator, paper):
     rng = np.random.default_rng(15)
-    plants = np.vstack([friction_plants(paper, 20, rng), general_plants(paper, 17, rng)])[rng.permutation(37)]
+    plants = np.vstack([friction_plants(paper, 14, rng), payload_plants(paper, 9, rng),
+                        general_plants(paper, 14, rng)])[rng.permutation(37)]
+    assert set(simulator.variant_rows(plants)) == set(fivebar.VARIANTS)
     states, outputs = simulator.outputs(plants)
     two = Simulator(Circle(), paper, n_threads=2).outputs(plants)
     one = Simulator(Circle(), paper, n_threads=1).outputs(plants[::-1])
@@ -169,8 +182,8 @@ def _has_avx2():
 
 
 def test_the_vector_build_is_vector_code():
-    for friction_only in (True, False):
-        kernel = lanes.rollout_kernel(friction_only)
+    for variant in fivebar.VARIANTS:
+        kernel = lanes.rollout_kernel(variant)
         if not kernel.vectorised:
             # An AVX2 machine without vector code is a regression (3x slower analyses), not a skip.
             assert not (_has_avx2() and lanes.compiler() is not None), "no vectorised build on an AVX2 machine"
@@ -194,7 +207,7 @@ def test_portable_build_is_bit_identical_to_the_scalar_rollout(simulator, paper,
     """Without the vector build (forced to fail here) the portable one runs, with a warning, exactly."""
     monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(lanes, "VECTOR_FLAGS", lanes.VECTOR_FLAGS + ("-fno-such-option",))
-    step, output = lanes.rollout_functions(True)
+    step, output = lanes.rollout_functions("friction")
     with pytest.warns(UserWarning, match="vectorised build unavailable"):
         kernel = lanes.LaneKernel.from_functions("lanes_test", step, output, 6)
     assert not kernel.vectorised and list(tmp_path.glob("*.failed"))
@@ -203,14 +216,14 @@ def test_portable_build_is_bit_identical_to_the_scalar_rollout(simulator, paper,
     states, outputs = np.empty((10, 6, n_instants)), np.empty((10, 6, n_instants))
     x0, r, p_model, s, dt = simulator._shared
     lanes.run_blocks(kernel.blocks(range(10), x0, r, plants, p_model, s, dt, None, states, outputs), 2)
-    native_states, native_outputs = native_run(simulator, plants, True)
+    native_states, native_outputs = native_run(simulator, plants, "friction")
     np.testing.assert_array_equal(states.transpose(0, 2, 1), native_states)
     np.testing.assert_array_equal(outputs.transpose(0, 2, 1), native_outputs)
 
 
 def test_arrays_the_driver_cannot_read_are_refused(simulator, paper):
     x0, r, p_model, s, dt = simulator._shared
-    kernel = lanes.rollout_kernel(True)
+    kernel = lanes.rollout_kernel("friction")
     n_instants = simulator.settings.n_steps + 1
     plants = np.tile(paper, (3, 1))
     out = np.empty((3, 6, n_instants))
@@ -231,17 +244,19 @@ def test_a_function_that_cannot_run_in_lanes_is_refused():
         lanes.lane_kernel(function, "f", [True] * 6)
 
 
-@pytest.mark.parametrize("friction_only, names", [(True, ("v1", "d2")), (False, ("m2_1", "l1_1", "v2"))])
-def test_lane_sensitivities_agree_with_the_scalar_ones(simulator, paper, friction_only, names):
+@pytest.mark.parametrize("variant, names", [("friction", ("v1", "d2")), ("payload", ("m_payload", "d1")),
+                                            ("general", ("m2_1", "l1_1", "v2"))])
+def test_lane_sensitivities_agree_with_the_scalar_ones(simulator, paper, variant, names):
     rng = np.random.default_rng(17)
-    plants = (friction_plants if friction_only else general_plants)(paper, 9, rng)
+    plants = PLANTS[variant](paper, 9, rng)
     indices = [INDEX[name] for name in names]
     y, dy = output_sensitivities(simulator, plants, indices)
     n, m = simulator.settings.n_steps, len(indices)
     assert y.shape == (9, n + 1, 6) and dy.shape == (9, n + 1, 6, m)
     directions = np.zeros((fivebar.N_PARAMETERS, m), order="F")
     directions[indices, range(m)] = 1.0
-    function = sensitivity_function(n, m, friction_only)
+    assert np.all(simulator.variant_rows(plants, indices) == variant)
+    function = sensitivity_function(n, m, variant)
     x0, r, p_model, s, dt = simulator._shared
     for i, plant in enumerate(plants):
         y_old, dy_old = function(x0, r, plant, p_model, s, dt, directions)

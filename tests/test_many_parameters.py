@@ -108,9 +108,9 @@ def test_sensitivities_in_passes_equal_single_directions_and_finite_differences(
     built = set()
     original = lanes.sensitivity_kernel
 
-    def recording(n_directions, friction_only):
+    def recording(n_directions, variant):
         built.add(n_directions)
-        return original(n_directions, friction_only)
+        return original(n_directions, variant)
 
     lanes.sensitivity_kernel = recording
     try:

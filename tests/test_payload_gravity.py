@@ -192,14 +192,14 @@ def test_gravity_is_compensated_with_the_plant_equal_to_the_model():
     assert np.abs(outputs[0, :, 0:2]).max() < 1e-9
     # The general roll-outs compute the plant's G_t and the controller's separately: they cancel numerically.
     for run in (lane_run, native_run):
-        _, general = run(simulator, nominal, False)
+        _, general = run(simulator, nominal, "general")
         assert np.abs(general[0, :, 0:2]).max() < 1e-9
     # What error there is (5.4e-10 rad: RK4's, the reference not being a polynomial) is the horizontal robot's.
     horizontal = vertical_simulator(feedforward=True, robot_changes={})
-    _, flat = lane_run(horizontal, horizontal.model_parameters[None], False)
+    _, flat = lane_run(horizontal, horizontal.model_parameters[None], "general")
     assert np.abs(general[0, :, 0:2] - flat[0, :, 0:2]).max() <= 1e-14
     # A controller whose model has no gravity lets the same plant sag: gravity is in the plant.
-    _, sagging = lane_run(horizontal, simulator.model_parameters[None], False)
+    _, sagging = lane_run(horizontal, simulator.model_parameters[None], "general")
     assert np.abs(sagging[0, :, 0:2]).max() > 1e-4
 
 
@@ -207,8 +207,8 @@ def test_nominal_error_without_feedforward_does_not_depend_on_gravity():
     # With the plant equal to the model, e'' = qd'' - w whatever M_t, C_t and G_t are.
     horizontal = vertical_simulator(feedforward=False, robot_changes={})
     vertical = vertical_simulator(feedforward=False)
-    _, flat = lane_run(horizontal, horizontal.model_parameters[None], False)
-    _, upright = lane_run(vertical, vertical.model_parameters[None], False)
+    _, flat = lane_run(horizontal, horizontal.model_parameters[None], "general")
+    _, upright = lane_run(vertical, vertical.model_parameters[None], "general")
     _, upright_friction_only = vertical.outputs(vertical.model_parameters[None])
     peak = np.abs(flat[0, :, 0:2]).max()
     assert 5e-5 < peak < 1.6e-4  # the preset's nominal error (PRESET.md)
@@ -223,10 +223,72 @@ def test_friction_only_rollout_stays_exact_with_payload_and_gravity():
     plants = np.array([with_values(base, {name: base[INDEX[name]] * f for name, f in zip(FRICTION, factors)})
                        for factors in rng.uniform(0.95, 1.05, (8, 4))])
     assert np.all(simulator.friction_only_rows(plants))
-    _, friction_only = lane_run(simulator, plants, True)
-    _, general = lane_run(simulator, plants, False)
+    _, friction_only = lane_run(simulator, plants, "friction")
+    _, general = lane_run(simulator, plants, "general")
     assert np.abs(friction_only[:, :, 0:2]).max() > 1e-3  # friction mismatch of a few percent: mrad errors
     assert np.abs(friction_only[:, :, 0:4] - general[:, :, 0:4]).max() <= 1e-12
+
+
+def test_the_payload_derivative_is_the_closed_loop_s(paper):
+    """``payload_derivative`` (the point mass's kinematics) against ``closed_loop_derivative`` (the Lagrangian).
+
+    Random parameters (payload 0-2 kg in the model, gravity of any direction up
+    to 9.81 m/s^2), configurations, rates and integral states; the plant
+    differs from the model in friction (+-5 %) and payload (0-2 kg).  With the
+    model's own payload it computes ``friction_only_derivative``'s numbers.
+    """
+    states, rng = random_states(paper, 1000, 20261217)
+    settings = np.array([2500.0, 100.0, 5000.0, 1.0, 0.01])
+    symbols = [ca.SX.sym(name, n) for name, n in (("x", 6), ("r", 6), ("p_plant", 25), ("p_model", 25), ("s", 5))]
+    payload_derivative, friction_only_derivative = (
+        ca.Function(f"{name}_function", symbols, [derivative(*symbols)])
+        for name, derivative in (("payload", fivebar.payload_derivative),
+                                 ("friction", fivebar.friction_only_derivative)))
+    worst = 0.0
+    for p, qa, _, dqa in states:
+        plant = with_values(p, {name: p[INDEX[name]] * rng.uniform(0.95, 1.05) for name in FRICTION})
+        reference = np.concatenate([qa + rng.uniform(-1e-2, 1e-2, 2), dqa + rng.uniform(-0.1, 0.1, 2),
+                                    rng.uniform(-50, 50, 2)])
+        x = np.concatenate([qa, dqa, rng.uniform(-1e-3, 1e-3, 2)])
+        same = np.asarray(payload_derivative(x, reference, plant, p, settings)).ravel()
+        assert np.array_equal(same, np.asarray(friction_only_derivative(x, reference, plant, p, settings)).ravel())
+        plant = with_values(plant, {"m_payload": rng.uniform(0, 2)})
+        payload = np.asarray(payload_derivative(x, reference, plant, p, settings)).ravel()
+        general = np.asarray(fivebar.closed_loop(x, reference, plant, p, settings)).ravel()
+        worst = max(worst, np.abs(payload - general).max() / np.abs(general).max())
+    assert worst < 1e-12  # measured 9e-14
+
+
+def test_payload_rollout_agrees_with_the_general_one():
+    """Plants with another payload than the model's and friction off by +-5 %, vertical plane, whole runs."""
+    simulator = vertical_simulator(feedforward=True, robot_changes={**VERTICAL, "m_payload": 0.5})
+    base = simulator.model_parameters
+    rng = np.random.default_rng(44)
+    plants = np.array([with_values(base, {**{name: base[INDEX[name]] * f for name, f in zip(FRICTION, factors[:4])},
+                                          "m_payload": 0.5 * factors[4]})
+                       for factors in rng.uniform(0.8, 1.2, (8, 5))])
+    assert np.all(simulator.variant_rows(plants) == "payload")
+    _, payload = lane_run(simulator, plants, "payload")
+    _, general = lane_run(simulator, plants, "general")
+    peak = np.abs(general[:, :, 0:2]).max()
+    assert peak > 1e-3
+    # The same dynamics by two routes, rounding apart: measured over the 2 s, 3.1e-13 of the peak in e
+    # and 6.4e-16 m in P.
+    assert np.abs(payload[:, :, 0:2] - general[:, :, 0:2]).max() <= 1e-11 * peak
+    assert np.abs(payload[:, :, 2:4] - general[:, :, 2:4]).max() <= 1e-14
+
+
+def test_each_plant_runs_the_cheapest_variant_that_holds_it():
+    simulator = vertical_simulator(feedforward=True, robot_changes={"m_payload": 0.5})
+    base = simulator.model_parameters
+    plants = np.array([base, with_values(base, {"d1": 51.0}), with_values(base, {"m_payload": 0.6}),
+                       with_values(base, {"v2": 99.0, "m_payload": 0.4}), with_values(base, {"m2_1": 1.1}),
+                       with_values(base, {"g_y": -1.0})])
+    assert list(simulator.variant_rows(plants)) == ["friction", "friction", "payload", "payload", "general", "general"]
+    # Differentiated parameters must be the variant's too (it reads the others from the model).
+    assert list(simulator.variant_rows(plants[:2], [INDEX["m_payload"]])) == ["payload", "payload"]
+    assert list(simulator.variant_rows(plants[:1], [INDEX["l1_1"]])) == ["general"]
+    assert fivebar.variant_of(("v1", "m_payload")) == "payload" and fivebar.variant_of(()) == "friction"
 
 
 @pytest.mark.parametrize("gravity", [{}, VERTICAL])

@@ -125,7 +125,7 @@ def test_unknown_plant_parameter_is_named(paper):
 def test_generated_casadi_map_equals_single_runs(simulator, paper):
     # The generated batch (CasADi map over threads) of a short roll-out, run in CasADi's VM.
     n_steps = 40
-    rollout = fivebar.rk4_rollout(n_steps, friction_only=True)
+    rollout = fivebar.rk4_rollout(n_steps, "friction")
     batch = fivebar.batched_rollout(rollout, 3, "thread", 2)
     plants = np.array([friction_scaled(paper, f) for f in ([0.95] * 4, [1.05] * 4, [1.0, 0.97, 1.02, 1.04])])
     r = simulator.reference[:, : 2 * n_steps + 1]

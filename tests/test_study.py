@@ -404,8 +404,8 @@ subprocess.run = counting_run
 ready.touch()
 while not go.exists():
     time.sleep(0.001)
-kernel = lanes.rollout_kernel(True)
-scalar = simulate._native_rollout(7, True)
+kernel = lanes.rollout_kernel("friction")
+scalar = simulate._native_rollout(7, "friction")
 run = preset().simulator().run()
 print(json.dumps({"library": str(kernel.library), "vectorised": kernel.vectorised,
                   "max_e1": float(abs(run.e[:, 0]).max()), "compilations": len(compilations)}))

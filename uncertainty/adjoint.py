@@ -49,8 +49,12 @@ def preferred(indices):
     return len(indices) > DIRECTIONS_PER_PASS or not indices <= set(fivebar.FRICTION_INDICES)
 
 
-def adjoint_functions(n_seeds=N_SEEDS):
-    """The vector-Jacobian products of the general RK4 step and of the outputs.
+def adjoint_functions(n_seeds=N_SEEDS, variant="general"):
+    """The vector-Jacobian products of the RK4 step of ``variant`` and of the outputs.
+
+    With a variant other than "general" the step reads only the variant's
+    plant parameters (``generated.fivebar.VARIANTS``): the gradient with
+    respect to the others is zero, not the plant's.
 
     Returns
     -------
@@ -63,7 +67,7 @@ def adjoint_functions(n_seeds=N_SEEDS):
     x, r3, r, p, p_model, s, dt, _ = lanes.kernel_symbols(0)
     lam, w = ca.SX.sym("lam", 6, n_seeds), ca.SX.sym("w", 6, n_seeds)
     both = ca.vertcat(x, p)
-    back = ca.jtimes(fivebar.rk4_step(x, r3, p, p_model, s, dt), both, lam, True)
+    back = ca.jtimes(fivebar.RK4_STEPS[variant](x, r3, p, p_model, s, dt), both, lam, True)
     out = ca.jtimes(fivebar.closed_loop_outputs(x, r, p, p_model, s), both, w, True)
     options = {"cse": True}
     return (ca.Function("lanes_step_adjoint", [x, r3, p, p_model, s, dt, lam],
@@ -72,28 +76,29 @@ def adjoint_functions(n_seeds=N_SEEDS):
                         [ca.densify(out[0:6, :]), ca.densify(out[6:, :])], options))
 
 
-def kernel_source(n_seeds=N_SEEDS):
+def kernel_source(n_seeds=N_SEEDS, variant="general"):
     """The whole C file of the adjoint sweep: header, both kernels, driver."""
-    step, output = adjoint_functions(n_seeds)
+    step, output = adjoint_functions(n_seeds, variant)
     kernels = [lanes.lane_kernel(step, "lanes_step_adjoint", (True, False, True, False, False, False, True)),
                lanes.lane_kernel(output, "lanes_output_adjoint", (True, False, True, False, False, True))]
     return lanes.library_source(kernels, f"{step.name()}, {output.name()}", DRIVER.read_text(),
                                 {"nx": 6, "nx0": 6, "ny": 6, "ny1": 6}, f"#define NS {int(n_seeds)}\n")
 
 
-@functools.lru_cache(maxsize=2)
-def adjoint_source(n_seeds=N_SEEDS):
+@functools.lru_cache(maxsize=8)
+def adjoint_source(n_seeds=N_SEEDS, variant="general"):
     """Library name and C of the adjoint sweep, generated once (``uncertainty.lanes.stored_source``)."""
-    name = f"lanes_adjoint_{int(n_seeds)}"
-    return name, lanes.stored_source(name, lambda: kernel_source(n_seeds))
+    name = f"lanes_adjoint{lanes.variant_suffix(variant)}_{int(n_seeds)}"
+    return name, lanes.stored_source(name, lambda: kernel_source(n_seeds, variant))
 
 
 class AdjointKernel:
-    """The compiled adjoint sweep, called through ctypes (which releases the interpreter lock)."""
+    """The compiled adjoint sweep of one roll-out variant, through ctypes (which releases the interpreter lock)."""
 
-    def __init__(self, n_seeds=N_SEEDS):
+    def __init__(self, n_seeds=N_SEEDS, variant="general"):
         self.n_seeds = int(n_seeds)
-        self.name, source = adjoint_source(self.n_seeds)
+        self.variant = variant
+        self.name, source = adjoint_source(self.n_seeds, variant)
         self.library, self.vectorised = lanes.build_kernel(self.name, source)
         self._dll = ctypes.CDLL(str(self.library))
         if self._dll.fivebar_lanes_width() != lanes.WIDTH:
@@ -148,20 +153,21 @@ class AdjointKernel:
             raise RuntimeError(f"{self.name} returned {status}")
 
 
-@functools.lru_cache(maxsize=2)
-def adjoint_kernel(n_seeds=N_SEEDS):
-    """The adjoint sweep of ``n_seeds`` seeds (built the first time, cached)."""
-    return AdjointKernel(n_seeds)
+@functools.lru_cache(maxsize=8)
+def adjoint_kernel(n_seeds=N_SEEDS, variant="general"):
+    """The adjoint sweep of ``n_seeds`` seeds through the step of ``variant`` (built the first time, cached)."""
+    return AdjointKernel(n_seeds, variant)
 
 
-def instant_gradients(simulator, plants, instants, seeds):
+def instant_gradients(simulator, plants, instants, seeds, indices=None):
     """Outputs at one instant per plant and the gradients of weighted sums of them, by the adjoint.
 
     Each plant's roll-out runs only as far as needed: plants are grouped (by
-    roll-out variant, as in ``Simulator.outputs``) into blocks of
-    ``uncertainty.lanes.WIDTH`` in the order of their instants, and a block
-    runs to its latest; its states then feed the sweep back from each plant's
-    instant.
+    the cheapest roll-out variant that holds ``indices`` and the parameters in
+    which the plant differs from the model, ``Simulator.variant_rows``) into
+    blocks of ``uncertainty.lanes.WIDTH`` in the order of their instants, and a
+    block runs to its latest; its states then feed the sweep of that variant
+    back from each plant's instant.
 
     Parameters
     ----------
@@ -171,13 +177,15 @@ def instant_gradients(simulator, plants, instants, seeds):
         The instant of each plant's outputs.
     seeds : ndarray (n, n_seeds, 6)
         Per plant, weights of the six outputs (``generated.fivebar.OUTPUTS``) for each seed.
+    indices : sequence of int, optional
+        The parameters the gradients are taken with respect to (default all of them).
 
     Returns
     -------
     (numpy.ndarray, numpy.ndarray, numpy.ndarray)
         The runs' outputs (n, n_instants, 6), NaN after the instant their block
         ran to (up to there, those of a whole run, bit for bit); y at each
-        plant's instant (n, 6); and d(seed^T y)/d(plant) (n, n_seeds, n_parameters).
+        plant's instant (n, 6); and d(seed^T y)/d(plant[indices]) (n, n_seeds, len(indices)).
 
     Raises
     ------
@@ -195,15 +203,18 @@ def instant_gradients(simulator, plants, instants, seeds):
         raise ValueError(f"instants must be {len(plants)} instants in [0, {n_instants - 1}], got {instants!r}")
     if seeds.ndim != 3 or seeds.shape[0] != len(plants) or seeds.shape[2] != 6:
         raise ValueError(f"seeds must have shape ({len(plants)}, n_seeds, 6), got {seeds.shape}")
+    indices = list(range(fivebar.N_PARAMETERS)) if indices is None else list(indices)
     simulator.check_plants(plants)
-    sweep = adjoint_kernel(seeds.shape[1])
     x0, r, p_model, s, dt = simulator._shared
-    friction_only = simulator.friction_only_rows(plants)
+    variants = simulator.variant_rows(plants, indices)
     tasks, blocks = [], []
-    for variant in (True, False):
-        rows = np.flatnonzero(friction_only == variant)
+    for variant in fivebar.VARIANTS:
+        rows = np.flatnonzero(variants == variant)
+        if not rows.size:
+            continue
         rows = rows[np.argsort(instants[rows], kind="stable")]
-        rollout = lanes.rollout_kernel(variant) if rows.size else None  # loaded before the threads start
+        rollout = lanes.rollout_kernel(variant)  # both loaded (or built) before the threads start
+        sweep = adjoint_kernel(seeds.shape[1], variant)
         for first in range(0, len(rows), lanes.WIDTH):
             block = rows[first:first + lanes.WIDTH]
             steps = max(int(instants[block].max()), 1)
@@ -219,7 +230,7 @@ def instant_gradients(simulator, plants, instants, seeds):
             blocks.append((block, steps, arrays))
     lanes.run_blocks(tasks, simulator.n_threads)
     outputs = np.full((len(plants), 6, n_instants), np.nan)
-    gradients = np.empty((len(plants), seeds.shape[1], fivebar.N_PARAMETERS))
+    gradients = np.empty((len(plants), seeds.shape[1], len(indices)))
     labels = ["the plant"] if len(plants) == 1 else [f"plant {i} of {len(plants)}" for i in range(len(plants))]
     for block, steps, arrays in blocks:
         try:
@@ -230,7 +241,7 @@ def instant_gradients(simulator, plants, instants, seeds):
         except validity.NonFiniteError as error:  # the row in the whole batch, not in the block
             raise validity.NonFiniteError(str(error), int(block[error.index]), error.parameters, error.time) from None
         outputs[block, :, :steps + 1] = arrays["y"]
-        gradients[block] = arrays["grad"]
+        gradients[block] = arrays["grad"][:, :, indices]
     bad = ~np.all(np.isfinite(gradients), axis=(1, 2))
     if np.any(bad):
         i = int(np.flatnonzero(bad)[0])

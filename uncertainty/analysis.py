@@ -207,13 +207,14 @@ class Study:
         gradients = np.empty((len(points), seeds.shape[1], len(self.indices)))
 
         def run(part):
-            return instant_gradients(self.simulator, self.plants(points[part]), instants[part], seeds[part])
+            return instant_gradients(self.simulator, self.plants(points[part]), instants[part], seeds[part],
+                                     self.indices)
 
         parts = (slice(s, s + CHUNK) for s in range(0, len(points), CHUNK))
         for part, (raw, y_at, gradient) in ahead(run, parts):
             self._register(points[part], raw)
             self.n_sensitivity_runs += len(raw)
-            y[part], gradients[part] = y_at, gradient[:, :, self.indices]
+            y[part], gradients[part] = y_at, gradient
         return y, gradients
 
     def raw_at(self, points, instants):

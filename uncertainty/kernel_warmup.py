@@ -25,7 +25,6 @@ from concurrent.futures import ThreadPoolExecutor, TimeoutError
 
 import numpy as np
 
-from generated import fivebar
 from uncertainty import adjoint, lanes
 from uncertainty.compiled import library_build
 from uncertainty.polish import selected_outputs
@@ -71,20 +70,22 @@ def warm_kernels(simulator, plant, indices, progress=None, polish=False):
         When some kernel has to be built, also build the library of the IPOPT
         polish (``uncertainty.polish.BoundPolisher``) beside them (not load it).
     """
-    # Plants that differ from the model in friction only run the friction-only variants.
-    nominal_friction = bool(simulator.friction_only_rows(np.asarray(plant)[None])[0])
-    friction_only = nominal_friction and set(indices) <= set(fivebar.FRICTION_INDICES)
-    variants = sorted({nominal_friction, friction_only})
+    # The analysis' plants differ from the model at most where the nominal one does and in ``indices``:
+    # they run that variant (the nominal plant itself maybe a cheaper one); their gradients too.
+    nominal = np.asarray(plant)[None]
+    variant = str(simulator.variant_rows(nominal, indices)[0])
+    variants = sorted({str(simulator.variant_rows(nominal)[0]), variant})
     # Largest first: their compilers start first (the 4-direction kernel alone takes gcc about 40 s).
     kernels = [(f"the sensitivity kernel ({width} directions)",
-                functools.partial(lanes.sensitivity_source, width, friction_only),
-                functools.partial(lanes.sensitivity_kernel, width, friction_only))
+                functools.partial(lanes.sensitivity_source, width, variant),
+                functools.partial(lanes.sensitivity_kernel, width, variant))
                for width in sorted(set(pass_widths(len(indices))), reverse=True)]
     if adjoint.preferred(indices):
-        kernels += [(f"the adjoint sweep ({n_seeds} seeds)", functools.partial(adjoint.adjoint_source, n_seeds),
-                     functools.partial(adjoint.adjoint_kernel, n_seeds)) for n_seeds in (adjoint.N_SEEDS, 2)]
-    kernels += [("the roll-out", functools.partial(lanes.rollout_source, variant),
-                 functools.partial(lanes.rollout_kernel, variant)) for variant in variants]
+        kernels += [(f"the adjoint sweep ({n_seeds} seeds)",
+                     functools.partial(adjoint.adjoint_source, n_seeds, variant),
+                     functools.partial(adjoint.adjoint_kernel, n_seeds, variant)) for n_seeds in (adjoint.N_SEEDS, 2)]
+    kernels += [("the roll-out", functools.partial(lanes.rollout_source, name),
+                 functools.partial(lanes.rollout_kernel, name)) for name in variants]
 
     def build_and_load():
         # CasADi's code generation in this thread alone; each compiler starts as soon as its C is

@@ -162,13 +162,13 @@ def kernel_symbols(n_directions):
     return x, r3, r, p, p_model, s, dt, directions
 
 
-def rollout_functions(friction_only):
+def rollout_functions(variant):
     """The step and output functions of the plain roll-out, in the driver's argument order.
 
     Parameters
     ----------
-    friction_only : bool
-        Step with ``generated.fivebar.rk4_step_friction_only`` (else ``rk4_step``).
+    variant : str
+        Step with ``generated.fivebar.RK4_STEPS[variant]``.
 
     Returns
     -------
@@ -178,15 +178,14 @@ def rollout_functions(friction_only):
         ``directions`` (n_parameters x 0) kept for the driver's common signature.
     """
     x, r3, r, p, p_model, s, dt, directions = kernel_symbols(0)
-    step = fivebar.rk4_step_friction_only if friction_only else fivebar.rk4_step
-    x_next = step(x, r3, p, p_model, s, dt)
+    x_next = fivebar.RK4_STEPS[variant](x, r3, p, p_model, s, dt)
     y = fivebar.closed_loop_outputs(x, r, p, p_model, s)
     options = {"cse": True}
     return (ca.Function("lanes_step", [x, r3, p, p_model, s, dt, directions], [ca.densify(x_next)], options),
             ca.Function("lanes_output", [x, r, p, p_model, s, directions], [ca.densify(y)], options))
 
 
-def sensitivity_functions(n_directions, friction_only):
+def sensitivity_functions(n_directions, variant):
     """Step and output functions carrying forward sensitivities along ``n_directions`` directions.
 
     As ``generated.fivebar.rk4_sensitivity_rollout`` builds them (forward mode
@@ -203,8 +202,7 @@ def sensitivity_functions(n_directions, friction_only):
     m = int(n_directions)
     x, r3, r, p, p_model, s, dt, directions = kernel_symbols(m)
     sens = ca.SX.sym("S", 6, m)
-    step = fivebar.rk4_step_friction_only if friction_only else fivebar.rk4_step
-    x_next = step(x, r3, p, p_model, s, dt)
+    x_next = fivebar.RK4_STEPS[variant](x, r3, p, p_model, s, dt)
     sens_next = ca.jtimes(x_next, x, sens) + ca.jtimes(x_next, p, directions)
     y = fivebar.closed_loop_outputs(x, r, p, p_model, s)
     dy = ca.jtimes(y, x, sens) + ca.jtimes(y, p, directions)
@@ -596,27 +594,34 @@ def stored_source(name, generate):
     return source
 
 
+def variant_suffix(variant):
+    """The part of a library's name that says its roll-out variant ("" for the general one)."""
+    if variant not in fivebar.VARIANTS:
+        raise ValueError(f"variant must be one of {', '.join(map(repr, fivebar.VARIANTS))}, got {variant!r}")
+    return "" if variant == "general" else f"_{variant}"
+
+
 @functools.lru_cache(maxsize=4)
-def rollout_source(friction_only):
+def rollout_source(variant):
     """Library name and C of the plain lane roll-out (`rollout_kernel`), generated once (`stored_source`)."""
-    name = f"lanes_rollout{'_friction' if friction_only else ''}"
-    return name, stored_source(name, lambda: kernel_source(*rollout_functions(friction_only), 6))
+    name = f"lanes_rollout{variant_suffix(variant)}"
+    return name, stored_source(name, lambda: kernel_source(*rollout_functions(variant), 6))
 
 
 @functools.lru_cache(maxsize=16)
-def sensitivity_source(n_directions, friction_only):
+def sensitivity_source(n_directions, variant):
     """Library name and C of the lane sensitivity roll-out (`sensitivity_kernel`), generated once (`stored_source`)."""
-    name = f"lanes_sensitivity{'_friction' if friction_only else ''}_{int(n_directions)}"
-    return name, stored_source(name, lambda: kernel_source(*sensitivity_functions(n_directions, friction_only), 6))
+    name = f"lanes_sensitivity{variant_suffix(variant)}_{int(n_directions)}"
+    return name, stored_source(name, lambda: kernel_source(*sensitivity_functions(n_directions, variant), 6))
 
 
 @functools.lru_cache(maxsize=4)
-def rollout_kernel(friction_only):
+def rollout_kernel(variant):
     """The lane roll-out of states and outputs (``generated.fivebar.rk4_rollout`` in lanes).
 
     Parameters
     ----------
-    friction_only : bool
+    variant : str
         As in ``generated.fivebar.rk4_rollout``.
 
     Returns
@@ -624,19 +629,19 @@ def rollout_kernel(friction_only):
     LaneKernel
         Outputs: ``out_states`` (x) and ``out_y1`` (y); the number of steps is an argument of each call.
     """
-    name, source = rollout_source(friction_only)
+    name, source = rollout_source(variant)
     return LaneKernel(name, source, (6, 0), 0)
 
 
 @functools.lru_cache(maxsize=16)
-def sensitivity_kernel(n_directions, friction_only):
+def sensitivity_kernel(n_directions, variant):
     """The lane roll-out of outputs and their forward sensitivities (``rk4_sensitivity_rollout`` in lanes).
 
     Parameters
     ----------
     n_directions : int
         Number of parameter directions (columns of the calls' ``directions``).
-    friction_only : bool
+    variant : str
         As in ``generated.fivebar.rk4_sensitivity_rollout``.
 
     Returns
@@ -644,5 +649,5 @@ def sensitivity_kernel(n_directions, friction_only):
     LaneKernel
         Outputs: ``out_y1`` (y, 6 per instant) and ``out_y2`` (dy, 6 x n_directions per instant, row-major).
     """
-    name, source = sensitivity_source(n_directions, friction_only)
+    name, source = sensitivity_source(n_directions, variant)
     return LaneKernel(name, source, (6, 6 * int(n_directions)), n_directions)

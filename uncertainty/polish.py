@@ -34,17 +34,17 @@ def selected_outputs(simulator, base_plant, indices):
     """
     indices = list(indices)
     base_plant = np.asarray(base_plant, dtype=float)
-    friction_only = set(indices) <= set(fivebar.FRICTION_INDICES) and simulator.friction_only(base_plant)
+    variant = str(simulator.variant_rows(base_plant[None], indices)[0])
     n_steps = simulator.settings.n_steps
     x = ca.MX.sym("x", len(indices))
     plant = ca.MX(ca.DM(base_plant))
     for j, index in enumerate(indices):
         plant[index] = x[j]
-    _, y = fivebar.rk4_rollout(n_steps, friction_only)(simulator.initial_state, simulator.reference, plant,
-                                                       simulator.model_parameters, simulator.control_vector,
-                                                       simulator.settings.dt)
+    _, y = fivebar.rk4_rollout(n_steps, variant)(simulator.initial_state, simulator.reference, plant,
+                                                 simulator.model_parameters, simulator.control_vector,
+                                                 simulator.settings.dt)
     selection = ca.MX.sym("selection", len(OUTPUT_ROWS) * (n_steps + 1), 2)
-    name = f"polish_outputs_{'friction_' if friction_only else ''}{n_steps}_{len(indices)}"
+    name = f"polish_outputs_{'' if variant == 'general' else variant + '_'}{n_steps}_{len(indices)}"
     return ca.Function(name, [x, selection], [ca.mtimes(selection.T, ca.vec(y[0:len(OUTPUT_ROWS), :]))])
 
 

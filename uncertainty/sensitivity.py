@@ -55,9 +55,9 @@ def points_per_batch(n_directions, n_instants, largest=128, smallest=16):
 
 
 @lru_cache(maxsize=8)
-def sensitivity_function(n_steps, n_directions, friction_only=False):
+def sensitivity_function(n_steps, n_directions, variant="general"):
     """The compiled ``generated.fivebar.rk4_sensitivity_rollout`` (scalar, one plant per call)."""
-    return NativeFunction(fivebar.rk4_sensitivity_rollout(n_steps, n_directions, friction_only))
+    return NativeFunction(fivebar.rk4_sensitivity_rollout(n_steps, n_directions, variant))
 
 
 def output_sensitivities(simulator, plants, indices, horizons=None):
@@ -68,10 +68,10 @@ def output_sensitivities(simulator, plants, indices, horizons=None):
     simulator : uncertainty.simulate.Simulator
     plants : ndarray (n_points, n_parameters)
     indices : sequence of int
-        Parameters to differentiate with respect to.  When they are friction
-        parameters only, the plants that equal the model elsewhere run the
-        friction-only roll-out (exact in that case), the others the general one;
-        each plant's result depends on that plant alone.
+        Parameters to differentiate with respect to.  Each plant runs the
+        cheapest roll-out variant that holds these parameters and the ones in
+        which it differs from the model (``Simulator.variant_rows``); each
+        plant's result depends on that plant alone.
     horizons : ndarray (n_points,) of int, optional
         The last instant each plant's outputs are needed at: its run stops
         there, or later with the other plants of its block of
@@ -98,7 +98,7 @@ def output_sensitivities(simulator, plants, indices, horizons=None):
     simulator.check_plants(plants)
     indices = list(indices)
     n, m = simulator.settings.n_steps, len(indices)
-    friction_only = simulator.friction_only_rows(plants) & (set(indices) <= set(fivebar.FRICTION_INDICES))
+    variants = simulator.variant_rows(plants, indices)
     # The kernels write each time series contiguously: per instant the derivative row by row.
     y_all = np.empty((len(plants), 6, n + 1))
     if horizons is not None:
@@ -108,11 +108,11 @@ def output_sensitivities(simulator, plants, indices, horizons=None):
         if horizons.size and horizons.min() == n:
             horizons = None
     if m == 0:
-        _run_pass(simulator, plants, friction_only, [], y_all, None, horizons)
+        _run_pass(simulator, plants, variants, [], y_all, None, horizons)
         return y_all.transpose(0, 2, 1), np.empty((len(plants), n + 1, 6, 0))
     if m <= DIRECTIONS_PER_PASS:  # one pass: the derivatives are a view of the kernel's output
         dy_rows = np.empty((len(plants), 6 * m, n + 1))
-        _run_pass(simulator, plants, friction_only, indices, y_all, dy_rows, horizons)
+        _run_pass(simulator, plants, variants, indices, y_all, dy_rows, horizons)
         return y_all.transpose(0, 2, 1), dy_rows.reshape(len(plants), 6, m, n + 1).transpose(0, 3, 1, 2)
     # Laid out like one pass's (each derivative's time series contiguous): a pass's block is copied
     # whole series at a time, and the result is a view, as for one pass.
@@ -121,13 +121,13 @@ def output_sensitivities(simulator, plants, indices, horizons=None):
     for width in pass_widths(m):
         columns = indices[first:first + width]
         dy_rows = np.empty((len(plants), 6 * width, n + 1))
-        _run_pass(simulator, plants, friction_only, columns, y_all, dy_rows, horizons)
+        _run_pass(simulator, plants, variants, columns, y_all, dy_rows, horizons)
         dy_all[:, :, first:first + width, :] = dy_rows.reshape(len(plants), 6, width, n + 1)
         first += width
     return y_all.transpose(0, 2, 1), dy_all.transpose(0, 3, 1, 2)
 
 
-def _run_pass(simulator, plants, friction_only, columns, y_all, dy_rows, horizons=None):
+def _run_pass(simulator, plants, variants, columns, y_all, dy_rows, horizons=None):
     """One kernel call per block: outputs into ``y_all``, derivatives along ``columns`` into ``dy_rows``.
 
     The kernel has ``len(columns)`` directions (at most ``DIRECTIONS_PER_PASS``).
@@ -140,8 +140,8 @@ def _run_pass(simulator, plants, friction_only, columns, y_all, dy_rows, horizon
         directions[index, j] = 1.0
     x0, r, p_model, s, dt = simulator._shared
     calls, copies = [], []
-    for variant in (True, False):
-        rows = np.flatnonzero(friction_only == variant)
+    for variant in fivebar.VARIANTS:
+        rows = np.flatnonzero(variants == variant)
         if not rows.size:
             continue
         kernel = lanes.sensitivity_kernel(width, variant)  # loaded (or built) before the threads start

@@ -163,9 +163,9 @@ class BatchResult:
 
 
 @lru_cache(maxsize=8)
-def _native_rollout(n_steps, friction_only):
-    """The scalar compiled ``generated.fivebar.rk4_rollout`` (one plant per call), for comparisons."""
-    return NativeFunction(fivebar.rk4_rollout(n_steps, friction_only))
+def _native_rollout(n_steps, variant):
+    """The scalar compiled ``generated.fivebar.rk4_rollout`` of ``variant`` (one plant per call), for comparisons."""
+    return NativeFunction(fivebar.rk4_rollout(n_steps, variant))
 
 
 #: Environment variable that fixes the threads of every `Simulator` built without ``n_threads``
@@ -241,10 +241,29 @@ class Simulator:
 
     def friction_only_rows(self, plants):
         """Per plant (row of ``plants``), whether it equals the model but for friction."""
+        return self.variant_rows(plants) == "friction"
+
+    def variant_rows(self, plants, indices=()):
+        """Per plant, the cheapest roll-out variant of ``generated.fivebar.VARIANTS`` that runs it exactly.
+
+        A variant runs a plant that equals the model outside the variant's
+        parameters.  With ``indices`` (parameters differentiated with respect
+        to), the variant must also hold those: the others are read from the
+        model, so derivatives with respect to them would be lost.
+
+        Returns
+        -------
+        numpy.ndarray (n_plants,) of str
+        """
         plants = np.atleast_2d(plants)
-        others = np.ones(len(PARAMETERS), dtype=bool)
-        others[list(fivebar.FRICTION_INDICES)] = False
-        return np.all(plants[:, others] == self.model_parameters[others], axis=1)
+        differs = plants != self.model_parameters
+        differs[:, list(indices)] = True
+        result = np.full(len(plants), "general", dtype=object)
+        for name in reversed(fivebar.VARIANTS):  # cheapest last: it wins
+            others = np.ones(len(PARAMETERS), dtype=bool)
+            others[[PARAMETERS.index(parameter) for parameter in fivebar.VARIANTS[name]]] = False
+            result[~np.any(differs[:, others], axis=1)] = name
+        return result.astype(str)
 
     def check_plants(self, plants):
         """Refuse the first plant that is not physically admissible (``uncertainty.validity.check_plants``).
@@ -291,9 +310,9 @@ class Simulator:
         (numpy.ndarray, numpy.ndarray)
             States (n_samples, n_instants, 6) of ``generated.fivebar.STATE`` and
             outputs (n_samples, n_instants, 6) of ``generated.fivebar.OUTPUTS``.
-            Each run is independent of the others in its batch: a plant that
-            differs from the model in friction only runs the friction-only
-            roll-out, any other the general one, in blocks of
+            Each run is independent of the others in its batch: each plant
+            runs the cheapest roll-out variant that takes it (``variant_rows``:
+            friction-only, payload and friction, or general), in blocks of
             `uncertainty.lanes.WIDTH` spread over ``n_threads`` threads.
 
         Raises
@@ -313,11 +332,11 @@ class Simulator:
         # The kernels write each time series contiguously; the arrays returned are views of them.
         states = np.empty((n_samples, 6, n_instants))
         outputs = np.empty((n_samples, 6, n_instants))
-        friction_only = self.friction_only_rows(plants)
+        variants = self.variant_rows(plants)
         x0, r, p_model, s, dt = self._shared
         calls = []
-        for variant in (True, False):
-            rows = np.flatnonzero(friction_only == variant)
+        for variant in fivebar.VARIANTS:
+            rows = np.flatnonzero(variants == variant)
             if rows.size:  # the kernel is loaded (or built) before the threads start
                 calls += lanes.rollout_kernel(variant).blocks(rows, x0, r, plants, p_model, s, dt, None,
                                                               states, outputs)

@@ -142,6 +142,59 @@ def friction_only_derivative(x, r, p_plant, p_model, s):
     return ca.vertcat(dqa, w + solve2(mass_t, mismatch), e)
 
 
+
+PAYLOAD = FRICTION + ("m_payload",)
+PAYLOAD_INDICES = tuple(PARAMETERS.index(name) for name in PAYLOAD)
+
+
+def payload_derivative(x, r, p_plant, p_model, s):
+    """dx/dt when the plant differs from the model in friction and payload mass only.
+
+    The payload is a point mass at P, so its share of M_t theta_a'' + C_t theta_a' + G_t
+    is m_payload J_P^T (J_P theta_a'' + a_0 - g), with J_P = dP/dtheta_a and
+    a_0 = (dJ_P/dt) theta_a' the acceleration of P at theta_a'' = 0.  The plant's
+    terms are the model's plus dm = m_payload - m_payload_hat times that share,
+    and Eq. 15 cancels the model's:
+    (M_t + dm J_P^T J_P) theta_a'' = M_t w_c + f_a_hat - f_a - dm J_P^T (a_0 - g), i.e.
+    theta_a'' = w_c + (M_t + dm J_P^T J_P)^-1 (f_a_hat - f_a - dm J_P^T (J_P w_c + a_0 - g)).
+    An independent route to the plant's dynamics (the point mass's kinematics,
+    not the Lagrangian of its chain), at about the cost of
+    ``friction_only_derivative``; with dm = 0 it computes that function's
+    numbers.  Only the friction and payload entries of ``p_plant`` are read.
+    """
+    qa, dqa, ie = x[0:2], x[2:4], x[4:6]
+    mass_t, _ = reduced_terms(qa, dqa, p_model)
+    cq, sq, dq, jac, hp, _ = closed_chain(qa, dqa, p_model)
+    # theta_p'' at theta_a'' = 0 (gamma of reduced_terms): the passive joints' share of a_0.
+    gamma = solve2(hp, -ex.constraint_bias(cq, sq, dq, p_model))
+    # P = A_1 + l1_1 (cos qa1, sin qa1) + l2_1 (cos qp1, sin qp1) along chain 1; q = (qa1, qa2, qp1, qp2).
+    proximal, distal = p_model[PARAMETERS.index("l1_1")], p_model[PARAMETERS.index("l2_1")]
+    across_a, across_p = ca.vertcat(-sq[0], cq[0]), ca.vertcat(-sq[2], cq[2])
+    jac_p = ca.horzcat(proximal * across_a + distal * jac[0, 0] * across_p, distal * jac[0, 1] * across_p)
+    rate_p = (-proximal * dq[0] ** 2 * ca.vertcat(cq[0], sq[0]) - distal * dq[2] ** 2 * ca.vertcat(cq[2], sq[2])
+              + distal * gamma[0] * across_p)
+    gravity = ca.vertcat(p_model[PARAMETERS.index("g_x")], p_model[PARAMETERS.index("g_y")])
+    p_friction = ca.vertcat(*[p_plant[i] if i in FRICTION_INDICES else p_model[i] for i in range(N_PARAMETERS)])
+    mismatch = ex.active_friction(dqa, p_model, s[4]) - ex.active_friction(dqa, p_friction, s[4])
+    e, de = r[0:2] - qa, r[2:4] - dqa
+    w = s[0] * e + s[1] * de + s[2] * ie + s[3] * r[4:6]
+    dm = p_plant[PARAMETERS.index("m_payload")] - p_model[PARAMETERS.index("m_payload")]
+    mass = mass_t + dm * ca.mtimes(jac_p.T, jac_p)
+    force = mismatch - dm * ca.mtimes(jac_p.T, ca.mtimes(jac_p, w) + rate_p - gravity)
+    return ca.vertcat(dqa, w + solve2(mass, force), e)
+
+
+#: Roll-out variants, cheapest first, and the parameters in which a plant may differ from the
+#: model for each: the others are read from the model (``variant_of``).
+VARIANTS = MappingProxyType({"friction": FRICTION, "payload": PAYLOAD, "general": PARAMETERS})
+
+
+def variant_of(free):
+    """The cheapest roll-out variant for plants that differ from the model at most in ``free`` (names)."""
+    free = set(free)
+    return next(name for name, names in VARIANTS.items() if free <= set(names))
+
+
 _qa, _dqa, _ddqa, _tau = (ca.SX.sym(n, 2) for n in ("qa", "dqa", "ddqa", "tau"))
 _q, _dq = ca.SX.sym("q", 4), ca.SX.sym("dq", 4)
 _xy = ca.SX.sym("xy", 2)
@@ -225,18 +278,33 @@ rk4_step_friction_only = ca.Function(
     "rk4_step_friction_only", [_x, _r3, _p, _p_model, _s, _dt],
     [_rk4(friction_only_derivative, _x, _r3[0:6], _r3[6:12], _r3[12:18], _p, _p_model, _s, _dt)],
     ["x", "r3", "p_plant", "p_model", "s", "dt"], ["x_next"], _cse)
+rk4_step_payload = ca.Function(
+    "rk4_step_payload", [_x, _r3, _p, _p_model, _s, _dt],
+    [_rk4(payload_derivative, _x, _r3[0:6], _r3[6:12], _r3[12:18], _p, _p_model, _s, _dt)],
+    ["x", "r3", "p_plant", "p_model", "s", "dt"], ["x_next"], _cse)
+#: The RK4 step of each variant (``VARIANTS``).
+RK4_STEPS = MappingProxyType({"friction": rk4_step_friction_only, "payload": rk4_step_payload, "general": rk4_step})
+DERIVATIVES = MappingProxyType({"friction": friction_only_derivative, "payload": payload_derivative,
+                                "general": closed_loop_derivative})
 
 
-def rk4_rollout(n_steps, friction_only=False):
+def _check_variant(variant):
+    if variant not in VARIANTS:
+        raise ValueError(f"variant must be one of {', '.join(map(repr, VARIANTS))}, got {variant!r}")
+
+
+def rk4_rollout(n_steps, variant="general"):
     """Fixed-step RK4 roll-out of the closed loop over ``n_steps`` steps.
 
     Parameters
     ----------
     n_steps : int
         Number of RK4 steps; the roll-out reports ``n_steps + 1`` instants.
-    friction_only : bool
-        Use ``friction_only_derivative``: valid only when the plant equals the
-        model but for v1 v2 d1 d2 (the other plant entries are not read).
+    variant : str
+        A key of ``VARIANTS``: "friction" (``friction_only_derivative``) and
+        "payload" (``payload_derivative``) are valid only for plants that equal
+        the model but for the variant's parameters (the other plant entries are
+        not read); "general" takes any plant.
 
     Returns
     -------
@@ -247,22 +315,23 @@ def rk4_rollout(n_steps, friction_only=False):
     """
     if int(n_steps) != n_steps or n_steps < 1:
         raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
+    _check_variant(variant)
     n_steps = int(n_steps)
     x0, p_plant = ca.MX.sym("x0", 6), ca.MX.sym("p_plant", N_PARAMETERS)
     p_model, s, dt = ca.MX.sym("p_model", N_PARAMETERS), ca.MX.sym("s", 5), ca.MX.sym("dt")
     r = ca.MX.sym("r", 6, 2 * n_steps + 1)
     stages = ca.vertcat(r[:, 0:2 * n_steps:2], r[:, 1:2 * n_steps:2], r[:, 2:2 * n_steps + 1:2])
-    steps = (rk4_step_friction_only if friction_only else rk4_step).mapaccum("rk4_steps", n_steps)
+    steps = RK4_STEPS[variant].mapaccum("rk4_steps", n_steps)
     x_next = steps(x0, stages, p_plant, p_model, s, dt)
     x_all = ca.horzcat(x0, x_next)
     outputs = closed_loop_outputs.map(n_steps + 1)
     y_all = outputs(x_all, r[:, 0:2 * n_steps + 1:2], p_plant, p_model, s)
-    name = f"rk4_rollout_{'friction_' if friction_only else ''}{n_steps}"
+    name = f"rk4_rollout_{'' if variant == 'general' else variant + '_'}{n_steps}"
     return ca.Function(name, [x0, r, p_plant, p_model, s, dt], [x_all, y_all],
                        ["x0", "r", "p_plant", "p_model", "s", "dt"], ["x", "y"])
 
 
-def rk4_sensitivity_rollout(n_steps, n_directions, friction_only=False):
+def rk4_sensitivity_rollout(n_steps, n_directions, variant="general"):
     """RK4 roll-out with forward sensitivities of its outputs along parameter directions.
 
     The derivative of the discrete RK4 map itself (not of the ODE): the state's
@@ -275,8 +344,8 @@ def rk4_sensitivity_rollout(n_steps, n_directions, friction_only=False):
     n_steps : int
     n_directions : int
         Number of directions (columns of ``directions``), e.g. one per uncertain parameter.
-    friction_only : bool
-        As in ``rk4_rollout``.
+    variant : str
+        As in ``rk4_rollout``; the directions must lie in the variant's parameters.
 
     Returns
     -------
@@ -287,8 +356,9 @@ def rk4_sensitivity_rollout(n_steps, n_directions, friction_only=False):
     """
     if int(n_steps) != n_steps or n_steps < 1:
         raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
+    _check_variant(variant)
     n_steps, m = int(n_steps), int(n_directions)
-    derivative = friction_only_derivative if friction_only else closed_loop_derivative
+    derivative = DERIVATIVES[variant]
     x, sens, r3 = ca.SX.sym("x", 6), ca.SX.sym("S", 6, m), ca.SX.sym("r3", 18)
     p, p_model, s, dt = (ca.SX.sym("p_plant", N_PARAMETERS), ca.SX.sym("p_model", N_PARAMETERS),
                          ca.SX.sym("s", 5), ca.SX.sym("dt"))
@@ -313,7 +383,7 @@ def rk4_sensitivity_rollout(n_steps, n_directions, friction_only=False):
     s_all = ca.horzcat(ca.MX.zeros(6, m), s_traj)
     y_all, dy_all = output.map(n_steps + 1)(x_all, s_all, r_all[:, 0:2 * n_steps + 1:2], p_plant_mx, p_model_mx,
                                             s_mx, directions_mx)
-    name = f"rk4_sensitivity_{'friction_' if friction_only else ''}{n_steps}_{m}"
+    name = f"rk4_sensitivity_{'' if variant == 'general' else variant + '_'}{n_steps}_{m}"
     return ca.Function(name, [x0, r_all, p_plant_mx, p_model_mx, s_mx, dt_mx, directions_mx], [y_all, dy_all],
                        ["x0", "r", "p_plant", "p_model", "s", "dt", "directions"], ["y", "dy"])
 
