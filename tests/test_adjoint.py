@@ -176,6 +176,7 @@ def test_the_adjoint_is_preferred_where_forward_runs_cost_more():
     friction = [INDEX[name] for name in ("v1", "v2", "d1", "d2")]
     assert not adjoint.preferred(friction)
     assert not adjoint.preferred(friction[:2])
+    assert not adjoint.preferred([INDEX["m_payload"], INDEX["v1"]])  # one pass of the payload kernel
     assert adjoint.preferred(friction + [INDEX["m_payload"]])  # two passes
     assert adjoint.preferred([INDEX["m1_1"]])  # the general kernel
     assert adjoint.preferred(range(len(PARAMETERS)))
