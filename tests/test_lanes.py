@@ -172,6 +172,28 @@ def test_batches_threads_and_single_runs_give_the_same_bits(simulator, paper):
         np.testing.assert_array_equal(single.qa, states[i, :, 0:2])
 
 
+def test_runs_stopped_at_their_horizons_are_the_whole_runs_as_far_as_they_go(simulator, paper):
+    """``Simulator.outputs(horizons=...)``: blocks of similar horizons, each run to its latest, NaN after."""
+    rng = np.random.default_rng(20)
+    plants = np.vstack([friction_plants(paper, 11, rng), payload_plants(paper, 4, rng), general_plants(paper, 6, rng)])
+    n = simulator.settings.n_steps
+    horizons = rng.integers(0, n + 1, len(plants))
+    horizons[:2] = [0, n]
+    states, outputs = simulator.outputs(plants, horizons=horizons)
+    whole_states, whole_outputs = simulator.outputs(plants)
+    ran = np.isfinite(outputs).all(axis=2)
+    for i in range(len(plants)):
+        last = np.flatnonzero(ran[i]).max()
+        assert last >= horizons[i] and ran[i, :last + 1].all()
+        np.testing.assert_array_equal(outputs[i, :last + 1], whole_outputs[i, :last + 1])
+        np.testing.assert_array_equal(states[i, :last + 1], whole_states[i, :last + 1])
+        assert np.isnan(states[i, last + 1:]).all()
+    # A block of lanes runs to its latest horizon: fewer steps than whole runs in all.
+    assert ran.sum() < ran.size
+    with pytest.raises(ValueError, match="horizons must be 21 non-negative instants"):
+        simulator.outputs(plants, horizons=horizons[:-1])
+
+
 def _has_avx2():
     """Whether this is an x86-64 Linux machine with AVX2, where GCC and glibc's libmvec give vector code."""
     try:

@@ -215,12 +215,9 @@ def instant_gradients(simulator, plants, instants, seeds, indices=None):
         rows = np.flatnonzero(variants == variant)
         if not rows.size:
             continue
-        rows = rows[np.argsort(instants[rows], kind="stable")]
         rollout = lanes.rollout_kernel(variant)  # both loaded (or built) before the threads start
         sweep = adjoint_kernel(seeds.shape[1], variant)
-        for first in range(0, len(rows), lanes.WIDTH):
-            block = rows[first:first + lanes.WIDTH]
-            steps = max(int(instants[block].max()), 1)
+        for block, steps in lanes.horizon_blocks(rows, instants):
             arrays = {"r": np.asfortranarray(r[:, :2 * steps + 1]), "plants": np.ascontiguousarray(plants[block]),
                       "states": np.empty((len(block), 6, steps + 1)), "y": np.empty((len(block), 6, steps + 1)),
                       "targets": np.ascontiguousarray(instants[block]), "seeds": np.ascontiguousarray(seeds[block]),

@@ -218,15 +218,26 @@ class Study:
         return y, gradients
 
     def raw_at(self, points, instants):
-        """Simulate points (n, n_vars) in chunks, updating the envelope.
+        """Simulate point i (of points (n, n_vars)) as far as instant ``instants[i]``, in chunks, updating the envelope.
+
+        The runs stop at the last instant of their block of lanes
+        (``Simulator.outputs`` with horizons): a candidate for one instant
+        costs the part of the run it needs.  They update the envelope as far
+        as they ran and count as simulations.
 
         Returns the raw outputs (n, 6) of point i at instant ``instants[i]``.
         """
         points = np.atleast_2d(points)
+        instants = np.asarray(instants, dtype=np.int64)
         result = np.empty((len(points), 6))
-        starts = range(0, len(points), CHUNK)
-        for start, (_, _, raw) in zip(starts, self.simulate_batches(points[s:s + CHUNK] for s in starts)):
-            result[start:start + len(raw)] = raw[np.arange(len(raw)), instants[start:start + len(raw)]]
+
+        def run(part):
+            return self.simulator.outputs(self.plants(points[part]), horizons=instants[part])[1]
+
+        parts = (slice(s, s + CHUNK) for s in range(0, len(points), CHUNK))
+        for part, raw in ahead(run, parts):
+            self._register(points[part], raw)
+            result[part] = raw[np.arange(len(raw)), instants[part]]
         return result
 
 

@@ -25,9 +25,16 @@ def output_values(raw, names):
     -------
     numpy.ndarray (..., len(names), n_instants)
     """
-    columns = {"e1": raw[..., 0], "e2": raw[..., 1], "e_sum": np.abs(raw[..., 0]) + np.abs(raw[..., 1]),
-               "xp": raw[..., 2], "yp": raw[..., 3]}
-    return np.stack([columns[name] for name in names], axis=-2)
+    # The roll-outs' arrays hold each quantity's time series contiguously: copied whole, row by row.
+    by_row = np.moveaxis(raw, -1, -2)
+    values = np.empty(raw.shape[:-2] + (len(names), raw.shape[-2]))
+    for j, name in enumerate(names):
+        if name == "e_sum":
+            np.abs(by_row[..., 0, :], out=values[..., j, :])
+            values[..., j, :] += np.abs(by_row[..., 1, :])
+        else:
+            values[..., j, :] = by_row[..., RAW_ROWS[name], :]
+    return values
 
 
 #: Row of each output in the roll-out's raw outputs (e_sum is made of rows 0 and 1).

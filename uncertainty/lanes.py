@@ -544,6 +544,24 @@ class LaneKernel:
             raise RuntimeError(f"{self.name} returned {status}")
 
 
+def horizon_blocks(rows, horizons):
+    """Blocks of `WIDTH` of ``rows`` in the order of their ``horizons``, each with its largest horizon.
+
+    For runs that stop at the last instant they are needed at: a block of
+    lanes runs to its latest, so similar horizons share a block.
+
+    Yields
+    ------
+    (numpy.ndarray, int)
+        The block's rows and the number of steps it runs (at least 1).
+    """
+    rows = np.asarray(rows)
+    rows = rows[np.argsort(horizons[rows], kind="stable")]
+    for first in range(0, len(rows), WIDTH):
+        block = rows[first:first + WIDTH]
+        yield block, max(int(horizons[block].max()), 1)
+
+
 def run_blocks(calls, n_threads):
     """Run the calls of `LaneKernel.blocks` on up to ``n_threads`` threads (serially for one)."""
     n_workers = min(n_threads, len(calls))

@@ -148,10 +148,7 @@ def _run_pass(simulator, plants, variants, columns, y_all, dy_rows, horizons=Non
         if horizons is None:
             calls += kernel.blocks(rows, x0, r, plants, p_model, s, dt, directions, None, y_all, dy_rows)
             continue
-        rows = rows[np.argsort(horizons[rows], kind="stable")]
-        for first in range(0, len(rows), lanes.WIDTH):
-            block = rows[first:first + lanes.WIDTH]
-            steps = max(int(horizons[block].max()), 1)
+        for block, steps in lanes.horizon_blocks(rows, horizons):
             r_block = np.asfortranarray(r[:, :2 * steps + 1])
             y_block = np.empty((len(block), 6, steps + 1))
             dy_block = np.empty((len(block), dy_rows.shape[1], steps + 1)) if dy_rows is not None else None

@@ -298,12 +298,18 @@ class Simulator:
         states, outputs = self.outputs(plant[None])
         return self._result(plant, states[0], outputs[0])
 
-    def outputs(self, plants):
+    def outputs(self, plants, horizons=None):
         """Raw states and outputs of a batch of runs.
 
         Parameters
         ----------
         plants : array_like (n_samples, n_parameters)
+        horizons : ndarray (n_samples,) of int, optional
+            The last instant each run is needed at: runs are grouped by them
+            into blocks of `uncertainty.lanes.WIDTH` (``lanes.horizon_blocks``)
+            and a block stops at its latest; states and outputs after it are
+            NaN, up to it those of a whole run bit for bit.  Default: every run
+            goes to the end.
 
         Returns
         -------
@@ -334,16 +340,43 @@ class Simulator:
         outputs = np.empty((n_samples, 6, n_instants))
         variants = self.variant_rows(plants)
         x0, r, p_model, s, dt = self._shared
-        calls = []
+        if horizons is not None:
+            horizons = np.minimum(np.asarray(horizons, dtype=np.int64), n_instants - 1)
+            if horizons.shape != (n_samples,) or np.any(horizons < 0):
+                raise ValueError(f"horizons must be {n_samples} non-negative instants, got {horizons!r}")
+        calls, partial = [], []
         for variant in fivebar.VARIANTS:
             rows = np.flatnonzero(variants == variant)
-            if rows.size:  # the kernel is loaded (or built) before the threads start
-                calls += lanes.rollout_kernel(variant).blocks(rows, x0, r, plants, p_model, s, dt, None,
-                                                              states, outputs)
+            if not rows.size:
+                continue
+            kernel = lanes.rollout_kernel(variant)  # loaded (or built) before the threads start
+            if horizons is None:
+                calls += kernel.blocks(rows, x0, r, plants, p_model, s, dt, None, states, outputs)
+                continue
+            for block, steps in lanes.horizon_blocks(rows, horizons):
+                arrays = (np.ascontiguousarray(plants[block]), np.empty((len(block), 6, steps + 1)),
+                          np.empty((len(block), 6, steps + 1)))
+                calls += kernel.blocks(np.arange(len(block)), x0, np.asfortranarray(r[:, :2 * steps + 1]), arrays[0],
+                                       p_model, s, dt, None, arrays[1], arrays[2])
+                partial.append((block, steps, arrays))
         lanes.run_blocks(calls, self.n_threads)
-        validity.check_finite(plants, self.times, self.model_parameters,
-                              ((fivebar.STATE, states), (fivebar.OUTPUTS, outputs)),
-                              joint_angles=lambda i: states[i, 0:2], margin=self.settings.singularity_margin)
+        for block, steps, (_, block_states, block_outputs) in partial:
+            states[block, :, :steps + 1], outputs[block, :, :steps + 1] = block_states, block_outputs
+            states[block, :, steps + 1:] = outputs[block, :, steps + 1:] = np.nan
+        if horizons is None:
+            validity.check_finite(plants, self.times, self.model_parameters,
+                                  ((fivebar.STATE, states), (fivebar.OUTPUTS, outputs)),
+                                  joint_angles=lambda i: states[i, 0:2], margin=self.settings.singularity_margin)
+        for block, steps, (_, block_states, block_outputs) in partial:
+            labels = [f"plant {i} of {n_samples}" if n_samples > 1 else "the plant" for i in block]
+            try:
+                validity.check_finite(plants[block], self.times[:steps + 1], self.model_parameters,
+                                      ((fivebar.STATE, block_states), (fivebar.OUTPUTS, block_outputs)),
+                                      joint_angles=lambda i, x=block_states: x[i, 0:2],
+                                      margin=self.settings.singularity_margin, labels=labels)
+            except validity.NonFiniteError as error:  # the row in the whole batch, not in the block
+                raise validity.NonFiniteError(str(error), int(block[error.index]), error.parameters,
+                                              error.time) from None
         return states.transpose(0, 2, 1), outputs.transpose(0, 2, 1)
 
     def run_batch(self, plants):
