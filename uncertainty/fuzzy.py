@@ -289,7 +289,9 @@ class FuzzyNumber:
             low, high = memberships[index], memberships[index + 1]
             inside = (values >= start) & (values <= stop)
             if stop > start:
-                segment = low + (high - low) * (values - start) / (stop - start)
+                # Inside the segment only: beyond a tiny one the quotient would overflow (unused there).
+                segment = np.zeros(values.shape)
+                segment[inside] = low + (high - low) * (values[inside] - start) / (stop - start)
             else:
                 segment = np.full(values.shape, max(low, high))
             result = np.where(inside, np.maximum(result, segment), result)
