@@ -288,7 +288,6 @@ def test_each_plant_runs_the_cheapest_variant_that_holds_it():
     # Differentiated parameters must be the variant's too (it reads the others from the model).
     assert list(simulator.variant_rows(plants[:2], [INDEX["m_payload"]])) == ["payload", "payload"]
     assert list(simulator.variant_rows(plants[:1], [INDEX["l1_1"]])) == ["general"]
-    assert fivebar.variant_of(("v1", "m_payload")) == "payload" and fivebar.variant_of(()) == "friction"
 
 
 @pytest.mark.parametrize("gravity", [{}, VERTICAL])

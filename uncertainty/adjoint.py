@@ -231,22 +231,19 @@ def instant_gradients(simulator, plants, instants, seeds, indices=None):
     lanes.run_blocks(tasks, simulator.n_threads)
     outputs = np.full((len(plants), 6, n_instants), np.nan)
     gradients = np.empty((len(plants), seeds.shape[1], len(indices)))
-    labels = ["the plant"] if len(plants) == 1 else [f"plant {i} of {len(plants)}" for i in range(len(plants))]
     for block, steps, arrays in blocks:
-        try:
-            validity.check_finite(plants[block], simulator.times[:steps + 1], simulator.model_parameters,
-                                  ((fivebar.STATE, arrays["states"]), (fivebar.OUTPUTS, arrays["y"])),
-                                  joint_angles=lambda i, states=arrays["states"]: states[i, 0:2],
-                                  margin=simulator.settings.singularity_margin, labels=[labels[i] for i in block])
-        except validity.NonFiniteError as error:  # the row in the whole batch, not in the block
-            raise validity.NonFiniteError(str(error), int(block[error.index]), error.parameters, error.time) from None
+        validity.check_finite_rows(plants, block, simulator.times[:steps + 1], simulator.model_parameters,
+                                   ((fivebar.STATE, arrays["states"]), (fivebar.OUTPUTS, arrays["y"])),
+                                   joint_angles=lambda i, states=arrays["states"]: states[i, 0:2],
+                                   margin=simulator.settings.singularity_margin)
         outputs[block, :, :steps + 1] = arrays["y"]
         gradients[block] = arrays["grad"][:, :, indices]
     bad = ~np.all(np.isfinite(gradients), axis=(1, 2))
     if np.any(bad):
         i = int(np.flatnonzero(bad)[0])
+        label = "the plant" if len(plants) == 1 else f"plant {i} of {len(plants)}"
         raise validity.NonFiniteError(
-            f"{labels[i]}: the adjoint sweep from t = {simulator.times[instants[i]]:.6g} s produced "
+            f"{label}: the adjoint sweep from t = {simulator.times[instants[i]]:.6g} s produced "
             "a non-finite gradient", i, {}, float(simulator.times[instants[i]]))
     outputs = outputs.transpose(0, 2, 1)
     return outputs, outputs[np.arange(len(plants)), instants], gradients

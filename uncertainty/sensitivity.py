@@ -173,8 +173,6 @@ def _check_finite(simulator, plants, rows, columns, y, dy):
     n_instants = y.shape[2]
     derivatives = tuple(f"d{output}/d{fivebar.PARAMETERS[index]}" for output in fivebar.OUTPUTS for index in columns)
     arrays = ((fivebar.OUTPUTS, y),) + (((derivatives, dy),) if dy is not None else ())
-    labels = ["the plant" if len(plants) == 1 else f"plant {i} of {len(plants)}" for i in rows]
     qd = simulator.reference[0:2, :2 * n_instants - 1:2]
-    validity.check_finite(plants[rows], simulator.times[:n_instants], simulator.model_parameters, arrays,
-                          joint_angles=lambda i: qd - y[i, 0:2], margin=simulator.settings.singularity_margin,
-                          labels=labels)
+    validity.check_finite_rows(plants, rows, simulator.times[:n_instants], simulator.model_parameters, arrays,
+                               joint_angles=lambda i: qd - y[i, 0:2], margin=simulator.settings.singularity_margin)

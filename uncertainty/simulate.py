@@ -162,6 +162,11 @@ class BatchResult:
                                 self.xy[i], self.xy_reference, self.plants[i])
 
 
+#: Per roll-out variant, the plant parameters its step reads from the model instead (``Simulator.variant_rows``).
+_READ_FROM_MODEL = {name: np.array([parameter not in names for parameter in PARAMETERS])
+                    for name, names in fivebar.VARIANTS.items()}
+
+
 @lru_cache(maxsize=8)
 def _native_rollout(n_steps, variant):
     """The scalar compiled ``generated.fivebar.rk4_rollout`` of ``variant`` (one plant per call), for comparisons."""
@@ -260,9 +265,7 @@ class Simulator:
         differs[:, list(indices)] = True
         result = np.full(len(plants), "general", dtype=object)
         for name in reversed(fivebar.VARIANTS):  # cheapest last: it wins
-            others = np.ones(len(PARAMETERS), dtype=bool)
-            others[[PARAMETERS.index(parameter) for parameter in fivebar.VARIANTS[name]]] = False
-            result[~np.any(differs[:, others], axis=1)] = name
+            result[~np.any(differs[:, _READ_FROM_MODEL[name]], axis=1)] = name
         return result.astype(str)
 
     def check_plants(self, plants):
@@ -368,15 +371,10 @@ class Simulator:
                                   ((fivebar.STATE, states), (fivebar.OUTPUTS, outputs)),
                                   joint_angles=lambda i: states[i, 0:2], margin=self.settings.singularity_margin)
         for block, steps, (_, block_states, block_outputs) in partial:
-            labels = [f"plant {i} of {n_samples}" if n_samples > 1 else "the plant" for i in block]
-            try:
-                validity.check_finite(plants[block], self.times[:steps + 1], self.model_parameters,
-                                      ((fivebar.STATE, block_states), (fivebar.OUTPUTS, block_outputs)),
-                                      joint_angles=lambda i, x=block_states: x[i, 0:2],
-                                      margin=self.settings.singularity_margin, labels=labels)
-            except validity.NonFiniteError as error:  # the row in the whole batch, not in the block
-                raise validity.NonFiniteError(str(error), int(block[error.index]), error.parameters,
-                                              error.time) from None
+            validity.check_finite_rows(plants, block, self.times[:steps + 1], self.model_parameters,
+                                       ((fivebar.STATE, block_states), (fivebar.OUTPUTS, block_outputs)),
+                                       joint_angles=lambda i, x=block_states: x[i, 0:2],
+                                       margin=self.settings.singularity_margin)
         return states.transpose(0, 2, 1), outputs.transpose(0, 2, 1)
 
     def run_batch(self, plants):

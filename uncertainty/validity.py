@@ -742,6 +742,22 @@ def _closure_diagnosis(plant, model, qa, k, margin, times, label):
     return None
 
 
+def check_finite_rows(plants, rows, times, model_parameters, arrays, joint_angles=None, margin=0.0):
+    """``check_finite`` on the runs of ``plants[rows]`` alone, naming each by its row in ``plants``.
+
+    For runs made apart from their batch (a block of lanes that stopped at its
+    horizon): ``arrays`` and ``joint_angles`` hold only those runs, in the
+    order of ``rows``; the error's message and index are those of the whole batch.
+    """
+    rows = np.asarray(rows)
+    n_plants = len(plants)
+    labels = [_label(int(i), n_plants, None) for i in rows]
+    try:
+        check_finite(plants[rows], times, model_parameters, arrays, joint_angles, margin, labels)
+    except NonFiniteError as error:
+        raise NonFiniteError(str(error), int(rows[error.index]), error.parameters, error.time) from None
+
+
 def check_finite(plants, times, model_parameters, arrays, joint_angles=None, margin=0.0, labels=None):
     """Refuse a roll-out holding a NaN or an infinite number, naming the first plant and instant.
 

@@ -185,14 +185,8 @@ def payload_derivative(x, r, p_plant, p_model, s):
 
 
 #: Roll-out variants, cheapest first, and the parameters in which a plant may differ from the
-#: model for each: the others are read from the model (``variant_of``).
+#: model for each: the others are read from the model.
 VARIANTS = MappingProxyType({"friction": FRICTION, "payload": PAYLOAD, "general": PARAMETERS})
-
-
-def variant_of(free):
-    """The cheapest roll-out variant for plants that differ from the model at most in ``free`` (names)."""
-    free = set(free)
-    return next(name for name, names in VARIANTS.items() if free <= set(names))
 
 
 _qa, _dqa, _ddqa, _tau = (ca.SX.sym(n, 2) for n in ("qa", "dqa", "ddqa", "tau"))
