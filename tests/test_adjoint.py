@@ -6,7 +6,7 @@ import pytest
 from generated import fivebar
 from uncertainty import adjoint, certify
 from uncertainty.analysis import Study
-from uncertainty.envelope import Envelope
+from uncertainty.envelope import Envelope, output_gradients
 from uncertainty.parameters import INDEX, PARAMETERS
 from uncertainty.scenario import from_dict
 from uncertainty.sensitivity import output_sensitivities
@@ -61,19 +61,35 @@ def test_adjoint_gradients_agree_with_finite_differences(scenario, simulator):
     rng = np.random.default_rng(22)
     plants = random_plants(scenario, 4, rng)
     instants = np.array([37, 150, 299, 211])
-    seeds = np.zeros((4, adjoint.N_SEEDS, 6))
-    seeds[:, 0, 0] = seeds[:, 1, 1] = 1.0
-    seeds[:, 2, 2 + np.arange(4) % 2] = 1.0  # x_P, y_P
-    _, y_at, gradients = adjoint.instant_gradients(simulator, plants, instants, seeds)
-    for name in ("m2_2", "l2_1", "m_payload", "d2"):
-        j = INDEX[name]
-        step = 1e-6 * abs(plants[0, j])
-        shifted = plants.copy()
-        shifted[:, j] += step
-        difference = (simulator.outputs(shifted)[1][np.arange(4), instants] - y_at) / step
-        expected = np.einsum("nsj,nj->ns", seeds, difference)
-        np.testing.assert_allclose(gradients[:, :, j], expected, rtol=1e-3,
-                                   atol=1e-3 * np.abs(gradients).max(), err_msg=name)
+    for rows in ([0, 1], [2, 3]):  # (e1, e2), then (x_P, y_P)
+        seeds = np.zeros((4, adjoint.N_SEEDS, 6))
+        seeds[:, 0, rows[0]] = seeds[:, 1, rows[1]] = 1.0
+        _, y_at, gradients = adjoint.instant_gradients(simulator, plants, instants, seeds)
+        for name in ("m2_2", "l2_1", "m_payload", "d2"):
+            j = INDEX[name]
+            step = 1e-6 * abs(plants[0, j])
+            shifted = plants.copy()
+            shifted[:, j] += step
+            difference = (simulator.outputs(shifted)[1][np.arange(4), instants] - y_at) / step
+            expected = np.einsum("nsj,nj->ns", seeds, difference)
+            np.testing.assert_allclose(gradients[:, :, j], expected, rtol=1e-3,
+                                       atol=1e-3 * np.abs(gradients).max(), err_msg=f"{name}, rows {rows}")
+
+
+def test_one_seed_sweeps_equal_the_two_seed_ones(scenario, simulator):
+    """The one-seed kernel (bounds of one output) against a seed of the two-seed kernel, for every raw output."""
+    rng = np.random.default_rng(27)
+    plants = random_plants(scenario, 10, rng)
+    instants = rng.integers(1, simulator.settings.n_steps + 1, 10)
+    weights = rng.normal(size=(10, 6))
+    pair = np.zeros((10, 2, 6))
+    pair[:, 0], pair[:, 1, 0] = weights, 1.0
+    _, y_pair, from_pair = adjoint.instant_gradients(simulator, plants, instants, pair)
+    _, y_single, from_single = adjoint.instant_gradients(simulator, plants, instants, weights[:, None, :])
+    assert from_single.shape == (10, 1, fivebar.N_PARAMETERS)
+    np.testing.assert_array_equal(y_single, y_pair)
+    scale = np.abs(from_pair[:, 0]).max(axis=1, keepdims=True)
+    np.testing.assert_allclose(from_single[:, 0] / scale, from_pair[:, 0] / scale, rtol=0, atol=1e-13)
 
 
 def test_payload_variant_gradients_equal_the_general_ones(scenario, simulator):
@@ -150,26 +166,42 @@ def test_study_gradients_by_adjoint_equal_forward_runs(scenario, monkeypatch):
     assert forward_runs == [(True, 1), (False, 13)]
     (e_a, de_a, g_a), (e_f, de_f, g_f) = results
     np.testing.assert_array_equal(e_a, e_f)
-    np.testing.assert_allclose(de_a, de_f, rtol=0, atol=1e-11 * np.abs(de_f).max())
+    # The Jacobian of (e1, e2): from the forward run (point 0's bounds) and the two-seed sweeps of e_sum's;
+    # the one-seed sweeps of the other outputs' bounds do not give it.
+    has_jacobian = (holder == 0) | (np.asarray(outputs)[o] == "e_sum")
+    assert np.all(np.isfinite(de_a[has_jacobian])) and np.all(np.isnan(de_a[~has_jacobian]))
+    np.testing.assert_allclose(de_a[has_jacobian], de_f[has_jacobian], rtol=0, atol=1e-11 * np.abs(de_f).max())
     np.testing.assert_allclose(g_a, g_f, rtol=0, atol=1e-11 * np.abs(g_f).max())
 
 
-def test_swept_points_are_those_holding_few_instants(scenario):
-    indices = [INDEX[name] for name in NAMES[:6]]  # two passes: points of up to 4 (instant, output) pairs swept
+def test_swept_points_are_those_needing_few_sweeps(scenario):
+    indices = [INDEX[name] for name in NAMES[:6]]  # two passes: points of up to 4 sweeps swept
     simulator = scenario.simulator()
     box = np.column_stack([scenario.robot[indices] * 0.97, scenario.robot[indices] * 1.03])
     study = Study(scenario, simulator, Envelope(box[None], 5, simulator.settings.n_steps + 1), indices)
-    points = np.array([box[:, 0], box[:, 1]])
-    ids = np.array([0, 0, 0, 0, 0, 1, 1, 1, 1])
-    k = np.array([10, 20, 30, 40, 50, 10, 10, 20, 20])
-    names = np.array(["e1", "xp", "e2", "e1", "yp", "e1", "e2", "e_sum", "xp"])
+    points = np.array([box[:, 0], box[:, 1], np.mean(box, axis=1)])
+    ids = np.array([0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 2, 2, 2])
+    k = np.array([10, 20, 30, 40, 50, 10, 10, 20, 20, 20, 30, 30, 40])
+    names = np.array(["e1", "xp", "e2", "e1", "yp", "e1", "e2", "e_sum", "xp", "e2", "e1", "e2", "yp"])
     swept, e, de, gradient = certify.swept_sensitivities(study, ids, points, k, names)
-    np.testing.assert_array_equal(swept, ids == 1)  # point 0: 5 pairs; point 1: (10, e), (20, e), (20, x_P)
-    assert study.n_sensitivity_runs == 3  # one sweep per pair
-    assert e.shape == (4, 2) and de.shape == (4, 2, 6) and gradient.shape == (4, 6)
-    np.testing.assert_array_equal(gradient[0], de[0, 0])
-    np.testing.assert_array_equal(gradient[1], de[1, 1])
-    np.testing.assert_array_equal(gradient[2], np.where(e[2] >= 0, 1.0, -1.0) @ de[2])
+    # Point 0: 5 sweeps, run forward.  Point 1: e1 and e2 at 10 (one seed each), (e1, e2) at 20 for e_sum
+    # (the e2 entry there takes it too), x_P at 20.  Point 2: e1, e2 at 30 and y_P at 40, one seed each.
+    np.testing.assert_array_equal(swept, ids > 0)
+    assert study.n_sensitivity_runs == 4 + 3
+    assert e.shape == (8, 2) and de.shape == (8, 2, 6) and gradient.shape == (8, 6)
+    # The reference: every entry from a forward-sensitivity run of its point.
+    y, dy = output_sensitivities(simulator, study.plants(points[1:]), indices)
+    i, kk = ids[swept] - 1, k[swept]
+    np.testing.assert_array_equal(e, y[i, kk, 0:2])
+    expected = output_gradients(names[swept], y[i, kk, 0:2], dy[i, kk])
+    scale = np.abs(expected).max(axis=1, keepdims=True)
+    np.testing.assert_allclose(gradient / scale, expected / scale, rtol=0, atol=1e-11)
+    # The Jacobian of (e1, e2) where a two-seed sweep gave it (e_sum's at 20, and the e2 entry beside it), else NaN.
+    two_seeded = (names[swept] == "e_sum") | ((ids[swept] == 1) & (k[swept] == 20) & (names[swept] == "e2"))
+    assert two_seeded.sum() == 2 and np.all(np.isnan(de[~two_seeded]))
+    forward_jacobian = dy[i, kk, 0:2][two_seeded]
+    largest = np.abs(forward_jacobian).max()
+    np.testing.assert_allclose(de[two_seeded] / largest, forward_jacobian / largest, rtol=0, atol=1e-11)
 
 
 def test_the_adjoint_is_preferred_where_forward_runs_cost_more():
@@ -193,7 +225,7 @@ def test_the_kernel_refuses_bad_arguments(simulator):
     with pytest.raises(ValueError, match="targets must lie in"):
         kernel.blocks(np.array([0, 5, n_instants], dtype=np.int64), states, r, plants, p_model, s, dt, seeds, grad)
     with pytest.raises(ValueError, match="seeds must be"):
-        kernel.blocks(targets, states, r, plants, p_model, s, dt, seeds[:, :2], grad)
+        kernel.blocks(targets, states, r, plants, p_model, s, dt, seeds[:, :1], grad)
     with pytest.raises(ValueError, match="targets must be"):
         kernel.blocks(targets.astype(float), states, r, plants, p_model, s, dt, seeds, grad)
     with pytest.raises(ValueError, match="states must be"):

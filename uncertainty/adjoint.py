@@ -30,9 +30,11 @@ from generated import fivebar
 from uncertainty import lanes, validity
 from uncertainty.sensitivity import DIRECTIONS_PER_PASS
 
-#: Weight vectors (seeds) per run: e1, e2 and the output of the bound a run serves (x_P or y_P);
-#: runs that need only e1 and e2 take a kernel of their two.
-N_SEEDS = 3
+#: Weight vectors (seeds) per run: e1 and e2, whose Jacobian the steps towards e = 0 and the
+#: bounds of e_sum take; a bound of e1, e2, x_P or y_P takes a kernel of its output's seed alone.
+N_SEEDS = 2
+#: The seed counts of the kernels an analysis runs (``uncertainty.kernel_warmup``).
+SEED_COUNTS = (N_SEEDS, 1)
 #: The driver, appended to the generated kernels.
 DRIVER = pathlib.Path(__file__).with_name("adjoint_driver.c")
 

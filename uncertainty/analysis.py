@@ -184,25 +184,27 @@ class Study:
         return errors, jacobians
 
     def instant_sensitivities(self, points, instants, rows=None):
-        """Raw outputs of point i at instant ``instants[i]``; gradients of e1, e2 (and raw output ``rows[i]``) there.
+        """Raw outputs of point i at instant ``instants[i]``; gradients of e1, e2 there, or of raw row ``rows[i]``.
 
         By the adjoint sweep (``uncertainty.adjoint.instant_gradients``), in
-        chunks, each run while the caller's thread registers the one before.
-        The runs update the envelope (as far as they ran) and count as
-        simulations and sensitivity runs.
+        chunks, each run while the caller's thread registers the one before:
+        of two seeds (e1, e2), or with ``rows`` of one (a sweep of one seed
+        costs about four fifths of one of two).  The runs update the envelope
+        (as far as they ran) and count as simulations and sensitivity runs.
 
         Returns
         -------
         (numpy.ndarray, numpy.ndarray)
             Raw outputs (n, 6) and gradients (n, 2, n_vars) of e1, e2, or with
-            ``rows`` (n, 3, n_vars): then the third of raw output ``rows[i]``.
+            ``rows`` (n, 1, n_vars) of raw output ``rows[i]``.
         """
         points = np.atleast_2d(points)
         instants = np.asarray(instants, dtype=np.int64)
-        seeds = np.zeros((len(points), 2 if rows is None else 3, 6))
-        seeds[:, 0, 0] = seeds[:, 1, 1] = 1.0
-        if rows is not None:
-            seeds[np.arange(len(points)), 2, np.asarray(rows, dtype=np.int64)] = 1.0
+        seeds = np.zeros((len(points), 2 if rows is None else 1, 6))
+        if rows is None:
+            seeds[:, 0, 0] = seeds[:, 1, 1] = 1.0
+        else:
+            seeds[np.arange(len(points)), 0, np.asarray(rows, dtype=np.int64)] = 1.0
         y = np.empty((len(points), 6))
         gradients = np.empty((len(points), seeds.shape[1], len(self.indices)))
 

@@ -16,8 +16,10 @@ from uncertainty.sensitivity import pass_widths, points_per_batch
 CERTIFY_TOLERANCE = 1e-4
 
 #: Adjoint sweeps that cost about one pass of forward sensitivities (``uncertainty.adjoint``): a
-#: point holding at most this many (instant, output) pairs per pass is swept, not run forward.
+#: point needing at most this many sweeps per pass (``swept_sensitivities``) is swept, not run forward.
 SWEEPS_PER_PASS = 2
+#: The seeds of a sweep of e1 and e2 together (``swept_sensitivities``); other sweeps name their raw output's row.
+BOTH_ERRORS = -1
 
 #: Incumbents whose sensitivities are computed at once (about 0.5 MB each).
 CHUNK = 128
@@ -31,9 +33,8 @@ def incumbent_sensitivities(study, o, a, side, k, chunk=CHUNK):
     of at most ``chunk`` points (so memory does not grow with their number).
     Where the study takes gradients by the adjoint (``Study.adjoint``), an
     incumbent that holds bounds at no more instants than a forward run would
-    take passes (``uncertainty.sensitivity.pass_widths``) has one adjoint sweep
-    per instant and output instead (``Study.instant_sensitivities``): a sweep
-    costs about one pass.
+    take passes (``uncertainty.sensitivity.pass_widths``) has adjoint sweeps
+    instead (``swept_sensitivities``): a sweep costs about one pass.
 
     Parameters
     ----------
@@ -47,7 +48,8 @@ def incumbent_sensitivities(study, o, a, side, k, chunk=CHUNK):
     (numpy.ndarray, numpy.ndarray, numpy.ndarray, numpy.ndarray)
         Per batch: the bounds it serves (a boolean mask over the m), and for
         those (e1, e2) (n, 2), d(e1, e2)/dx (n, 2, n_vars) and the gradient of
-        the bound's output (n, n_vars) at the incumbent.
+        the bound's output (n, n_vars) at the incumbent.  d(e1, e2)/dx is NaN
+        for the swept bounds of outputs other than e_sum (``swept_sensitivities``).
     """
     if not study.adjoint:
         yield from _forward_sensitivities(study, o, a, side, k, chunk)
@@ -69,10 +71,14 @@ def swept_sensitivities(study, ids, points, k, names):
     """Errors, their Jacobian and the objective's gradient by adjoint sweeps, where a point holds few instants.
 
     An entry (a bound, or a corner's ranking entry) is swept when its point
-    holds entries at no more distinct (instant, output) pairs than a forward
-    run would take passes (``uncertainty.sensitivity.pass_widths``): a sweep
-    costs about one pass.  One sweep per distinct (point, instant, output),
-    by ``Study.instant_sensitivities``.
+    needs no more sweeps than a forward run would take passes
+    (``uncertainty.sensitivity.pass_widths``): a sweep costs about one pass.
+    An entry of e_sum takes a sweep of the two seeds e1, e2 at its point and
+    instant (its gradient is sign(e1) de1 + sign(e2) de2, and the steps
+    towards e = 0 of its minima take the Jacobian of both); an entry of e1,
+    e2, x_P or y_P takes a sweep of its own output's seed alone, unless the
+    two-seed sweep of an e_sum entry at the same point and instant holds it.
+    One sweep per distinct (point, instant, seeds), by ``Study.instant_sensitivities``.
 
     Parameters
     ----------
@@ -89,35 +95,53 @@ def swept_sensitivities(study, ids, points, k, names):
     -------
     (numpy.ndarray, numpy.ndarray, numpy.ndarray, numpy.ndarray)
         The entries swept (a boolean mask over the m), and for those (e1, e2)
-        (n, 2), d(e1, e2)/dx (n, 2, n_vars) and the gradient of the entry's output (n, n_vars).
+        (n, 2), d(e1, e2)/dx (n, 2, n_vars) and the gradient of the entry's
+        output (n, n_vars).  The Jacobian d(e1, e2)/dx is NaN for the entries
+        that took a one-seed sweep: only those of e_sum need it.
     """
     ids, k = np.asarray(ids, dtype=np.int64), np.asarray(k, dtype=np.int64)
-    # The third seed's raw output: x_P or y_P; e1, e2 and e_sum need only the first two seeds.
-    rows = np.array([RAW_ROWS[name] if RAW_ROWS.get(name, 0) >= 2 else 0 for name in names], dtype=np.int64)
+    names = np.asarray(names)
     n_vars = len(study.indices)
     if len(ids) == 0:
         return np.zeros(0, dtype=bool), np.empty((0, 2)), np.empty((0, 2, n_vars)), np.empty((0, n_vars))
-    sweeps, sweep = np.unique(np.column_stack([ids, k, rows]), axis=0, return_inverse=True)
+    # The seeds of each entry's sweep: BOTH_ERRORS (e1 and e2), or the raw output row of its output.
+    seeds = np.array([BOTH_ERRORS if name == "e_sum" else RAW_ROWS[name] for name in names], dtype=np.int64)
+    with_errors = np.unique(np.column_stack([ids, k])[seeds == BOTH_ERRORS], axis=0)
+    if len(with_errors):
+        # e1 and e2 entries at a point and instant an e_sum entry's two-seed sweep covers take that sweep.
+        covered = (seeds < 2) & _rows_in(np.column_stack([ids, k]), with_errors)
+        seeds = np.where(covered, BOTH_ERRORS, seeds)
+    sweeps, sweep = np.unique(np.column_stack([ids, k, seeds]), axis=0, return_inverse=True)
     sweep = sweep.ravel()
     per_point = np.bincount(sweeps[:, 0], minlength=len(points))
     swept = per_point[ids] <= SWEEPS_PER_PASS * len(pass_widths(n_vars))
     if not np.any(swept):
         return swept, np.empty((0, 2)), np.empty((0, 2, n_vars)), np.empty((0, n_vars))
     needed = np.unique(sweep[swept])
-    # Sweeps of x_P or y_P carry a third seed; those of e1, e2, e_sum only the two errors'.
-    y, gradients = np.empty((len(needed), 6)), np.zeros((len(needed), 3, n_vars))
-    with_row = sweeps[needed, 2] >= 2
-    for part, rows_of_part in ((~with_row, None), (with_row, sweeps[needed[with_row], 2])):
-        if np.any(part):
-            y[part], gradients[part, :2 if rows_of_part is None else 3] = study.instant_sensitivities(
-                np.asarray(points)[sweeps[needed[part], 0]], sweeps[needed[part], 1], rows_of_part)
+    y = np.empty((len(needed), 6))
+    jacobians = np.full((len(needed), 2, n_vars), np.nan)
+    single = np.full((len(needed), n_vars), np.nan)
+    both = sweeps[needed, 2] == BOTH_ERRORS
+    runs = np.asarray(points)[sweeps[needed, 0]]
+    if np.any(both):
+        y[both], jacobians[both] = study.instant_sensitivities(runs[both], sweeps[needed[both], 1])
+    if np.any(~both):
+        y[~both], gradient = study.instant_sensitivities(runs[~both], sweeps[needed[~both], 1],
+                                                         rows=sweeps[needed[~both], 2])
+        single[~both] = gradient[:, 0]
     at = np.searchsorted(needed, sweep[swept])
-    e, de = y[at, 0:2], gradients[at, 0:2]
-    sensitivities = np.zeros((len(at), 6, n_vars))
+    e, de = y[at, 0:2], jacobians[at]
+    sensitivities = np.full((len(at), 6, n_vars), np.nan)
     sensitivities[:, 0:2] = de
-    third = np.flatnonzero(rows[swept] >= 2)
-    sensitivities[third, rows[swept][third]] = gradients[at[third], 2]
-    return swept, e, de, output_gradients(np.asarray(names)[swept], e, sensitivities)
+    alone = ~both[at]
+    sensitivities[np.flatnonzero(alone), seeds[swept][alone]] = single[at[alone]]
+    return swept, e, de, output_gradients(names[swept], e, sensitivities)
+
+
+def _rows_in(rows, table):
+    """(n,) bool: which rows of ``rows`` (n, 2) of non-negative int appear among those of ``table`` (m, 2)."""
+    span = max(rows[:, 1].max(), table[:, 1].max()) + 1
+    return np.isin(rows[:, 0] * span + rows[:, 1], table[:, 0] * span + table[:, 1])
 
 
 def _forward_sensitivities(study, o, a, side, k, chunk):
@@ -183,7 +207,9 @@ class BoundCertifier:
     For the refinement it also keeps, per bound, the errors (e1, e2) at its
     incumbent, their Jacobian and the gradient of the bound's objective there
     (``errors``, ``error_jacobians``, ``gradients``): a few numbers per bound
-    instead of whole sensitivity trajectories.
+    instead of whole sensitivity trajectories.  The Jacobian serves the steps
+    towards e = 0 of the minima of e_sum; bounds of other outputs whose
+    gradients came from one-seed adjoint sweeps hold NaN there.
     """
 
     def __init__(self, study, boxes, levels):

@@ -83,7 +83,7 @@ def warm_kernels(simulator, plant, indices, progress=None, polish=False):
     if adjoint.preferred(indices):
         kernels += [(f"the adjoint sweep ({n_seeds} seeds)",
                      functools.partial(adjoint.adjoint_source, n_seeds, variant),
-                     functools.partial(adjoint.adjoint_kernel, n_seeds, variant)) for n_seeds in (adjoint.N_SEEDS, 2)]
+                     functools.partial(adjoint.adjoint_kernel, n_seeds, variant)) for n_seeds in adjoint.SEED_COUNTS]
     kernels += [("the roll-out", functools.partial(lanes.rollout_source, name),
                  functools.partial(lanes.rollout_kernel, name)) for name in variants]
 
