@@ -174,6 +174,48 @@ def test_study_gradients_by_adjoint_equal_forward_runs(scenario, monkeypatch):
     np.testing.assert_allclose(g_a, g_f, rtol=0, atol=1e-11 * np.abs(g_f).max())
 
 
+def test_sweeps_from_kept_runs_equal_those_that_run_again(scenario):
+    """``gradients_from_runs`` and a study's kept runs: the numbers of sweeps that roll out again, bit for bit."""
+    names = ["v1", "v2", "d1", "d2", "m_payload"]
+    indices = [INDEX[name] for name in names]
+    simulator = scenario.simulator()
+    rng = np.random.default_rng(28)
+    plants = np.tile(scenario.robot, (13, 1))
+    plants[:, indices] *= 1.0 + 0.05 * (2.0 * rng.random((13, len(indices))) - 1.0)
+    instants = rng.integers(0, simulator.settings.n_steps + 1, 13)
+    seeds = rng.normal(size=(13, adjoint.N_SEEDS, 6))
+    states, outputs = simulator.outputs(plants)
+    y_kept, kept = adjoint.gradients_from_runs(simulator, plants, states, outputs, instants, seeds, indices)
+    _, y_again, again = adjoint.instant_gradients(simulator, plants, instants, seeds, indices)
+    np.testing.assert_array_equal(kept, again)
+    np.testing.assert_array_equal(y_kept, y_again)
+    # A run of another variant than the sweep's (a plant off the model in friction alone) is refused.
+    friction_only = np.tile(scenario.robot, (1, 1))
+    friction_only[0, INDEX["v1"]] *= 1.01
+    states, outputs = simulator.outputs(friction_only)
+    with pytest.raises(ValueError, match="plant 0: its roll-out ran the friction variant"):
+        adjoint.gradients_from_runs(simulator, friction_only, states, outputs, instants[:1], seeds[:1], indices)
+    # The study sweeps the points whose runs it keeps from their states: the same gradients, no new simulation.
+    box = np.column_stack([scenario.robot[indices] * 0.95, scenario.robot[indices] * 1.05])
+    n_instants = simulator.settings.n_steps + 1
+    results = []
+    for keep in (False, True):
+        study = Study(scenario, simulator, Envelope(box[None], 5, n_instants), indices)
+        points = plants[:, indices]
+        [(_, _, raw, states)] = study.simulate_batches_with_states([points])
+        if keep:
+            study.keep_runs(points[:7], states[:7], raw[:7])
+        before = study.n_simulations
+        results.append(study.instant_sensitivities(points, instants, rows=np.arange(13) % 4) +
+                       (study.n_simulations - before, study.n_sensitivity_runs))
+        study.forget_runs()
+        assert not study._kept
+    (y_a, g_a, runs_a, sens_a), (y_b, g_b, runs_b, sens_b) = results
+    np.testing.assert_array_equal(g_a, g_b)
+    np.testing.assert_array_equal(y_a, y_b)
+    assert (runs_a, runs_b) == (13, 6) and sens_a == sens_b == 13
+
+
 def test_swept_points_are_those_needing_few_sweeps(scenario):
     indices = [INDEX[name] for name in NAMES[:6]]  # two passes: points of up to 4 sweeps swept
     simulator = scenario.simulator()

@@ -137,6 +137,17 @@ class _RidgeStudy:
             values, raw = self.simulate(points)
             yield points, values, raw
 
+    def simulate_batches_with_states(self, batches):
+        for points, values, _ in self.simulate_batches(batches):
+            no_run = np.zeros((len(points), 2, 6))  # nothing is swept from these: the certifier is analytic
+            yield points, values, no_run, no_run
+
+    def keep_runs(self, points, states, raw):
+        pass
+
+    def forget_runs(self, keep=()):
+        pass
+
 
 class _RidgeCertifier:
     """The first-order test of ``uncertainty.certify.BoundCertifier``, from the analytic gradients."""

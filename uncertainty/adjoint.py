@@ -240,6 +240,71 @@ def instant_gradients(simulator, plants, instants, seeds, indices=None):
                                    margin=simulator.settings.singularity_margin)
         outputs[block, :, :steps + 1] = arrays["y"]
         gradients[block] = arrays["grad"][:, :, indices]
+    _check_gradients(simulator, plants, instants, gradients)
+    outputs = outputs.transpose(0, 2, 1)
+    return outputs, outputs[np.arange(len(plants)), instants], gradients
+
+
+def gradients_from_runs(simulator, plants, states, outputs, instants, seeds, indices):
+    """``instant_gradients`` of plants whose whole roll-outs are at hand: the sweeps alone, no roll-out again.
+
+    Parameters
+    ----------
+    simulator : uncertainty.simulate.Simulator
+    plants : ndarray (n, n_parameters)
+    states, outputs : ndarray (n, n_instants, 6)
+        The plants' whole roll-outs, as ``Simulator.outputs`` gave them.
+    instants, seeds, indices
+        As for ``instant_gradients``.
+
+    Returns
+    -------
+    (numpy.ndarray, numpy.ndarray)
+        y at each plant's instant (n, 6) and d(seed^T y)/d(plant[indices])
+        (n, n_seeds, len(indices)): those of ``instant_gradients`` bit for bit.
+
+    Raises
+    ------
+    ValueError
+        When a plant's roll-out variant (``Simulator.variant_rows``) is not the
+        one its sweep differentiates (which must hold ``indices``): the sweep
+        would linearise about another roll-out's states.
+    uncertainty.validity.NonFiniteError
+        For a gradient that is not finite.
+    """
+    plants = np.ascontiguousarray(np.atleast_2d(np.asarray(plants, dtype=float)))
+    instants = np.ascontiguousarray(instants, dtype=np.int64)
+    seeds = np.ascontiguousarray(seeds, dtype=float)
+    indices = list(indices)
+    variants = simulator.variant_rows(plants, indices)
+    if np.any(variants != simulator.variant_rows(plants)):
+        row = int(np.flatnonzero(variants != simulator.variant_rows(plants))[0])
+        raise ValueError(f"plant {row}: its roll-out ran the {simulator.variant_rows(plants)[row]} variant, "
+                         f"its sweep differentiates the {variants[row]} one")
+    _, r, p_model, s, dt = simulator._shared
+    tasks, blocks = [], []
+    for variant in fivebar.VARIANTS:
+        rows = np.flatnonzero(variants == variant)
+        if not rows.size:
+            continue
+        sweep = adjoint_kernel(seeds.shape[1], variant)
+        arrays = {"states": np.ascontiguousarray(np.asarray(states)[rows].transpose(0, 2, 1)),
+                  "plants": np.ascontiguousarray(plants[rows]), "targets": np.ascontiguousarray(instants[rows]),
+                  "seeds": np.ascontiguousarray(seeds[rows]),
+                  "grad": np.empty((len(rows), seeds.shape[1], fivebar.N_PARAMETERS))}
+        tasks += sweep.blocks(arrays["targets"], arrays["states"], r, arrays["plants"], p_model, s, dt,
+                              arrays["seeds"], arrays["grad"])
+        blocks.append((rows, arrays))
+    lanes.run_blocks(tasks, simulator.n_threads)
+    gradients = np.empty((len(plants), seeds.shape[1], len(indices)))
+    for rows, arrays in blocks:
+        gradients[rows] = arrays["grad"][:, :, indices]
+    _check_gradients(simulator, plants, instants, gradients)
+    return np.asarray(outputs)[np.arange(len(plants)), instants], gradients
+
+
+def _check_gradients(simulator, plants, instants, gradients):
+    """``NonFiniteError`` naming the first plant whose gradient is not finite."""
     bad = ~np.all(np.isfinite(gradients), axis=(1, 2))
     if np.any(bad):
         i = int(np.flatnonzero(bad)[0])
@@ -247,8 +312,6 @@ def instant_gradients(simulator, plants, instants, seeds, indices=None):
         raise validity.NonFiniteError(
             f"{label}: the adjoint sweep from t = {simulator.times[instants[i]]:.6g} s produced "
             "a non-finite gradient", i, {}, float(simulator.times[instants[i]]))
-    outputs = outputs.transpose(0, 2, 1)
-    return outputs, outputs[np.arange(len(plants)), instants], gradients
 
 
 def _in_order(calls):

@@ -35,7 +35,7 @@ import time
 import numpy as np
 
 from uncertainty import adjoint, de, validity
-from uncertainty.adjoint import instant_gradients
+from uncertainty.adjoint import gradients_from_runs, instant_gradients
 from uncertainty.certify import CERTIFY_TOLERANCE, BoundCertifier
 from uncertainty.contributions import first_order_contributions, incumbent_gradients
 from uncertainty.edge_ranking import edge_hops, search_corners_and_edges
@@ -96,10 +96,13 @@ class Study:
         self.indices = list(indices)
         self.outputs = scenario.analysis.outputs
         self.n_simulations = 0
-        #: Of those, runs with sensitivities (forward, or an adjoint sweep).
+        #: Runs with sensitivities (forward, or an adjoint sweep); all of them simulations too, but the
+        #: sweeps from kept runs (``keep_runs``), which reuse a simulation's states.
         self.n_sensitivity_runs = 0
         #: Gradients at one instant per run by the adjoint sweep (``uncertainty.adjoint``), where cheaper.
         self.adjoint = adjoint.preferred(self.indices)
+        #: Whole runs kept for adjoint sweeps from their states: point bytes -> (states, raw), each (n_t, 6).
+        self._kept = {}
 
     def plants(self, points):
         plants = np.tile(self.scenario.robot, (len(points), 1))
@@ -109,6 +112,10 @@ class Study:
     def _run(self, points):
         """Raw outputs (n, n_t, 6) of points (n, n_vars); touches nothing shared (runs one batch ahead)."""
         return self.simulator.outputs(self.plants(np.atleast_2d(points)))[1]
+
+    def _run_with_states(self, points):
+        """States and raw outputs, each (n, n_t, 6), of points (n, n_vars); like ``_run``."""
+        return self.simulator.outputs(self.plants(np.atleast_2d(points)))
 
     def _register(self, points, raw):
         """Count simulated points and update the envelope; returns their outputs (n, n_outputs, n_t)."""
@@ -136,6 +143,27 @@ class Study:
         """
         for points, raw in ahead(self._run, batches):
             yield points, self._register(points, raw), raw
+
+    def simulate_batches_with_states(self, batches):
+        """``simulate_batches`` that also yields each batch's states (n, n_t, 6): (points, values, raw, states)."""
+        for points, (states, raw) in ahead(self._run_with_states, batches):
+            yield points, self._register(points, raw), raw, states
+
+    def keep_runs(self, points, states, raw):
+        """Keep the whole runs of points (n, n_vars), states and raw outputs (n, n_t, 6), for adjoint sweeps.
+
+        Sweeps at a kept point (``instant_sensitivities``) start from its states
+        instead of running it again, where its roll-out variant is the one its
+        sweep differentiates (``uncertainty.adjoint.gradients_from_runs``).
+        Held until ``forget_runs``: about 0.15 MB per point of a 1.5 s run.
+        """
+        for point, state, output in zip(np.atleast_2d(points), states, raw):
+            self._kept[np.asarray(point, dtype=float).tobytes()] = (state.copy(), output.copy())
+
+    def forget_runs(self, keep=()):
+        """Drop the kept runs, but those of the points ``keep`` (m, n_vars)."""
+        held = {np.asarray(point, dtype=float).tobytes() for point in np.atleast_2d(keep)} if len(keep) else set()
+        self._kept = {key: run for key, run in self._kept.items() if key in held}
 
     def sensitivity_batches(self, batches, horizons=None):
         """Like ``simulate_batches``, for forward-sensitivity runs: yields (points, y, dy).
@@ -191,6 +219,8 @@ class Study:
         of two seeds (e1, e2), or with ``rows`` of one (a sweep of one seed
         costs about four fifths of one of two).  The runs update the envelope
         (as far as they ran) and count as simulations and sensitivity runs.
+        A point whose whole run is kept (``keep_runs``) is swept from its
+        states, about half the cost: a sensitivity run, not a simulation.
 
         Returns
         -------
@@ -207,16 +237,27 @@ class Study:
             seeds[np.arange(len(points)), 0, np.asarray(rows, dtype=np.int64)] = 1.0
         y = np.empty((len(points), 6))
         gradients = np.empty((len(points), seeds.shape[1], len(self.indices)))
+        plants = self.plants(points)
+        kept = np.array([point.tobytes() in self._kept for point in np.asarray(points, dtype=float)], dtype=bool)
+        kept &= self.simulator.variant_rows(plants) == self.simulator.variant_rows(plants, self.indices)
+        if np.any(kept):
+            runs = [self._kept[point.tobytes()] for point in np.asarray(points, dtype=float)[kept]]
+            y[kept], gradients[kept] = gradients_from_runs(
+                self.simulator, plants[kept], np.stack([state for state, _ in runs]),
+                np.stack([output for _, output in runs]), instants[kept], seeds[kept], self.indices)
+            self.n_sensitivity_runs += int(kept.sum())
+        fresh = np.flatnonzero(~kept)
 
         def run(part):
-            return instant_gradients(self.simulator, self.plants(points[part]), instants[part], seeds[part],
-                                     self.indices)
+            rows = fresh[part]
+            return instant_gradients(self.simulator, plants[rows], instants[rows], seeds[rows], self.indices)
 
-        parts = (slice(s, s + CHUNK) for s in range(0, len(points), CHUNK))
+        parts = (slice(s, s + CHUNK) for s in range(0, len(fresh), CHUNK))
         for part, (raw, y_at, gradient) in ahead(run, parts):
-            self._register(points[part], raw)
+            rows = fresh[part]
+            self._register(points[rows], raw)
             self.n_sensitivity_runs += len(raw)
-            y[part], gradients[part] = y_at, gradient
+            y[rows], gradients[rows] = y_at, gradient
         return y, gradients
 
     def raw_at(self, points, instants):

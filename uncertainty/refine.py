@@ -272,9 +272,15 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None, smo
         before = envelope.bounds.copy()
         incumbents = envelope.arguments.transpose(0, 1, 3, 2, 4).copy()
         points = np.unique(proposals, axis=0)
-        # In batches: thousands of whole runs at once would hold their outputs all together.
-        for _ in study.simulate_batches(points[s:s + CHUNK] for s in range(0, len(points), CHUNK)):
-            pass
+        # In batches: thousands of whole runs at once would hold their outputs all together.  The runs
+        # of the chosen bounds' new incumbents are kept: their gradients are swept from their states.
+        o, a, side, k = active.T
+        for batch, _, raw, states in study.simulate_batches_with_states(
+                points[s:s + CHUNK] for s in range(0, len(points), CHUNK)):
+            study.forget_runs(keep=envelope.arguments[o, a, k, side])  # those superseded since
+            held = {point.tobytes() for point in envelope.arguments[o, a, k, side]}
+            new = np.array([point.tobytes() in held for point in batch], dtype=bool)
+            study.keep_runs(batch[new], states[new], raw[new])
         n_simulated += len(points)
         changed = (envelope.bounds != before).transpose(0, 1, 3, 2)
         n_improved += int(changed.sum())
@@ -286,6 +292,7 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None, smo
         chosen[o, a, side, k] = True
         radius[chosen & ~changed] *= SHRINK
         certifier.refresh(changed & chosen)
+        study.forget_runs()
         stale |= changed & ~chosen
         if progress is not None:
             progress("local refinement", rounds, max_rounds)
