@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
+from uncertainty import lines
 from uncertainty.envelope import Envelope
 from uncertainty.lines import box_edges, refine_segments, segment_lattice
 from uncertainty.refine import least_absolute_steps
@@ -128,3 +129,40 @@ def test_least_absolute_steps_match_a_linear_program(n):
         reference = linprog(cost, A_ub=a_ub, b_ub=b_ub, bounds=bounds, method="highs")
         assert reference.status == 0
         assert ours[i] == pytest.approx(reference.fun, abs=1e-9)
+
+
+def curved(points):
+    """``response``'s cliff, and a narrow hump along x1 (curvature 400 against the parabola's 2)."""
+    values = response(points)
+    hump = 1.0 - 200.0 * (points[:, 1] - 0.7) ** 2 + 0.05 * points[:, 0]
+    values[:, 1] = np.maximum(hump, 0.0)[:, None] * np.array([1.0, 0.5, 0.25])
+    return values
+
+
+def test_smooth_stretches_stop_short_of_the_tolerance_where_a_halving_could_gain_little():
+    """In the smooth regime (offsets falling by more than SMOOTH_RATIO per halving) bisection stops below SMOOTH_BELOW.
+
+    What the stopped intervals could still have gained is at most a third of
+    their last offset (offsets 1/4, 1/16, ... of it): the hump's maximum is
+    found to SMOOTH_BELOW / 3 of the peak width, with fewer simulations than
+    bisecting it to the linearity tolerance; the cliff, whose offsets do not
+    fall, is bisected to the switch as before.
+    """
+    box = np.array([[0.0, 1.0], [0.0, 1.0]])
+    results = []
+    for smooth_below in (lines.SMOOTH_BELOW, 0.0):
+        study = FunctionStudy(box, curved)
+        lattice = segment_lattice(*box_edges(box), 5)
+        values, _ = study.simulate(lattice.reshape(-1, 2))
+        values = values.reshape(lattice.shape[:2] + values.shape[1:])
+        base = values[0, 0].copy()
+        info = refine_segments(study, lattice, values - base, base, smooth_below=smooth_below)
+        results.append((study.envelope.bounds[:, 0].copy(), info))
+    (smooth, smooth_info), (full, full_info) = results
+    peak = full[1, :, 1] - full[1, :, 0]
+    assert smooth_info["simulations"] < full_info["simulations"]
+    np.testing.assert_array_equal(smooth[0], full[0])  # the cliff: to the switch in both
+    assert smooth[0, 0, 1] == pytest.approx(1.22, abs=1e-12)
+    short = (full[1, :, 1] - smooth[1, :, 1]) / peak.max()
+    assert np.all(short >= 0) and np.all(short <= lines.SMOOTH_BELOW / 3)
+    np.testing.assert_allclose(full[1, :, 1], 1.05 * np.array([1.0, 0.5, 0.25]), rtol=1e-4)

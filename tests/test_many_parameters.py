@@ -449,10 +449,24 @@ def test_the_compiled_interval_test_decides_as_numpy(seed):
     y_middle = y_middle.astype(np.float32)
     lower_outputs = np.array([True, False, True, True])
     zero = np.zeros((4, 300))  # the base of the deviations (n_outputs, n_t)
-    for tolerance, reach, max_reach in ((2e-5, 4.0, 3e-2), (3e-4, 2.0, 1e-2)):
-        numpy_decision = lines._open(envelope, middle, y_left, y_middle, y_right, tolerance, lower_outputs, zero,
-                                     reach, max_reach, native=False)
-        compiled = lines._open(envelope, middle, y_left, y_middle, y_right, tolerance, lower_outputs, zero, reach,
-                               max_reach, native=True)
-        assert 0.1 < numpy_decision.mean() < 0.9
-        np.testing.assert_array_equal(compiled, numpy_decision)
+    # Parents' offsets from a fifth to ten times the intervals' own: some entries in the smooth regime.
+    parent = (lines.midpoint_offsets(y_left, y_middle, y_right) * 10.0 ** rng.uniform(-0.7, 1.0, y_left.shape))
+    parent = parent.astype(np.float32)
+    for tolerance, reach, max_reach, parent_offset, below in ((2e-5, 4.0, 3e-2, None, 0.0),
+                                                              (3e-4, 2.0, 1e-2, None, 0.0),
+                                                              (2e-5, 4.0, 3e-2, parent, 1e-3),
+                                                              (2e-5, 4.0, 3e-2, parent, 1e-1)):
+        decisions = [lines._open(envelope, middle, y_left, y_middle, y_right, tolerance, lower_outputs, zero, reach,
+                                 max_reach, native=native, parent_offset=parent_offset, smooth_below=below)
+                     for native in (False, True)]
+        assert 0.1 < decisions[0].mean() < 0.9
+        np.testing.assert_array_equal(decisions[1], decisions[0])
+    # Every entry's offset a tenth of its parent's (all of them below a tenth of the peak width, 2): all smooth,
+    # every interval closed; the same with offsets a half of their parents' (a kink's) keeps the plain decision.
+    own = lines.midpoint_offsets(y_left, y_middle, y_right)
+    plain = lines._open(envelope, middle, y_left, y_middle, y_right, 2e-5, lower_outputs, zero, 4.0, 3e-2)
+    for factor, below, expected in ((10.0, 1e-1, np.zeros(n, dtype=bool)), (10.0, 0.0, plain), (2.0, 1e-1, plain)):
+        for native in (False, True):
+            decision = lines._open(envelope, middle, y_left, y_middle, y_right, 2e-5, lower_outputs, zero, 4.0, 3e-2,
+                                   native=native, parent_offset=own * np.float32(factor), smooth_below=below)
+            np.testing.assert_array_equal(decision, expected, err_msg=f"{factor}, {below}, native {native}")

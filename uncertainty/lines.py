@@ -16,6 +16,13 @@ in two.  On smooth stretches this stops after a few levels; an interval that
 holds a jump keeps the jump in one half at every level, and is bisected down
 to ``min_length`` (a fraction of the segment), i.e. to the switching surface
 to near machine precision.  Every simulated point updates every bound.
+
+Where the outputs are smooth the offsets fall by four per halving, and once
+they fall by more than ``SMOOTH_RATIO`` from the parent interval's while below
+``SMOOTH_BELOW`` of the peak width, what further halvings could gain is below
+what the certification accepts: such entries no longer keep an interval open
+(an oscillating output, such as the hunting of a robot at rest, would
+otherwise be bisected to the tolerance wherever it bends).
 """
 
 import numpy as np
@@ -34,7 +41,16 @@ REACH = 4.0
 #: stays about half the jump at every level, while what the values can still gain
 #: towards the switching surface is the slow growth on its lingering side.
 MAX_REACH = 3e-2
-#: Intervals handled per batch of simulations (memory: about 0.4 MB per interval).
+#: An entry (output, instant) of an interval whose midpoint offset fell by more than this
+#: factor from its parent interval's is in the smooth regime: a smooth output's offset falls
+#: by 4 per halving, a kink's by 2 on average, a jump's or a logarithmic cliff's not at all...
+SMOOTH_RATIO = 3.0
+#: ...and when its offset is also below this fraction of the peak width, it does not keep the
+#: interval open: further halvings could gain at most about a third of it (offsets of 1/4,
+#: 1/16, ... of it), a third of the first-order gain the certification accepts
+#: (``uncertainty.certify.CERTIFY_TOLERANCE``).
+SMOOTH_BELOW = 1e-4
+#: Intervals handled per batch of simulations (memory: about 0.5 MB per interval).
 CHUNK = 256
 
 
@@ -80,7 +96,7 @@ def box_edges(box):
 
 
 def _open(envelope, middle, y_left, y_middle, y_right, tolerance, lower_outputs, base, reach=REACH,
-          max_reach=MAX_REACH, native=True):
+          max_reach=MAX_REACH, native=True, parent_offset=None, smooth_ratio=SMOOTH_RATIO, smooth_below=SMOOTH_BELOW):
     """(n,) True for the intervals to split: not linear where they could still move a bound.
 
     The values are deviations from ``base`` (n_outputs, n_t), the outputs of one
@@ -92,10 +108,14 @@ def _open(envelope, middle, y_left, y_middle, y_right, tolerance, lower_outputs,
     peak width); it could move a bound there when its three values come within
     ``reach`` deviations (at most ``max_reach`` of the peak width, plus the
     tolerance) of that bound, at any level whose box holds the interval.
-    Lower bounds count only for ``lower_outputs``.  The test runs as one
-    compiled loop (``uncertainty.native_segments``) where it can be built
-    (``native``), else in numpy; both perform the same single-precision
-    operations.
+    Lower bounds count only for ``lower_outputs``.  With ``parent_offset``
+    (the midpoint offsets, ``midpoint_offsets``, of each interval's parent, of
+    which it is a half), an entry whose offset is below ``smooth_below`` of the
+    peak width and fell by more than ``smooth_ratio`` from its parent's is
+    smooth there and does not keep the interval open (``SMOOTH_RATIO``).  The
+    test runs as one compiled loop (``uncertainty.native_segments``) where it
+    can be built (``native``), else in numpy; both perform the same
+    single-precision operations.
     """
     # The bounds as deviations from the base too, rounded to single precision only after the subtraction.
     bounds = (envelope.bounds - np.asarray(base, dtype=float)[:, None, :, None]).astype(np.float32)
@@ -103,12 +123,10 @@ def _open(envelope, middle, y_left, y_middle, y_right, tolerance, lower_outputs,
         return native_segments.segment_open(
             y_left, y_middle, y_right, envelope.peak_widths().astype(np.float32),
             bounds.transpose(1, 0, 2, 3), envelope.inside(middle),
-            np.asarray(lower_outputs, dtype=bool), tolerance, reach, max_reach)
+            np.asarray(lower_outputs, dtype=bool), tolerance, reach, max_reach, parent_offset, smooth_ratio,
+            smooth_below)
     scale = envelope.peak_widths().astype(y_middle.dtype)[None, :, None]
-    offset = np.add(y_left, y_right)  # then, in place: |y_middle - mean of the ends|
-    offset *= 0.5
-    np.subtract(y_middle, offset, out=offset)
-    np.abs(offset, out=offset)
+    offset = midpoint_offsets(y_left, y_middle, y_right)
     nonlinear = offset > tolerance * scale
     rows = np.flatnonzero(nonlinear.any(axis=(1, 2)))
     result = np.zeros(len(middle), dtype=bool)
@@ -117,7 +135,10 @@ def _open(envelope, middle, y_left, y_middle, y_right, tolerance, lower_outputs,
     # Dense over the intervals that are not linear somewhere: cheaper than gathering the entries.
     nonlinear, offset = nonlinear[rows], offset[rows]
     y_left, y_middle, y_right = y_left[rows], y_middle[rows], y_right[rows]
+    fell = None if parent_offset is None else offset * np.float32(smooth_ratio) < parent_offset[rows]
     offset /= scale  # the deviation, relative to the peak width
+    if fell is not None:
+        nonlinear &= ~(fell & (offset < np.float32(smooth_below)))
     margin = (np.minimum(reach * offset, max_reach) + tolerance) * scale
     upper = np.maximum(np.maximum(y_left, y_right), y_middle) + margin
     lower = np.minimum(np.minimum(y_left, y_right), y_middle) - margin
@@ -134,9 +155,18 @@ def _open(envelope, middle, y_left, y_middle, y_right, tolerance, lower_outputs,
     return result
 
 
+def midpoint_offsets(y_left, y_middle, y_right):
+    """|y_middle - (y_left + y_right) / 2| in the precision of the values (single in the segment search)."""
+    offset = np.add(y_left, y_right)  # then, in place
+    offset *= 0.5
+    np.subtract(y_middle, offset, out=offset)
+    np.abs(offset, out=offset)
+    return offset
+
+
 def refine_segments(study, lattice, values, base, tolerance=LINEARITY_TOLERANCE, min_length=MIN_LENGTH,
                     max_rounds=60, lower_outputs=None, progress=None, follow_below=None, reach=REACH,
-                    max_reach=MAX_REACH):
+                    max_reach=MAX_REACH, smooth_ratio=SMOOTH_RATIO, smooth_below=SMOOTH_BELOW):
     """Bisect the intervals of sampled segments where the outputs are not linear.
 
     Parameters
@@ -173,6 +203,10 @@ def refine_segments(study, lattice, values, base, tolerance=LINEARITY_TOLERANCE,
         An interval could still move a bound within ``reach`` times its
         midpoint deviation of it, at most ``max_reach`` of the peak width
         (``REACH``, ``MAX_REACH``).
+    smooth_ratio, smooth_below : float
+        Entries in the smooth regime do not keep a half of an interval open
+        (``SMOOTH_RATIO``, ``SMOOTH_BELOW``; the lattice's intervals have no
+        parent); ``smooth_below = 0`` bisects smooth stretches to the tolerance.
 
     Returns
     -------
@@ -189,6 +223,7 @@ def refine_segments(study, lattice, values, base, tolerance=LINEARITY_TOLERANCE,
     y_left = values[:, :-1].reshape((-1,) + values.shape[2:]).astype(np.float32, copy=False)
     y_right = values[:, 1:].reshape((-1,) + values.shape[2:]).astype(np.float32, copy=False)
     length = np.full(len(left), 1.0 / (m - 1))
+    parent = None  # the midpoint offsets of each interval's parent (``_open``)
     n_simulated = rounds = at_floor_total = 0
     for rounds in range(1, max_rounds + 1):
         if len(left) == 0:
@@ -201,7 +236,8 @@ def refine_segments(study, lattice, values, base, tolerance=LINEARITY_TOLERANCE,
             y_middle = (y_middle - base).astype(np.float32)
             n_simulated += len(middle)
             keep = _open(envelope, middle, y_left[part], y_middle, y_right[part], tolerance, lower_outputs, base,
-                         reach, max_reach)
+                         reach, max_reach, parent_offset=None if parent is None else parent[part],
+                         smooth_ratio=smooth_ratio, smooth_below=smooth_below)
             at_floor = keep & (length[part] / 2 < min_length)
             at_floor_total += int(at_floor.sum())
             split = keep & ~at_floor
@@ -215,12 +251,14 @@ def refine_segments(study, lattice, values, base, tolerance=LINEARITY_TOLERANCE,
                     take_left = split & ~(following & (change_left < change_right))
                     take_right = split & ~(following & (change_left >= change_right))
             index_left, index_right = np.flatnonzero(take_left), np.flatnonzero(take_right)
+            offset = midpoint_offsets(y_left[part], y_middle, y_right[part])
             children.append((np.concatenate([left[part][index_left], middle[index_right]]),
                              np.concatenate([middle[index_left], right[part][index_right]]),
                              np.concatenate([y_left[part][index_left], y_middle[index_right]]),
                              np.concatenate([y_middle[index_left], y_right[part][index_right]]),
-                             np.concatenate([length[part][index_left], length[part][index_right]]) / 2))
-        left, right, y_left, y_right, length = (np.concatenate(column) for column in zip(*children))
+                             np.concatenate([length[part][index_left], length[part][index_right]]) / 2,
+                             np.concatenate([offset[index_left], offset[index_right]])))
+        left, right, y_left, y_right, length, parent = (np.concatenate(column) for column in zip(*children))
         if progress is not None:
             progress("segment bisection", rounds, max_rounds)
     if progress is not None:

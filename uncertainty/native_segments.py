@@ -26,7 +26,7 @@ void segment_open(long long n, long long n_out, long long n_t, long long n_alpha
                   const float *y_left, const float *y_middle, const float *y_right,
                   const float *scale, const float *bounds, const unsigned char *inside,
                   const unsigned char *lower_outputs, float tolerance, float reach, float max_reach,
-                  unsigned char *result)
+                  const float *parent_offset, float smooth_ratio, float smooth_below, unsigned char *result)
 {
     for (long long i = 0; i < n; ++i) {
         unsigned char open = 0;
@@ -43,6 +43,8 @@ void segment_open(long long n, long long n_out, long long n_t, long long n_alpha
                 if (!(offset > threshold))
                     continue;
                 const float deviation = offset / s;
+                if (parent_offset && offset * smooth_ratio < parent_offset[row + k] && deviation < smooth_below)
+                    continue;
                 const float margin = (minimum(reach * deviation, max_reach) + tolerance) * s;
                 const float upper = maximum(maximum(l, r), m) + margin;
                 const float lower = minimum(minimum(l, r), m) - margin;
@@ -74,7 +76,8 @@ def _function():
         return None
     function = ctypes.CDLL(str(library)).segment_open
     function.restype = None
-    function.argtypes = [_INT] * 4 + [_POINTER] * 7 + [ctypes.c_float] * 3 + [_POINTER]
+    function.argtypes = [_INT] * 4 + [_POINTER] * 7 + [ctypes.c_float] * 3 + [_POINTER] + [ctypes.c_float] * 2 \
+        + [_POINTER]
     return function
 
 
@@ -83,7 +86,8 @@ def available():
     return _function() is not None
 
 
-def segment_open(y_left, y_middle, y_right, scale, bounds, inside, lower_outputs, tolerance, reach, max_reach):
+def segment_open(y_left, y_middle, y_right, scale, bounds, inside, lower_outputs, tolerance, reach, max_reach,
+                 parent_offset=None, smooth_ratio=1.0, smooth_below=0.0):
     """(n,) bool: the intervals to split (``uncertainty.lines._open``), by the compiled loop.
 
     Parameters
@@ -94,11 +98,19 @@ def segment_open(y_left, y_middle, y_right, scale, bounds, inside, lower_outputs
     inside : ndarray (n, n_alpha) of bool
     lower_outputs : ndarray (n_outputs,) of bool
     tolerance, reach, max_reach : float
+    parent_offset : ndarray (n, n_outputs, n_instants), float32, optional
+        The midpoint offsets of the intervals' parents; with ``smooth_ratio``
+        and ``smooth_below``, the test of smooth entries (``uncertainty.lines._open``).
+    smooth_ratio, smooth_below : float
     """
     arrays = [np.ascontiguousarray(array, dtype=np.float32) for array in (y_left, y_middle, y_right, scale, bounds)]
     flags = [np.ascontiguousarray(array, dtype=np.uint8) for array in (inside, lower_outputs)]
     n, n_out, n_t = arrays[0].shape
+    parent = None if parent_offset is None else np.ascontiguousarray(parent_offset, dtype=np.float32)
+    if parent is not None and parent.shape != (n, n_out, n_t):
+        raise ValueError(f"parent_offset must have shape {(n, n_out, n_t)}, got {parent.shape}")
     result = np.zeros(n, dtype=np.uint8)
     _function()(n, n_out, n_t, arrays[4].shape[0], *[a.ctypes.data for a in arrays], *[f.ctypes.data for f in flags],
-                tolerance, reach, max_reach, result.ctypes.data)
+                tolerance, reach, max_reach, None if parent is None else parent.ctypes.data, smooth_ratio,
+                smooth_below, result.ctypes.data)
     return result.astype(bool)
