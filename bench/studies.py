@@ -86,18 +86,24 @@ def run():
     table = Table(f"A study of {len(description)} analyses (omega_r x friction dispersion, 1 s of the paper's "
                   f"circle), serial and on {N_WORKERS} workers",
                   ("run", "wall s", "cases / min", "serial / this", "serial 1 thread / this", "numbers"))
+    differing = []
     for name, seconds, dataset in (("serial, in this process (default threads)", serial_s, serial),
                                    ("serial, 1 simulation thread", single_s, single),
                                    (f"{N_WORKERS} local processes (ProcessPoolExecutor)", processes_s, processes),
                                    (f"local Dask cluster, {N_WORKERS} workers", dask_s, dask)):
+        identical = _identical(serial, dataset)
+        if not identical:
+            differing.append(name)
         table.add_row(name, f"{seconds:.1f}", f"{60 * len(description) / seconds:.1f}", f"{serial_s / seconds:.2f}",
-                      f"{single_s / seconds:.2f}", "identical" if _identical(serial, dataset) else "DIFFERENT")
+                      f"{single_s / seconds:.2f}", "identical" if identical else "DIFFERENT")
     table.notes += [
         f"cases: {case_s.min():.1f}-{case_s.max():.1f} s each serially ({case_s.sum():.0f} s in all), "
         f"{int(serial.n_simulations.sum())} simulations",
         "parallel times include starting the workers (spawned processes import the toolkit); the kernels are built "
         "before",
-        "numbers: bounds, nominal runs and simulation counts equal to the serial run's, bit for bit",
+        "numbers: bounds, nominal runs and simulation counts equal to the serial run's, bit for bit" if not differing
+        else f"numbers: DIFFERENT from the serial run's (bounds, nominal runs or simulation counts) in: "
+             f"{'; '.join(differing)}",
         "reproduce: python -m bench studies",
     ]
     return table
