@@ -155,8 +155,11 @@ class Study:
         Sweeps at a kept point (``instant_sensitivities``) start from its states
         instead of running it again, where its roll-out variant is the one its
         sweep differentiates (``uncertainty.adjoint.gradients_from_runs``).
-        Held until ``forget_runs``: about 0.15 MB per point of a 1.5 s run.
+        Held until ``forget_runs``: about 0.15 MB per point of a 1.5 s run.  A
+        study whose gradients come from forward runs (``adjoint`` False) keeps none.
         """
+        if not self.adjoint:
+            return
         for point, state, output in zip(np.atleast_2d(points), states, raw):
             self._kept[np.asarray(point, dtype=float).tobytes()] = (state.copy(), output.copy())
 
