@@ -22,8 +22,10 @@ All proposals are simulated together, as whole runs: each trajectory updates
 every bound it betters at every instant, and a smooth optimum that drifts with
 time is often found for the next instants by the run of the last one.  The
 incumbents' sensitivities of the bounds that stepped and improved are then
-refreshed (those bettered in passing by another bound's proposal when they are
-next chosen, or at the end), and trust regions of bounds that did not improve
+refreshed, by adjoint sweeps from the states of the round's own runs where the
+study sweeps (``Study.keep_runs``), so none is rolled out again (those bettered
+in passing by another bound's proposal are refreshed when they are next
+chosen, or at the end), and trust regions of bounds that did not improve
 shrink.  Bounds are chosen by what their linear model promises inside their
 trust regions, so one whose steps keep failing falls back, and is left once
 that promise is below the tolerance.  Rounds stop when no bound is left to
