@@ -204,7 +204,7 @@ def test_sweeps_from_kept_runs_equal_those_that_run_again(scenario):
         points = plants[:, indices]
         [(_, _, raw, states)] = study.simulate_batches_with_states([points])
         if keep:
-            study.keep_runs(points[:7], states[:7], raw[:7])
+            study.hold_runs(points[:7], points, states, raw)
         before = study.n_simulations
         results.append(study.instant_sensitivities(points, instants, rows=np.arange(13) % 4) +
                        (study.n_simulations - before, study.n_sensitivity_runs))

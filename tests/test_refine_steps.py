@@ -142,10 +142,10 @@ class _RidgeStudy:
             no_run = np.zeros((len(points), 2, 6))  # nothing is swept from these: the certifier is analytic
             yield points, values, no_run, no_run
 
-    def keep_runs(self, points, states, raw):
+    def hold_runs(self, incumbents, points, states, raw):
         pass
 
-    def forget_runs(self, keep=()):
+    def forget_runs(self):
         pass
 
 

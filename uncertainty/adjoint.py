@@ -213,10 +213,7 @@ def instant_gradients(simulator, plants, instants, seeds, indices=None):
     x0, r, p_model, s, dt = simulator._shared
     variants = simulator.variant_rows(plants, indices)
     tasks, blocks = [], []
-    for variant in fivebar.VARIANTS:
-        rows = np.flatnonzero(variants == variant)
-        if not rows.size:
-            continue
+    for variant, rows in lanes.variant_groups(variants):
         rollout = lanes.rollout_kernel(variant)  # both loaded (or built) before the threads start
         sweep = adjoint_kernel(seeds.shape[1], variant)
         for block, steps in lanes.horizon_blocks(rows, instants):
@@ -276,17 +273,14 @@ def gradients_from_runs(simulator, plants, states, outputs, instants, seeds, ind
     instants = np.ascontiguousarray(instants, dtype=np.int64)
     seeds = np.ascontiguousarray(seeds, dtype=float)
     indices = list(indices)
-    variants = simulator.variant_rows(plants, indices)
-    if np.any(variants != simulator.variant_rows(plants)):
-        row = int(np.flatnonzero(variants != simulator.variant_rows(plants))[0])
-        raise ValueError(f"plant {row}: its roll-out ran the {simulator.variant_rows(plants)[row]} variant, "
+    variants, ran = simulator.variant_rows(plants, indices), simulator.variant_rows(plants)
+    if np.any(variants != ran):
+        row = int(np.flatnonzero(variants != ran)[0])
+        raise ValueError(f"plant {row}: its roll-out ran the {ran[row]} variant, "
                          f"its sweep differentiates the {variants[row]} one")
     _, r, p_model, s, dt = simulator._shared
     tasks, blocks = [], []
-    for variant in fivebar.VARIANTS:
-        rows = np.flatnonzero(variants == variant)
-        if not rows.size:
-            continue
+    for variant, rows in lanes.variant_groups(variants):
         sweep = adjoint_kernel(seeds.shape[1], variant)
         arrays = {"states": np.ascontiguousarray(np.asarray(states)[rows].transpose(0, 2, 1)),
                   "plants": np.ascontiguousarray(plants[rows]), "targets": np.ascontiguousarray(instants[rows]),

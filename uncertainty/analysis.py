@@ -97,11 +97,11 @@ class Study:
         self.outputs = scenario.analysis.outputs
         self.n_simulations = 0
         #: Runs with sensitivities (forward, or an adjoint sweep); all of them simulations too, but the
-        #: sweeps from kept runs (``keep_runs``), which reuse a simulation's states.
+        #: sweeps from kept runs (``hold_runs``), which reuse a simulation's states.
         self.n_sensitivity_runs = 0
         #: Gradients at one instant per run by the adjoint sweep (``uncertainty.adjoint``), where cheaper.
         self.adjoint = adjoint.preferred(self.indices)
-        #: Whole runs kept for adjoint sweeps from their states: point bytes -> (states, raw), each (n_t, 6).
+        #: Whole runs kept for adjoint sweeps from their states (``hold_runs``): point bytes -> (states, raw).
         self._kept = {}
 
     def plants(self, points):
@@ -149,24 +149,29 @@ class Study:
         for points, (states, raw) in ahead(self._run_with_states, batches):
             yield points, self._register(points, raw), raw, states
 
-    def keep_runs(self, points, states, raw):
-        """Keep the whole runs of points (n, n_vars), states and raw outputs (n, n_t, 6), for adjoint sweeps.
+    def hold_runs(self, incumbents, points, states, raw):
+        """Keep the runs of ``incumbents`` (m, n_vars) for adjoint sweeps: those among a batch's, and no others.
 
-        Sweeps at a kept point (``instant_sensitivities``) start from its states
-        instead of running it again, where its roll-out variant is the one its
-        sweep differentiates (``uncertainty.adjoint.gradients_from_runs``).
-        Held until ``forget_runs``: about 0.15 MB per point of a 1.5 s run.  A
-        study whose gradients come from forward runs (``adjoint`` False) keeps none.
+        Of the batch's points (n, n_vars), with their states and raw outputs
+        (n, n_t, 6), the runs of those among ``incumbents`` are kept, and the
+        runs kept before of points no longer among them are dropped.  Sweeps at
+        a kept point (``instant_sensitivities``) start from its states instead
+        of running it again, where its roll-out variant is the one its sweep
+        differentiates (``uncertainty.adjoint.gradients_from_runs``).  Held
+        until ``forget_runs``: about 0.15 MB per point of a 1.5 s run.  A study
+        whose gradients come from forward runs (``adjoint`` False) keeps none.
         """
         if not self.adjoint:
             return
-        for point, state, output in zip(np.atleast_2d(points), states, raw):
-            self._kept[np.asarray(point, dtype=float).tobytes()] = (state.copy(), output.copy())
-
-    def forget_runs(self, keep=()):
-        """Drop the kept runs, but those of the points ``keep`` (m, n_vars)."""
-        held = {np.asarray(point, dtype=float).tobytes() for point in np.atleast_2d(keep)} if len(keep) else set()
+        held = {np.asarray(point, dtype=float).tobytes() for point in np.atleast_2d(incumbents)}
         self._kept = {key: run for key, run in self._kept.items() if key in held}
+        for point, state, output in zip(np.atleast_2d(np.asarray(points, dtype=float)), states, raw):
+            if point.tobytes() in held:
+                self._kept[point.tobytes()] = (state.copy(), output.copy())
+
+    def forget_runs(self):
+        """Drop every kept run (``hold_runs``)."""
+        self._kept = {}
 
     def sensitivity_batches(self, batches, horizons=None):
         """Like ``simulate_batches``, for forward-sensitivity runs: yields (points, y, dy).
@@ -222,7 +227,7 @@ class Study:
         of two seeds (e1, e2), or with ``rows`` of one (a sweep of one seed
         costs about four fifths of one of two).  The runs update the envelope
         (as far as they ran) and count as simulations and sensitivity runs.
-        A point whose whole run is kept (``keep_runs``) is swept from its
+        A point whose whole run is kept (``hold_runs``) is swept from its
         states, about half the cost: a sensitivity run, not a simulation.
 
         Returns
@@ -241,8 +246,10 @@ class Study:
         y = np.empty((len(points), 6))
         gradients = np.empty((len(points), seeds.shape[1], len(self.indices)))
         plants = self.plants(points)
-        kept = np.array([point.tobytes() in self._kept for point in np.asarray(points, dtype=float)], dtype=bool)
-        kept &= self.simulator.variant_rows(plants) == self.simulator.variant_rows(plants, self.indices)
+        kept = np.zeros(len(points), dtype=bool)
+        if self._kept:
+            kept = np.array([point.tobytes() in self._kept for point in np.asarray(points, dtype=float)], dtype=bool)
+            kept &= self.simulator.variant_rows(plants) == self.simulator.variant_rows(plants, self.indices)
         if np.any(kept):
             runs = [self._kept[point.tobytes()] for point in np.asarray(points, dtype=float)[kept]]
             y[kept], gradients[kept] = gradients_from_runs(

@@ -544,6 +544,20 @@ class LaneKernel:
             raise RuntimeError(f"{self.name} returned {status}")
 
 
+def variant_groups(variants):
+    """The rows of each roll-out variant present in ``variants`` (n,), in the order of ``generated.fivebar.VARIANTS``.
+
+    Yields
+    ------
+    (str, numpy.ndarray)
+        The variant and its rows (never empty).
+    """
+    for variant in fivebar.VARIANTS:
+        rows = np.flatnonzero(variants == variant)
+        if rows.size:
+            yield variant, rows
+
+
 def horizon_blocks(rows, horizons):
     """Blocks of `WIDTH` of ``rows`` in the order of their ``horizons``, each with its largest horizon.
 

@@ -23,7 +23,7 @@ every bound it betters at every instant, and a smooth optimum that drifts with
 time is often found for the next instants by the run of the last one.  The
 incumbents' sensitivities of the bounds that stepped and improved are then
 refreshed, by adjoint sweeps from the states of the round's own runs where the
-study sweeps (``Study.keep_runs``), so none is rolled out again (those bettered
+study sweeps (``Study.hold_runs``), so none is rolled out again (those bettered
 in passing by another bound's proposal are refreshed when they are next
 chosen, or at the end), and trust regions of bounds that did not improve
 shrink.  Bounds are chosen by what their linear model promises inside their
@@ -279,10 +279,7 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None, smo
         o, a, side, k = active.T
         for batch, _, raw, states in study.simulate_batches_with_states(
                 points[s:s + CHUNK] for s in range(0, len(points), CHUNK)):
-            study.forget_runs(keep=envelope.arguments[o, a, k, side])  # those superseded since
-            held = {point.tobytes() for point in envelope.arguments[o, a, k, side]}
-            new = np.array([point.tobytes() in held for point in batch], dtype=bool)
-            study.keep_runs(batch[new], states[new], raw[new])
+            study.hold_runs(envelope.arguments[o, a, k, side], batch, states, raw)
         n_simulated += len(points)
         changed = (envelope.bounds != before).transpose(0, 1, 3, 2)
         n_improved += int(changed.sum())

@@ -140,10 +140,7 @@ def _run_pass(simulator, plants, variants, columns, y_all, dy_rows, horizons=Non
         directions[index, j] = 1.0
     x0, r, p_model, s, dt = simulator._shared
     calls, copies = [], []
-    for variant in fivebar.VARIANTS:
-        rows = np.flatnonzero(variants == variant)
-        if not rows.size:
-            continue
+    for variant, rows in lanes.variant_groups(variants):
         kernel = lanes.sensitivity_kernel(width, variant)  # loaded (or built) before the threads start
         if horizons is None:
             calls += kernel.blocks(rows, x0, r, plants, p_model, s, dt, directions, None, y_all, dy_rows)

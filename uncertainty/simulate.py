@@ -348,10 +348,7 @@ class Simulator:
             if horizons.shape != (n_samples,) or np.any(horizons < 0):
                 raise ValueError(f"horizons must be {n_samples} non-negative instants, got {horizons!r}")
         calls, partial = [], []
-        for variant in fivebar.VARIANTS:
-            rows = np.flatnonzero(variants == variant)
-            if not rows.size:
-                continue
+        for variant, rows in lanes.variant_groups(variants):
             kernel = lanes.rollout_kernel(variant)  # loaded (or built) before the threads start
             if horizons is None:
                 calls += kernel.blocks(rows, x0, r, plants, p_model, s, dt, None, states, outputs)
