@@ -1,8 +1,10 @@
-"""The refinement's steps (gradient, compass, parallel tangents) and its trust-region promise, against hand-computed
-moves; the refinement itself on a ridge, where only moves of one coordinate rise."""
+"""The refinement's steps (gradient, compass, parallel tangents, quasi-Newton) and its trust-region promise, against
+hand-computed moves; the refinement itself on a ridge, where only moves of one coordinate rise, and in a narrow curved
+valley of a quadratic, where its BFGS models find the crest."""
 
 import numpy as np
 
+from uncertainty import refine as refine_module
 from uncertainty.certify import first_order_gains
 from uncertainty.envelope import Envelope
 from uncertainty.refine import (
@@ -10,11 +12,14 @@ from uncertainty.refine import (
     PARALLEL_TANGENTS,
     ZERO_REACH,
     _zero_in_reach,
+    bfgs_update,
     compass_steps,
     gradient_step,
     gradient_steps,
     parallel_tangent_steps,
+    quasi_newton_steps,
     refine,
+    secant_pairs,
     trust_region_gains,
 )
 
@@ -192,8 +197,9 @@ def test_the_refinement_climbs_a_ridge_along_the_coordinate_that_rises():
     assert incumbent[0] == on_ridge[0]
 
 
-def test_parallel_tangents_extend_the_last_two_moves_inside_the_box():
-    assert PARALLEL_TANGENTS == (1.0, 2.0, 4.0)
+def test_parallel_tangents_extend_the_last_two_moves_inside_the_box(monkeypatch):
+    assert PARALLEL_TANGENTS == (1.0,)  # the quasi-Newton step measures how far to go along the line
+    monkeypatch.setattr(refine_module, "PARALLEL_TANGENTS", (1.0, 2.0, 4.0))
     points = np.array([[1.0, 15.0, 0.0], [1.0, 15.0, 0.0], [1.5, 12.0, 0.5]])
     earlier = np.array([[0.8, 14.0, 0.0], [np.nan, np.nan, np.nan], [1.5, 12.0, 0.5]])  # none, and no move
     steps = parallel_tangent_steps(points, earlier, np.broadcast_to(BOX, (3, 3, 2))).reshape(3, 3, 3)
@@ -255,3 +261,120 @@ def test_a_zero_error_is_out_of_reach_where_an_error_envelope_is_clear_of_zero()
     np.testing.assert_array_equal(_zero_in_reach(study, 0, instants[2:]), [False, True])
     # Without e1 and e2 among the outputs nothing is ruled out.
     assert _zero_in_reach(_Study(("e1", "xp"), bounds), 0, instants).all()
+
+
+def test_a_bfgs_update_meets_the_secant_condition_and_keeps_the_model_positive_definite():
+    rng = np.random.default_rng(5)
+    factors = rng.normal(size=(6, 3, 3))
+    hessians = np.einsum("nij,nkj->nik", factors, factors) + 0.1 * np.eye(3)
+    steps = rng.normal(size=(6, 3))
+    changes = rng.normal(size=(6, 3))
+    changes[:3] = np.einsum("nij,nj->ni", hessians[:3] * 2.0, steps[:3])  # curving up along the step
+    changes[3] = -steps[3]  # curving down: no update
+    updated, ok = bfgs_update(hessians, steps, changes)
+    expected = np.einsum("ni,ni->n", steps, changes) > 0
+    np.testing.assert_array_equal(ok, expected)
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", updated[ok], steps[ok]), changes[ok], rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(updated[~ok], hessians[~ok])
+    np.testing.assert_allclose(updated, updated.transpose(0, 2, 1), rtol=0, atol=1e-12)
+    assert np.all(np.linalg.eigvalsh(updated) > 0)
+
+
+def _concave_quadratic(centre, curvature):
+    """f(x) = -(x - c)^T A (x - c) / 2 and its gradient, for points (n, n_vars)."""
+    def values(points):
+        d = np.atleast_2d(points) - centre
+        return -0.5 * np.einsum("ni,ij,nj->n", d, curvature, d)
+
+    def gradients(points):
+        return -(np.atleast_2d(points) - centre) @ curvature
+    return values, gradients
+
+
+def test_the_quasi_newton_step_of_the_exact_model_lands_on_the_extremum():
+    box = np.array([[0.0, 2.0], [10.0, 20.0], [-1.0, 1.0]])
+    width = box[:, 1] - box[:, 0]
+    centre = np.array([1.2, 13.0, 0.1])
+    curvature = np.array([[4.0, 1.0, 0.0], [1.0, 0.5, 0.1], [0.0, 0.1, 3.0]])
+    values, gradients = _concave_quadratic(centre, curvature)
+    # The model of -f in box-width units: W A W.
+    model = width[:, None] * curvature * width[None, :]
+    points = np.array([[0.9, 14.0, -0.2], [1.5, 12.0, 0.5]])
+    steps = quasi_newton_steps(points, gradients(points), np.stack([model, model]), np.stack([box, box]),
+                               np.array([1.0, 1.0]), np.array([1.0, 1.0]))
+    np.testing.assert_allclose(steps, [centre, centre], rtol=1e-12)
+    # A minimum of -f is the same point; a shorter radius shortens the step along the same direction.
+    minimum = quasi_newton_steps(points[:1], -gradients(points[:1]), model[None], box[None], np.array([-1.0]),
+                                 np.array([1.0]))
+    np.testing.assert_allclose(minimum[0], centre, rtol=1e-12)
+    short = quasi_newton_steps(points[:1], gradients(points[:1]), model[None], box[None], np.array([1.0]),
+                               np.array([0.01]))
+    move = (short[0] - points[0]) / width
+    np.testing.assert_allclose(np.max(np.abs(move)), 0.01, rtol=1e-12)
+    full = (centre - points[0]) / width
+    np.testing.assert_allclose(move / np.max(np.abs(move)), full / np.max(np.abs(full)), rtol=1e-12)
+    assert values(short)[0] > values(points[:1])[0]
+
+
+def test_a_quasi_newton_step_keeps_the_coordinates_the_gradient_pushes_out_of_the_box():
+    box = np.array([[0.0, 2.0], [10.0, 20.0], [-1.0, 1.0]])
+    point = np.array([[2.0, 12.0, 0.0]])  # x0 at its upper end, pushed outward
+    gradient = np.array([[1.0, 0.3, -0.2]])
+    model = np.eye(3)[None]
+    step = quasi_newton_steps(point, gradient, model, box[None], np.array([1.0]), np.array([1.0]))
+    assert step[0, 0] == 2.0
+    # On the free coordinates the step solves the identity model: the gradient in box widths, (3, -0.4),
+    # shortened to the radius 1 (by 3) and clipped to the box.
+    np.testing.assert_allclose(step[0, 1:], [20.0, -1.0 + 2.0 * (0.5 - 0.4 / 3.0)], rtol=1e-12)
+    # Every coordinate at an end the gradient pushes out of: no step.
+    corner = quasi_newton_steps(np.array([[2.0, 20.0, -1.0]]), gradient, model, box[None], np.array([1.0]),
+                                np.array([1.0]))
+    assert np.all(np.isnan(corner))
+
+
+def test_secant_pairs_are_those_of_the_function_the_models_minimise_in_box_widths():
+    box = np.array([[0.0, 2.0], [10.0, 20.0]])
+    s, y = secant_pairs(np.array([[1.0, 12.0]]), np.array([[0.5, 1.0]]), np.array([[1.5, 14.0]]),
+                        np.array([[0.1, 2.0]]), box[None], np.array([-1.0]))
+    np.testing.assert_allclose(s, [[0.25, 0.2]], rtol=1e-15)
+    np.testing.assert_allclose(y, [[(0.1 - 0.5) * 2.0, (2.0 - 1.0) * 10.0]], rtol=1e-15)
+
+
+class _ValleyStudy(_RidgeStudy):
+    """Both instants: a concave quadratic over the unit square whose crest lies in a narrow ridge at an angle
+    (curvatures 10 and 1 across and along it), the maximum inside the square."""
+
+    angle = 0.6
+    rotation = np.array([[np.cos(angle), np.sin(angle)], [-np.sin(angle), np.cos(angle)]])
+    curvature = rotation.T @ np.diag([10.0, 1.0]) @ rotation
+    centre = np.array([0.62, 0.41])
+
+    @classmethod
+    def values(cls, points):
+        value = _concave_quadratic(cls.centre, cls.curvature)[0](points)
+        return np.stack([value, value], axis=-1)
+
+    @classmethod
+    def gradients(cls, points):
+        gradient = _concave_quadratic(cls.centre, cls.curvature)[1](points)
+        return np.stack([gradient, gradient], axis=1)
+
+
+def _valley_refined(rounds):
+    box = np.array([[0.0, 1.0], [0.0, 1.0]])
+    study = _ValleyStudy(box)
+    study.simulate(np.array([[0.2, 0.5], [0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]]))
+    certifier = _RidgeCertifier(study, box)
+    certifier.refresh()
+    refine(study, certifier, box[None], tolerance=1e-12, max_rounds=rounds)
+    return study.envelope.bounds[0, 0, 0, 1], study.envelope.arguments[0, 0, 0, 1]
+
+
+def test_the_refinement_finds_the_top_of_a_narrow_ridge_by_its_bfgs_models(monkeypatch):
+    top, incumbent = _valley_refined(12)
+    np.testing.assert_allclose(incumbent, _ValleyStudy.centre, atol=1e-6)
+    assert top > -1e-10
+    # Without the quasi-Newton steps every step of the second round overshoots the ridge and the refinement stops.
+    monkeypatch.setattr(refine_module, "quasi_newton_steps", lambda points, *args: np.full(points.shape, np.nan))
+    without, _ = _valley_refined(12)
+    assert without < -1e-3

@@ -15,6 +15,10 @@ width):
   moves ago through the present one, at ``PARALLEL_TANGENTS`` multiples of that
   move: the parallel-tangents acceleration, which follows a narrow curved valley
   (or ridge) where gradient steps only zig-zag across it;
+* once its incumbent has moved, the quasi-Newton step of a BFGS model of its
+  objective's curvature, built from the gradients at its successive incumbents
+  (``bfgs_update``, ``quasi_newton_steps``): the curvature tells how far along a
+  curved ridge the crest is, which the gradient's length does not;
 * for a minimum of e_sum = |e1| + |e2|, also the minimum-norm Newton step
   towards e1 = e2 = 0 of the linearised errors.
 
@@ -48,7 +52,10 @@ MAX_ACTIVE = 600
 #: Rounds stop once no bound moves by more than this fraction of its output's peak.
 SETTLED = 1e-4
 #: Multiples of the last two moves of a bound's incumbent proposed along their line.
-PARALLEL_TANGENTS = (1.0, 2.0, 4.0)
+PARALLEL_TANGENTS = (1.0,)
+#: A quasi-Newton step may reach this many times its bound's trust radius: its length comes from
+#: the model's curvature, and the radius, shrunk by failed gradient steps, is the gradient's measure.
+QUASI_NEWTON_REACH = 4.0
 
 
 def gradient_step(point, gradient, box, direction, radius):
@@ -149,6 +156,103 @@ def parallel_tangent_steps(points, earlier, boxes):
     return np.vstack([np.clip(points + factor * move, boxes[..., 0], boxes[..., 1]) for factor in PARALLEL_TANGENTS])
 
 
+def bfgs_update(hessians, steps, changes):
+    """BFGS updates of Hessian approximations of functions to minimise, where the curvature condition holds.
+
+    Parameters
+    ----------
+    hessians : ndarray (n, n_vars, n_vars)
+        Symmetric positive-definite approximations B.
+    steps, changes : ndarray (n, n_vars)
+        The moves s of the points and the changes y of the gradients along them.
+
+    Returns
+    -------
+    (numpy.ndarray, numpy.ndarray)
+        B - B s s^T B / (s^T B s) + y y^T / (y^T s), which satisfies the secant
+        condition B s = y, where y^T s > 0 (the function curves up along s);
+        the unchanged B elsewhere.  And which rows were updated.
+    """
+    hessians, steps, changes = (np.asarray(x, dtype=float) for x in (hessians, steps, changes))
+    curvature = np.einsum("nv,nv->n", steps, changes)
+    moved = np.einsum("nvw,nw->nv", hessians, steps)
+    along = np.einsum("nv,nv->n", steps, moved)
+    scale = np.linalg.norm(steps, axis=1) * np.linalg.norm(changes, axis=1)
+    ok = (curvature > 1e-12 * scale) & (along > 0)
+    updated = hessians.copy()
+    updated[ok] += (np.einsum("nv,nw->nvw", changes[ok], changes[ok]) / curvature[ok, None, None]
+                    - np.einsum("nv,nw->nvw", moved[ok], moved[ok]) / along[ok, None, None])
+    return updated, ok
+
+
+def quasi_newton_steps(points, gradients, hessians, boxes, directions, radii):
+    """Quasi-Newton steps of ``direction * f`` on the coordinates free to move, inside each trust region.
+
+    In box-width units u: the coordinates at an end of the box that the
+    gradient pushes outward stay; on the others the step d solves B d = g of
+    the model -direction f(u + d) ~ -direction f(u) - g^T d + d^T B d / 2, is
+    shortened to ``radii`` in the infinity norm where longer, and the point is
+    clipped to the box.
+
+    Parameters
+    ----------
+    points, gradients : ndarray (n, n_vars)
+        Gradients of f in parameter units.
+    hessians : ndarray (n, n_vars, n_vars)
+        Positive-definite approximations of the Hessian of -direction f in box-width units (``bfgs_update``).
+    boxes : ndarray (n, n_vars, 2)
+    directions, radii : ndarray (n,)
+        1 for a maximum, -1 for a minimum; the largest step, in box widths.
+
+    Returns
+    -------
+    numpy.ndarray (n, n_vars)
+        The steps' end points; rows of NaN where no coordinate is free or the
+        model's step does not rise.
+    """
+    lower, upper = boxes[..., 0], boxes[..., 1]
+    width = upper - lower
+    rising = directions[:, None] * gradients * width
+    u = (points - lower) / width
+    free = ~(((points >= upper) & (rising > 0)) | ((points <= lower) & (rising < 0)))
+    # The free coordinates' system, with the fixed ones' rows and columns replaced by the identity (d = 0 there).
+    system = np.where(free[:, :, None] & free[:, None, :], hessians, 0.0)
+    fixed = np.flatnonzero(~free.ravel())
+    system.reshape(-1, system.shape[2])[fixed, fixed % system.shape[2]] = 1.0
+    steps = np.full(points.shape, np.nan)
+    usable = np.any(free, axis=1) & np.all(np.isfinite(system), axis=(1, 2)) & (np.linalg.cond(system) < 1e12)
+    if not np.any(usable):
+        return steps
+    d = np.linalg.solve(system[usable], np.where(free, rising, 0.0)[usable][..., None])[..., 0]
+    rises = np.einsum("nv,nv->n", d, rising[usable]) > 0
+    size = np.max(np.abs(d), axis=1)
+    d *= np.minimum(1.0, radii[usable] / np.where(size > 0, size, 1.0))[:, None]
+    moved = np.clip(u[usable] + d, 0.0, 1.0) * width[usable] + lower[usable]
+    steps[np.flatnonzero(usable)[rises]] = moved[rises]
+    return steps
+
+
+def secant_pairs(incumbents, gradients_before, points, gradients, boxes, directions):
+    """The moves and gradient changes, in box-width units, of bounds whose incumbents moved (``bfgs_update``).
+
+    Parameters
+    ----------
+    incumbents, gradients_before : ndarray (n, n_vars)
+        Each bound's incumbent and its objective's gradient there, before the move.
+    points, gradients : ndarray (n, n_vars)
+        The same after it.
+    boxes : ndarray (n, n_vars, 2)
+    directions : ndarray (n,)
+
+    Returns
+    -------
+    (numpy.ndarray, numpy.ndarray)
+        s and y (n, n_vars) of -direction f, the function the models minimise.
+    """
+    width = boxes[..., 1] - boxes[..., 0]
+    return (points - incumbents) / width, -directions[:, None] * (gradients - gradients_before) * width
+
+
 def zero_error_steps(points, errors, jacobians, boxes, radii):
     """Steps towards e = 0 (``_steps_towards_zero``) inside each point's trust region and box.
 
@@ -232,6 +336,8 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None, smo
     previous = np.full(certifier.gains.shape + (2, n_vars), np.nan)
     # Bettered by a proposal of another bound and not refreshed since (``certifier.refresh`` at the end).
     stale = np.zeros(certifier.gains.shape, dtype=bool)
+    # Per bound (flat index into the gains) whose incumbent has moved, its BFGS model's Hessian.
+    hessians = {}
     names = study.outputs
     n_simulated = n_improved = 0
     rounds = 0
@@ -253,6 +359,14 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None, smo
         direction = np.where(side == 1, 1.0, -1.0)
         proposals = [gradient_steps(points, certifier.gradients[o, a, side, k], box, direction, radius[o, a, side, k]),
                      parallel_tangent_steps(points, previous[o, a, side, k, 1], box)]
+        modelled = np.array([key in hessians for key in np.ravel_multi_index(active.T, certifier.gains.shape)],
+                            dtype=bool)
+        if np.any(modelled):
+            keys = np.ravel_multi_index(active[modelled].T, certifier.gains.shape)
+            proposals.append(quasi_newton_steps(points[modelled], certifier.gradients[o, a, side, k][modelled],
+                                                np.stack([hessians[key] for key in keys]), box[modelled],
+                                                direction[modelled],
+                                                QUASI_NEWTON_REACH * radius[o, a, side, k][modelled]))
         # Bounds whose gradient step fell before (a shrunk radius) also move one coordinate at a time,
         # along the coordinates whose move promises more than the tolerance.
         failed = radius[o, a, side, k] < INITIAL_RADIUS
@@ -290,8 +404,11 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None, smo
         chosen = np.zeros(changed.shape, dtype=bool)
         chosen[o, a, side, k] = True
         radius[chosen & ~changed] *= SHRINK
+        moved = np.argwhere(changed & chosen)
+        gradients_before = certifier.gradients[tuple(moved.T)]
         certifier.refresh(changed & chosen)
         study.forget_runs()
+        _update_models(hessians, moved, certifier, incumbents, gradients_before, envelope, boxes)
         stale |= changed & ~chosen
         if progress is not None:
             progress("local refinement", rounds, max_rounds)
@@ -299,6 +416,28 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None, smo
             break
     certifier.refresh(stale)
     return {"rounds": rounds, "simulations": n_simulated, "improved": n_improved}
+
+
+def _update_models(hessians, moved, certifier, incumbents, gradients_before, envelope, boxes):
+    """BFGS updates of the models of the bounds ``moved`` (m, 4), from their gradients before and after the move.
+
+    A bound's first model is the identity scaled by y^T y / s^T y of its first
+    pair (Nocedal and Wright, Eq. 6.20), then updated by that pair.
+    """
+    if not len(moved):
+        return
+    o, a, side, k = moved.T
+    steps, changes = secant_pairs(incumbents[o, a, side, k], gradients_before, envelope.arguments[o, a, k, side],
+                                  certifier.gradients[o, a, side, k], boxes[a], np.where(side == 1, 1.0, -1.0))
+    keys = np.ravel_multi_index(moved.T, certifier.gains.shape)
+    curvature = np.einsum("nv,nv->n", steps, changes)
+    first = np.where(curvature > 0, np.einsum("nv,nv->n", changes, changes) / np.where(curvature > 0, curvature, 1.0),
+                     1.0)
+    identity = np.eye(steps.shape[1])
+    models = np.stack([hessians[key] if key in hessians else first[i] * identity for i, key in enumerate(keys)])
+    models, updated = bfgs_update(models, steps, changes)
+    for key, model in zip(keys[updated], models[updated]):
+        hessians[key] = model
 
 
 def _select(envelope, certifier, boxes, tolerance, radius, smooth_gain):
