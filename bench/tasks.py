@@ -12,6 +12,12 @@ The compiled roll-outs, sensitivity kernels and IPOPT polish every scenario need
 (built once, if the cache lacks them) before anything is timed.  The machine's
 load average is printed before and after: the analyses use every usable CPU,
 so a busy machine stretches every time, and the ratios less than the times.
+
+Every scenario is analysed ``REPEATS`` times, in rounds that take each scenario
+once in turn, so a slow spell of the machine falls on all of them alike.  The
+ratios are those of the fastest analyses (the least disturbed, as ``timeit``
+reports), and the notes give those of the medians as well; the repeats of a
+scenario must give the same bounds bit for bit, or the benchmark fails.
 """
 
 import os
@@ -30,6 +36,8 @@ from uncertainty.sensitivity import output_sensitivities
 EXAMPLES = pathlib.Path(__file__).resolve().parent.parent / "examples"
 #: The scenario the acceptance ratio is about, and the ratio.
 ACCEPTANCE = ("pick_and_place", 2.0)
+#: Analyses of every scenario, in interleaved rounds; the ratios are those of the fastest.
+REPEATS = 3
 STAGES = ("seeds", "segments", "zero_error", "differential_evolution", "certification", "refinement", "polish")
 STAGE_SIMULATIONS = (("segments", "segment_simulations"), ("zero_error", "zero_error_simulations"),
                      ("refinement", "refinement_simulations"), ("sensitivity runs", "sensitivity_runs"))
@@ -59,8 +67,40 @@ def _load():
     return "/".join(f"{value:.1f}" for value in os.getloadavg()) if hasattr(os, "getloadavg") else "n/a"
 
 
-def run():
-    """Analyse every scenario in this process and return the table.
+def timed_rounds(cases, repeats):
+    """Analyse every scenario ``repeats`` times, one round of all of them after another.
+
+    Parameters
+    ----------
+    cases : list of (str, uncertainty.scenario.Scenario)
+    repeats : int
+
+    Returns
+    -------
+    list of (str, uncertainty.result.FuzzyResult, list of float)
+        Per scenario, in the order of ``cases``: its name, the result of its
+        first analysis and the wall seconds of every analysis.
+
+    Raises
+    ------
+    RuntimeError
+        When an analysis of a scenario gives other bounds than its first one.
+    """
+    results, seconds = [None] * len(cases), [[] for _ in cases]
+    for _ in range(repeats):
+        for i, (name, scenario) in enumerate(cases):
+            start = time.perf_counter()
+            result = uncertainty.analyze(scenario, progress=False)
+            seconds[i].append(time.perf_counter() - start)
+            if results[i] is None:
+                results[i] = result
+            elif not np.array_equal(result.bounds, results[i].bounds):
+                raise RuntimeError(f"{name}: analysis {len(seconds[i])} gave other bounds than the first")
+    return [(name, result, times) for (name, _), result, times in zip(cases, results, seconds)]
+
+
+def run(repeats=REPEATS):
+    """Analyse every scenario ``repeats`` times in this process and return the table.
 
     Returns
     -------
@@ -71,22 +111,21 @@ def run():
     for _, scenario in cases:
         warm_up(scenario)
     load_before = _load()
-    table = Table("the analysis on the task examples against the paper preset (uncertainty.analyze, one run each)",
+    table = Table(f"the analysis on the task examples against the paper preset (uncertainty.analyze, {repeats} "
+                  f"interleaved runs each; the fastest)",
                   ("scenario", "fuzzy parameters", "alpha-levels", "instants", "simulations", "sensitivity runs",
-                   "wall s", "ratio to the preset"))
-    measured = []
-    for name, scenario in cases:
-        start = time.perf_counter()
-        result = uncertainty.analyze(scenario, progress=False)
-        seconds = time.perf_counter() - start
-        measured.append((name, scenario, result, seconds))
-    paper_s = measured[0][3]
-    for name, _, result, seconds in measured:
+                   "wall s", "ratio to the preset", "median wall s", "median ratio"))
+    measured = timed_rounds(cases, repeats)
+    paper_s = min(measured[0][2])
+    paper_median = float(np.median(measured[0][2]))
+    for name, result, times in measured:
+        median = float(np.median(times))
         table.add_row(name, f"{len(result.uncertain)}: {', '.join(result.uncertain)}", len(result.alpha_levels),
                       len(result.t), f"{result.n_simulations:,}", f"{result.counts.get('sensitivity_runs', 0):,}",
-                      f"{seconds:.1f}", f"{seconds / paper_s:.2f}")
+                      f"{min(times):.1f}", f"{min(times) / paper_s:.2f}", f"{median:.1f}",
+                      f"{median / paper_median:.2f}")
     notes = []
-    for name, _, result, _ in measured:
+    for name, result, _ in measured:
         stages = result.counts.get("stage_seconds", {})
         counted = ", ".join(f"{stage} {result.counts[key]:,}" for stage, key in STAGE_SIMULATIONS
                             if key in result.counts)
@@ -97,12 +136,15 @@ def run():
                        f"{result.counts.get('bounds', 0):,} bounds certified.")
     notes.append(f"load average (1/5/15 min) before the analyses {load_before}, after {_load()}; "
                  f"usable CPUs {len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else os.cpu_count()}.")
+    notes.append("wall seconds of every analysis, in the order run: "
+                 + "; ".join(f"{name} " + ", ".join(f"{t:.1f}" for t in times) for name, _, times in measured) + ".")
     target, limit = ACCEPTANCE
-    ratios = {name: seconds / paper_s for name, _, _, seconds in measured}
+    ratios = {name: min(times) / paper_s for name, _, times in measured}
+    medians = {name: float(np.median(times)) / paper_median for name, _, times in measured}
     if target in ratios:
         verdict = "met" if ratios[target] <= limit else "NOT met"
         notes.append(f"acceptance (issue 10): {target} analyses in at most {limit:g}x the preset's time: "
-                     f"{ratios[target]:.2f}x, {verdict}.")
+                     f"{ratios[target]:.2f}x (fastest against fastest; medians {medians[target]:.2f}x), {verdict}.")
     notes.append(f"whole benchmark: {time.perf_counter() - started:.1f} s.")
     table.notes.extend(notes)
     return table
