@@ -378,3 +378,21 @@ def test_the_refinement_finds_the_top_of_a_narrow_ridge_by_its_bfgs_models(monke
     monkeypatch.setattr(refine_module, "quasi_newton_steps", lambda points, *args: np.full(points.shape, np.nan))
     without, _ = _valley_refined(12)
     assert without < -1e-3
+
+
+def test_two_lean_rounds_in_a_row_end_the_refinement(monkeypatch):
+    box = np.array([[0.0, 1.0], [0.0, 1.0]])
+
+    def rounds_run():
+        study = _ValleyStudy(box)
+        study.simulate(np.array([[0.2, 0.5], [0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]]))
+        certifier = _RidgeCertifier(study, box)
+        certifier.refresh()
+        return refine(study, certifier, box[None], tolerance=1e-12, max_rounds=12)["rounds"]
+
+    assert rounds_run() == 6  # stopped by SETTLED: the last round moved no bound by more than 1e-4 of the peak
+    # Where every round is lean, the second is the last (the third with LEAN_ROUNDS = 3).
+    monkeypatch.setattr(refine_module, "MIN_YIELD", np.inf)
+    assert rounds_run() == 2
+    monkeypatch.setattr(refine_module, "LEAN_ROUNDS", 3)
+    assert rounds_run() == 3

@@ -33,7 +33,8 @@ chosen, or at the end), and trust regions of bounds that did not improve
 shrink.  Bounds are chosen by what their linear model promises inside their
 trust regions, so one whose steps keep failing falls back, and is left once
 that promise is below the tolerance.  Rounds stop when no bound is left to
-refine or nothing improves.
+refine, nothing improves, or two rounds in a row better hardly any bound
+(``MIN_YIELD``, ``LEAN_ROUNDS``).
 """
 
 import numpy as np
@@ -49,8 +50,13 @@ MIN_RADIUS = 1e-4
 #: Bounds refined per round at most, largest promise in the trust region first: one
 #: trajectory informs every instant, so neighbours of a refined bound often follow.
 MAX_ACTIVE = 600
-#: Rounds stop once no bound moves by more than this fraction of its output's peak.
+#: Rounds stop once no bound moves by more than this fraction of its output's peak...
 SETTLED = 1e-4
+#: ...or after ``LEAN_ROUNDS`` lean rounds in a row, rounds that move fewer than this fraction of the
+#: bounds they step from by more than ``SETTLED``: a round costs a run or more per bound, and once its
+#: steps better a handful of bounds by a little, what is left is the polish's.
+MIN_YIELD = 0.01
+LEAN_ROUNDS = 2
 #: Multiples of the last two moves of a bound's incumbent proposed along their line.
 PARALLEL_TANGENTS = (1.0,)
 #: A quasi-Newton step may reach this many times its bound's trust radius: its length comes from
@@ -340,7 +346,7 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None, smo
     hessians = {}
     names = study.outputs
     n_simulated = n_improved = 0
-    rounds = 0
+    rounds = lean = 0
     for rounds in range(1, max_rounds + 1):
         active = _select(envelope, certifier, boxes, tolerance, radius, smooth_gain)
         # Bounds bettered in passing by other bounds' proposals were not refreshed then: refresh the
@@ -397,7 +403,9 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None, smo
         n_simulated += len(points)
         changed = (envelope.bounds != before).transpose(0, 1, 3, 2)
         n_improved += int(changed.sum())
-        largest_move = np.max(np.abs(envelope.bounds - before) / certifier.scale[:, None, None, None])
+        moves = np.abs(envelope.bounds - before) / certifier.scale[:, None, None, None]
+        largest_move = np.max(moves)
+        lean = lean + 1 if np.count_nonzero(moves > SETTLED) < MIN_YIELD * len(active) else 0
         previous[changed, 1] = previous[changed, 0]
         previous[changed, 0] = incumbents[changed]
         o, a, side, k = active.T
@@ -412,7 +420,7 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None, smo
         stale |= changed & ~chosen
         if progress is not None:
             progress("local refinement", rounds, max_rounds)
-        if not changed.any() or largest_move < SETTLED:
+        if not changed.any() or largest_move < SETTLED or lean >= LEAN_ROUNDS:
             break
     certifier.refresh(stale)
     return {"rounds": rounds, "simulations": n_simulated, "improved": n_improved}
