@@ -2,6 +2,8 @@
 hand-computed moves; the refinement itself on a ridge, where only moves of one coordinate rise, and in a narrow curved
 valley of a quadratic, where its BFGS models find the crest."""
 
+import warnings
+
 import numpy as np
 
 from uncertainty import refine as refine_module
@@ -330,6 +332,20 @@ def test_a_quasi_newton_step_keeps_the_coordinates_the_gradient_pushes_out_of_th
     corner = quasi_newton_steps(np.array([[2.0, 20.0, -1.0]]), gradient, model, box[None], np.array([1.0]),
                                 np.array([1.0]))
     assert np.all(np.isnan(corner))
+
+
+def test_a_quasi_newton_step_keeps_a_coordinate_of_zero_width_and_warns_of_nothing():
+    box = np.array([[0.0, 2.0], [15.0, 15.0], [-1.0, 1.0]])  # x1 crisp at this level
+    point = np.array([[1.0, 15.0, 0.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        step = quasi_newton_steps(point, np.array([[1.0, 5.0, 0.5]]), np.eye(3)[None], box[None], np.array([1.0]),
+                                  np.array([0.25]))
+        s, y = secant_pairs(point, np.zeros((1, 3)), point + [[0.5, 0.0, 0.1]], np.ones((1, 3)), box[None],
+                            np.array([1.0]))
+    assert step[0, 1] == 15.0
+    np.testing.assert_allclose(step[0, [0, 2]], [1.0 + 0.25 * 2.0, 0.0 + 0.25 * 2.0 * 0.5], rtol=1e-12)
+    assert np.all(np.isfinite(s)) and s[0, 1] == 0.0 and y[0, 1] == 0.0
 
 
 def test_secant_pairs_are_those_of_the_function_the_models_minimise_in_box_widths():

@@ -195,7 +195,8 @@ def quasi_newton_steps(points, gradients, hessians, boxes, directions, radii):
     """Quasi-Newton steps of ``direction * f`` on the coordinates free to move, inside each trust region.
 
     In box-width units u: the coordinates at an end of the box that the
-    gradient pushes outward stay; on the others the step d solves B d = g of
+    gradient pushes outward stay, and so do those of zero width (a parameter
+    crisp at this level); on the others the step d solves B d = g of
     the model -direction f(u + d) ~ -direction f(u) - g^T d + d^T B d / 2, is
     shortened to ``radii`` in the infinity norm where longer, and the point is
     clipped to the box.
@@ -219,8 +220,8 @@ def quasi_newton_steps(points, gradients, hessians, boxes, directions, radii):
     lower, upper = boxes[..., 0], boxes[..., 1]
     width = upper - lower
     rising = directions[:, None] * gradients * width
-    u = (points - lower) / width
-    free = ~(((points >= upper) & (rising > 0)) | ((points <= lower) & (rising < 0)))
+    u = (points - lower) / np.where(width > 0, width, 1.0)
+    free = (width > 0) & ~(((points >= upper) & (rising > 0)) | ((points <= lower) & (rising < 0)))
     # The free coordinates' system, with the fixed ones' rows and columns replaced by the identity (d = 0 there).
     system = np.where(free[:, :, None] & free[:, None, :], hessians, 0.0)
     fixed = np.flatnonzero(~free.ravel())
@@ -256,7 +257,8 @@ def secant_pairs(incumbents, gradients_before, points, gradients, boxes, directi
         s and y (n, n_vars) of -direction f, the function the models minimise.
     """
     width = boxes[..., 1] - boxes[..., 0]
-    return (points - incumbents) / width, -directions[:, None] * (gradients - gradients_before) * width
+    return ((points - incumbents) / np.where(width > 0, width, 1.0),
+            -directions[:, None] * (gradients - gradients_before) * width)
 
 
 def zero_error_steps(points, errors, jacobians, boxes, radii):
