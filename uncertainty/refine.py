@@ -94,13 +94,18 @@ def gradient_steps(points, gradients, boxes, directions, radii):
     lower, upper = boxes[..., 0], boxes[..., 1]
     width = upper - lower
     scaled = directions[:, None] * gradients * width
-    scaled = np.where(((points >= upper) & (scaled > 0)) | ((points <= lower) & (scaled < 0)), 0.0, scaled)
+    scaled = np.where(_pushed_out(points, scaled, lower, upper), 0.0, scaled)
     size = np.max(np.abs(scaled), axis=1)
     movable = size > 0
     steps = np.full(points.shape, np.nan)
     steps[movable] = np.clip(points[movable] + radii[movable, None] * width[movable] * scaled[movable]
                              / size[movable, None], lower[movable], upper[movable])
     return steps
+
+
+def _pushed_out(points, rising, lower, upper):
+    """The coordinates at an end of the box that the ascent direction ``rising`` pushes outward (they stay)."""
+    return ((points >= upper) & (rising > 0)) | ((points <= lower) & (rising < 0))
 
 
 def compass_steps(points, gradients, boxes, directions, radii, least_gain=0.0):
@@ -221,7 +226,7 @@ def quasi_newton_steps(points, gradients, hessians, boxes, directions, radii):
     width = upper - lower
     rising = directions[:, None] * gradients * width
     u = (points - lower) / np.where(width > 0, width, 1.0)
-    free = (width > 0) & ~(((points >= upper) & (rising > 0)) | ((points <= lower) & (rising < 0)))
+    free = (width > 0) & ~_pushed_out(points, rising, lower, upper)
     # The free coordinates' system, with the fixed ones' rows and columns replaced by the identity (d = 0 there).
     system = np.where(free[:, :, None] & free[:, None, :], hessians, 0.0)
     fixed = np.flatnonzero(~free.ravel())
