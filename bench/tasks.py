@@ -38,9 +38,11 @@ EXAMPLES = pathlib.Path(__file__).resolve().parent.parent / "examples"
 ACCEPTANCE = ("pick_and_place", 2.0)
 #: Analyses of every scenario, in interleaved rounds; the ratios are those of the fastest.
 REPEATS = 3
-STAGES = ("seeds", "segments", "zero_error", "differential_evolution", "certification", "refinement", "polish")
+STAGES = ("seeds", "segments", "zero_error", "differential_evolution", "certification", "faces", "refinement",
+          "polish")
 STAGE_SIMULATIONS = (("segments", "segment_simulations"), ("zero_error", "zero_error_simulations"),
-                     ("refinement", "refinement_simulations"), ("sensitivity runs", "sensitivity_runs"))
+                     ("faces", "face_simulations"), ("refinement", "refinement_simulations"),
+                     ("sensitivity runs", "sensitivity_runs"))
 
 
 def scenarios():

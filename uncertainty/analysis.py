@@ -12,14 +12,18 @@ the alpha-cut box of the uncertain parameters:
    the box, by a chord-Newton iteration per instant, then Newton where that
    stalls (``uncertainty.refine``);
 4. global search: per alpha-level, Differential Evolution (DE/rand/1/bin, the
-   paper's settings by default, stopped once it stalls) whose objective is how
+   paper's settings by default, stopped once it stalls: ``stall_generations``
+   generations in a row that each move hardly any bound) whose objective is how
    far a trajectory pushes past the envelope found so far, summed over
    outputs, instants and both bounds;
 5. certification: each bound's incumbent is checked against the first-order
    optimality conditions of its box problem with exact forward sensitivities
    (``uncertainty.certify``);
-6. refinement: uncertified bounds by batched trust-region steps;
-7. polish: the uncertified bounds of largest predicted gain by IPOPT
+6. face grids: the two-dimensional faces of the box that many uncertified
+   incumbents' gradients point along, sampled on a grid
+   (``uncertainty.faces``);
+7. refinement: uncertified bounds by batched trust-region steps;
+8. polish: the uncertified bounds of largest predicted gain by IPOPT
    (``uncertainty.polish``); a polished point, simulated again, replaces an
    incumbent only where it is better.
 
@@ -40,6 +44,7 @@ from uncertainty.certify import CERTIFY_TOLERANCE, BoundCertifier
 from uncertainty.contributions import first_order_contributions, incumbent_gradients
 from uncertainty.edge_ranking import edge_hops, search_corners_and_edges
 from uncertainty.envelope import Envelope, output_values
+from uncertainty.faces import search_faces
 from uncertainty.fuzzy import alpha_cut_box
 from uncertainty.kernel_warmup import warm, warm_kernels
 from uncertainty.lines import box_edges, refine_segments, segment_lattice
@@ -62,9 +67,13 @@ MAX_FAILED_POLISHES = 1
 #: polished: no box move can gain the whole envelope width, so their linear model
 #: describes a near-discontinuity (an incumbent at a switching surface), not a slope.
 MAX_POLISH_GAIN = 1.0
-#: A DE generation that moves no bound by more than this fraction of its output's
-#: peak width counts towards the stall rule (``AnalysisSettings.stall_generations``).
+#: A DE generation that moves at most ``STALL_YIELD`` of its level's bounds by more than this
+#: fraction of their output's peak width is quiet; ``AnalysisSettings.stall_generations`` quiet
+#: generations in a row stop the level's DE.  A generation costs a run per member, and one that
+#: betters a handful of bounds leaves what it finds to the certification and refinement that
+#: follow, which step from every bound's incumbent.
 STALL_TOLERANCE = 1e-4
+STALL_YIELD = 0.01
 #: Every edge is searched up to this many uncertain parameters (n 2^(n-1) edges per box); beyond,
 #: the edges the gradients at the best corners rank (``uncertainty.edge_ranking``).
 MAX_EDGE_VARIABLES = 6
@@ -339,8 +348,9 @@ def _global_search(study, boxes, alpha_levels, settings, rng, progress):
     """One DE per non-degenerate alpha-level; returns the number of DE runs and of generations.
 
     A level's DE stops early once ``settings.stall_generations`` generations in
-    a row have moved no bound of that level by more than ``STALL_TOLERANCE`` of
-    its output's peak width (never, when that setting is 0).
+    a row have each moved at most ``STALL_YIELD`` of that level's bounds by
+    more than ``STALL_TOLERANCE`` of their output's peak width (never, when
+    that setting is 0).
     """
     n_runs = n_generations = 0
     envelope = study.envelope
@@ -361,9 +371,10 @@ def _global_search(study, boxes, alpha_levels, settings, rng, progress):
         def callback(generation, best_x, best_f, a=a, total=total, stall=stall, scale=scale):
             progress(f"DE, alpha = {alpha_levels[a]:g}", generation, total)
             stall["generations"] = generation
-            moved = np.max(np.abs(envelope.bounds[:, a] - stall["last"]) / scale[:, None, None])
+            moves = np.abs(envelope.bounds[:, a] - stall["last"]) / scale[:, None, None]
             stall["last"] = envelope.bounds[:, a].copy()
-            stall["quiet"] = stall["quiet"] + 1 if moved <= STALL_TOLERANCE else 0
+            quiet = np.count_nonzero(moves > STALL_TOLERANCE) <= STALL_YIELD * moves.size
+            stall["quiet"] = stall["quiet"] + 1 if quiet else 0
             return 0 < settings.stall_generations <= stall["quiet"]
 
         de.differential_evolution(objective, box, population_per_variable=settings.population_per_variable,
@@ -417,7 +428,7 @@ def _polish(study, certifier, boxes, budget, progress):
 
 
 def _certify_and_polish(study, boxes, levels, budget, progress, timer, known=None, edge_search=None):
-    """Certify every bound's incumbent, refine the uncertified ones, polish the worst (``_polish``).
+    """Certify every bound's incumbent, grid the faces they point along, refine them, polish the worst.
 
     ``known``: sensitivities at incumbents computed before
     (``BoundCertifier.refresh``).  ``edge_search``: (base, lower_outputs,
@@ -439,6 +450,8 @@ def _certify_and_polish(study, boxes, levels, budget, progress, timer, known=Non
             base, lower_outputs, searched = edge_search
             hops = edge_hops(study, certifier, boxes, levels, base, lower_outputs, CERTIFY_TOLERANCE, searched=searched,
                              progress=progress)
+    with timer("faces"):
+        faces = search_faces(study, certifier, boxes, levels, CERTIFY_TOLERANCE, progress=progress)
     with timer("refinement"):
         refinement = refine(study, certifier, boxes, CERTIFY_TOLERANCE, progress=progress, smooth_gain=MAX_POLISH_GAIN)
     uncertified_after_refinement = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
@@ -452,7 +465,7 @@ def _certify_and_polish(study, boxes, levels, budget, progress, timer, known=Non
             "uncertified_after_refinement": uncertified_after_refinement,
             "polished": n_polished, "improved_by_polish": n_improved, "uncertified_left": remaining,
             "uncertified_at_switching_surfaces": at_switching_surfaces,
-            "certify_tolerance": CERTIFY_TOLERANCE, **hops}
+            "certify_tolerance": CERTIFY_TOLERANCE, **hops, **faces}
 
 
 def analyze(scenario, progress=None, polish_budget=20, stages=STAGES):
@@ -470,7 +483,7 @@ def analyze(scenario, progress=None, polish_budget=20, stages=STAGES):
     stages : collection of str
         Internal, for ablation studies (``python -m bench ablations``): the stages
         of `STAGES` to run after the seeds; default all of them.
-        "certification" stands for certification, refinement and polish, which
+        "certification" stands for certification, face grids, refinement and polish, which
         also need ``[analysis] polish``.
 
     Returns

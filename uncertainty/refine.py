@@ -94,7 +94,7 @@ def gradient_steps(points, gradients, boxes, directions, radii):
     lower, upper = boxes[..., 0], boxes[..., 1]
     width = upper - lower
     scaled = directions[:, None] * gradients * width
-    scaled = np.where(_pushed_out(points, scaled, lower, upper), 0.0, scaled)
+    scaled = np.where(pushed_out(points, scaled, lower, upper), 0.0, scaled)
     size = np.max(np.abs(scaled), axis=1)
     movable = size > 0
     steps = np.full(points.shape, np.nan)
@@ -103,8 +103,20 @@ def gradient_steps(points, gradients, boxes, directions, radii):
     return steps
 
 
-def _pushed_out(points, rising, lower, upper):
-    """The coordinates at an end of the box that the ascent direction ``rising`` pushes outward (they stay)."""
+def pushed_out(points, rising, lower, upper):
+    """The coordinates at an end of the box that the ascent direction ``rising`` pushes outward (they stay).
+
+    Parameters
+    ----------
+    points, rising : ndarray (n, n_vars)
+        Points and the direction their objective rises in (any positive scaling of it).
+    lower, upper : ndarray (n, n_vars)
+        The box's ends.
+
+    Returns
+    -------
+    numpy.ndarray of bool (n, n_vars)
+    """
     return ((points >= upper) & (rising > 0)) | ((points <= lower) & (rising < 0))
 
 
@@ -226,7 +238,7 @@ def quasi_newton_steps(points, gradients, hessians, boxes, directions, radii):
     width = upper - lower
     rising = directions[:, None] * gradients * width
     u = (points - lower) / np.where(width > 0, width, 1.0)
-    free = (width > 0) & ~_pushed_out(points, rising, lower, upper)
+    free = (width > 0) & ~pushed_out(points, rising, lower, upper)
     # The free coordinates' system, with the fixed ones' rows and columns replaced by the identity (d = 0 there).
     system = np.where(free[:, :, None] & free[:, None, :], hessians, 0.0)
     fixed = np.flatnonzero(~free.ravel())
