@@ -222,9 +222,10 @@ def run():
         f"{reference.shape[2]} instants x 2). Bounds that beat the reference by more than 1e-9 of the peak "
         f"(where it is not exhaustive): {', '.join(f'{n}' for n in beaten.values())} in the order of the rows.",
         f"stages: {', '.join(STAGES)} after the seeds (nominal and 9 points per box edge); 'certification' "
-        f"includes the refinement and the polish. The default's counts: segment bisection "
+        f"includes the face grids, the refinement and the polish. The default's counts: segment bisection "
         f"{counts.get('segment_simulations', 0):,} simulations, zero-error search "
-        f"{counts.get('zero_error_simulations', 0):,}, DE {counts.get('de_generations', 0)} generations over "
+        f"{counts.get('zero_error_simulations', 0):,}, face grids {counts.get('face_simulations', 0):,} "
+        f"({counts.get('face_grids', 0)} faces), DE {counts.get('de_generations', 0)} generations over "
         f"{counts.get('de_runs', 0)} levels (stall rule), {counts.get('sensitivity_runs', 0):,} sensitivity runs.",
         f"DE, 100 generations against 1 (every other stage the same): bounds where 100 beat 1 by more than "
         f"{BEATS:g} of the peak: {int(np.sum(hundred_beats > BEATS))}, where 1 beat 100: "

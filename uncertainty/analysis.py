@@ -12,8 +12,7 @@ the alpha-cut box of the uncertain parameters:
    the box, by a chord-Newton iteration per instant, then Newton where that
    stalls (``uncertainty.refine``);
 4. global search: per alpha-level, Differential Evolution (DE/rand/1/bin, the
-   paper's settings by default, stopped once it stalls: ``stall_generations``
-   generations in a row that each move hardly any bound) whose objective is how
+   paper's settings by default, stopped once it stalls) whose objective is how
    far a trajectory pushes past the envelope found so far, summed over
    outputs, instants and both bounds;
 5. certification: each bound's incumbent is checked against the first-order
@@ -67,13 +66,9 @@ MAX_FAILED_POLISHES = 1
 #: polished: no box move can gain the whole envelope width, so their linear model
 #: describes a near-discontinuity (an incumbent at a switching surface), not a slope.
 MAX_POLISH_GAIN = 1.0
-#: A DE generation that moves at most ``STALL_YIELD`` of its level's bounds by more than this
-#: fraction of their output's peak width is quiet; ``AnalysisSettings.stall_generations`` quiet
-#: generations in a row stop the level's DE.  A generation costs a run per member, and one that
-#: betters a handful of bounds leaves what it finds to the certification and refinement that
-#: follow, which step from every bound's incumbent.
+#: A DE generation that moves no bound by more than this fraction of its output's
+#: peak width counts towards the stall rule (``AnalysisSettings.stall_generations``).
 STALL_TOLERANCE = 1e-4
-STALL_YIELD = 0.01
 #: Every edge is searched up to this many uncertain parameters (n 2^(n-1) edges per box); beyond,
 #: the edges the gradients at the best corners rank (``uncertainty.edge_ranking``).
 MAX_EDGE_VARIABLES = 6
@@ -348,9 +343,8 @@ def _global_search(study, boxes, alpha_levels, settings, rng, progress):
     """One DE per non-degenerate alpha-level; returns the number of DE runs and of generations.
 
     A level's DE stops early once ``settings.stall_generations`` generations in
-    a row have each moved at most ``STALL_YIELD`` of that level's bounds by
-    more than ``STALL_TOLERANCE`` of their output's peak width (never, when
-    that setting is 0).
+    a row have moved no bound of that level by more than ``STALL_TOLERANCE`` of
+    its output's peak width (never, when that setting is 0).
     """
     n_runs = n_generations = 0
     envelope = study.envelope
@@ -371,10 +365,9 @@ def _global_search(study, boxes, alpha_levels, settings, rng, progress):
         def callback(generation, best_x, best_f, a=a, total=total, stall=stall, scale=scale):
             progress(f"DE, alpha = {alpha_levels[a]:g}", generation, total)
             stall["generations"] = generation
-            moves = np.abs(envelope.bounds[:, a] - stall["last"]) / scale[:, None, None]
+            moved = np.max(np.abs(envelope.bounds[:, a] - stall["last"]) / scale[:, None, None])
             stall["last"] = envelope.bounds[:, a].copy()
-            quiet = np.count_nonzero(moves > STALL_TOLERANCE) <= STALL_YIELD * moves.size
-            stall["quiet"] = stall["quiet"] + 1 if quiet else 0
+            stall["quiet"] = stall["quiet"] + 1 if moved <= STALL_TOLERANCE else 0
             return 0 < settings.stall_generations <= stall["quiet"]
 
         de.differential_evolution(objective, box, population_per_variable=settings.population_per_variable,
