@@ -14,10 +14,10 @@ from uncertainty.faces import (
     LOWER,
     UPPER,
     face_grid,
-    free_coordinates,
     held_faces,
     search_faces,
 )
+from uncertainty.refine import free_coordinates
 
 BOX = np.array([[0.0, 1.0], [10.0, 20.0], [-1.0, 1.0], [5.0, 5.0]])
 

@@ -24,7 +24,7 @@ import itertools
 
 import numpy as np
 
-from uncertainty.refine import pushed_out
+from uncertainty.refine import free_coordinates
 
 #: A face is searched when it holds at least this share of the uncertified bounds of its level
 #: whose incumbents have exactly two free coordinates...
@@ -37,28 +37,6 @@ GRID_SIDE = 15
 LOWER, UPPER, FREE = 0, 1, 2
 #: Runs simulated at once.
 CHUNK = 256
-
-
-def free_coordinates(points, gradients, boxes, directions):
-    """Which coordinates of each incumbent its bound's objective could still move.
-
-    A coordinate is held when it has zero width or sits at an end of the box
-    that the ascent direction (``directions`` times the gradient) pushes
-    outward; every other coordinate is free.
-
-    Parameters
-    ----------
-    points, gradients : ndarray (n, n_vars)
-    boxes : ndarray (n, n_vars, 2)
-    directions : ndarray (n,)
-        1 for a maximum, -1 for a minimum.
-
-    Returns
-    -------
-    numpy.ndarray of bool (n, n_vars)
-    """
-    lower, upper = boxes[..., 0], boxes[..., 1]
-    return (upper > lower) & ~pushed_out(points, directions[:, None] * gradients, lower, upper)
 
 
 def held_faces(envelope, certifier, boxes, levels, tolerance):

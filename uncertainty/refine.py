@@ -120,6 +120,28 @@ def pushed_out(points, rising, lower, upper):
     return ((points >= upper) & (rising > 0)) | ((points <= lower) & (rising < 0))
 
 
+def free_coordinates(points, gradients, boxes, directions):
+    """Which coordinates of each incumbent its bound's objective could still move.
+
+    A coordinate is held when it has zero width or sits at an end of the box
+    that the ascent direction (``directions`` times the gradient) pushes
+    outward; every other coordinate is free.
+
+    Parameters
+    ----------
+    points, gradients : ndarray (n, n_vars)
+    boxes : ndarray (n, n_vars, 2)
+    directions : ndarray (n,)
+        1 for a maximum, -1 for a minimum.
+
+    Returns
+    -------
+    numpy.ndarray of bool (n, n_vars)
+    """
+    lower, upper = boxes[..., 0], boxes[..., 1]
+    return (upper > lower) & ~pushed_out(points, directions[:, None] * gradients, lower, upper)
+
+
 def compass_steps(points, gradients, boxes, directions, radii, least_gain=0.0):
     """One-coordinate moves of ``radii`` box widths, each coordinate the way its gradient component rises.
 
@@ -238,7 +260,7 @@ def quasi_newton_steps(points, gradients, hessians, boxes, directions, radii):
     width = upper - lower
     rising = directions[:, None] * gradients * width
     u = (points - lower) / np.where(width > 0, width, 1.0)
-    free = (width > 0) & ~pushed_out(points, rising, lower, upper)
+    free = free_coordinates(points, gradients, boxes, directions)
     # The free coordinates' system, with the fixed ones' rows and columns replaced by the identity (d = 0 there).
     system = np.where(free[:, :, None] & free[:, None, :], hessians, 0.0)
     fixed = np.flatnonzero(~free.ravel())
