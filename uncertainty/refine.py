@@ -625,8 +625,8 @@ def _newton(study, box, instants, points, iterations):
     return (iterations + 1) * len(instants)
 
 
-#: A zero of (e1, e2) is looked for from other starts only where the envelopes of e1 and e2
-#: found so far both come within this fraction of their peak widths of 0.
+#: A zero of (e1, e2) is looked for only where the envelopes of e1 and e2 found so far both
+#: come within this fraction of their peak widths of 0.
 ZERO_REACH = 0.05
 
 
@@ -648,6 +648,41 @@ def _zero_in_reach(study, a, instants):
         bounds = envelope.bounds[o, a, instants]
         reach &= (bounds[:, 0] - margin <= 0.0) & (bounds[:, 1] + margin >= 0.0)
     return reach
+
+
+def chord_settled(errors, predicted, moved, stopped, bounds, tolerance):
+    """(n,) True where the chord iteration stopped on a point that its linear model predicts.
+
+    The chord's model is the centre's: e(x) = e_c + J_c (x - c).  Where it
+    predicts the errors at the chord's last accepted iterate to within
+    ``tolerance`` (in the 1-norm), the map is linear from the centre to there,
+    and where the chord stopped because its next step did not improve, it
+    stopped at the model's least |e1| + |e2| in the box; Newton there would
+    take the chord's step again.  Not settled: an iterate that never left the
+    centre (no evidence of the model), a chord that ran out of iterations
+    while still improving, and an instant whose bound (the incumbent, from any
+    stage) is below the iterate's e_sum by more than ``tolerance``: the model
+    cannot hold at that incumbent, since no point of the box is below the
+    model's minimum.
+
+    Parameters
+    ----------
+    errors, predicted : ndarray (n, 2)
+        (e1, e2) simulated at each iterate, and as the centre's model predicts them.
+    moved, stopped : ndarray (n,) of bool
+        The iterate left the centre; its chord stopped on a step that did not improve.
+    bounds : ndarray (n,)
+        The minimum of e_sum found so far at each instant.
+    tolerance : float
+        In the unit of the errors.
+
+    Returns
+    -------
+    numpy.ndarray (n,) of bool
+    """
+    model_holds = np.abs(np.asarray(errors) - np.asarray(predicted)).sum(axis=1) <= tolerance
+    incumbent_agrees = np.asarray(bounds) >= np.abs(np.asarray(errors)).sum(axis=1) - tolerance
+    return np.asarray(moved) & np.asarray(stopped) & model_holds & incumbent_agrees
 
 
 def _continue_from_neighbours(study, box, o, a, instants, iterations):
@@ -687,11 +722,14 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=2, 
     from fresh simulations of the iterates.  Each step is the minimum-norm
     solution of e + J d = 0 (in box-width units) when it stays in the box, and
     otherwise the least-absolute-value step inside the box (a small linear
-    program), so instants without a zero-error point in the box end on their
-    constrained minimum.  The instants still above ``ZERO_ERROR`` of the peak
-    after that (next to velocity reversals, where the centre's Jacobian is a
-    poor model) take up to ``newton_iterations`` Newton steps with the exact
-    Jacobian at each iterate, where a zero is in reach (``_zero_in_reach``).
+    program).  Only instants where a zero is in reach (``_zero_in_reach``) are
+    searched: elsewhere the minimum of e_sum is a constrained one like any other
+    bound's, left to the other stages.  The instants still above ``ZERO_ERROR``
+    of the peak after that (next to velocity reversals, where the centre's
+    Jacobian is a poor model) take up to ``newton_iterations`` Newton steps
+    with the exact Jacobian at each iterate, but those where the chord stopped
+    on its own linear model (``chord_settled``): there the exact Jacobian is
+    the centre's, and Newton's step the one the chord has just rejected.
     Inner boxes go first: their points lie in every outer box, so an outer
     level works only on the instants its inner levels left above ``ZERO_ERROR``.
 
@@ -732,6 +770,8 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=2, 
         label = f"alpha = {alpha_levels[a]:g}" if alpha_levels is not None else f"level {a}"
         width = np.where(box[:, 1] > box[:, 0], box[:, 1] - box[:, 0], 1.0)
         instants = np.flatnonzero(envelope.bounds[o, a, :, 0] > target)
+        # The inner envelopes only widen, so an instant in reach now stays in reach.
+        instants = instants[_zero_in_reach(study, a, instants)]
         if instants.size == 0:
             continue
         jacobians = dy_centre[instants, 0:2, :] * width[None, None, :]
@@ -753,16 +793,19 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=2, 
             if progress is not None:
                 progress(f"zero-error search, {label}", iteration, iterations)
         # Where the centre's Jacobian was not good enough (next to velocity reversals):
-        # Newton steps with the exact Jacobian at each iterate, from the incumbent.
+        # Newton steps with the exact Jacobian at each iterate, from the incumbent; not
+        # where the chord stopped on its own linear model (``chord_settled``).
+        predicted = y_centre[instants, 0:2] + np.einsum("nij,nj->ni", jacobians, (points - centre) / width)
+        settled = chord_settled(errors, predicted, np.any(points != centre, axis=1), ~live,
+                                envelope.bounds[o, a, instants, 0], MULTISTART_ABOVE * envelope.peak_widths()[o])
+        instants = instants[~settled]
         stuck = instants[envelope.bounds[o, a, instants, 0] > target]
-        stuck = stuck[_zero_in_reach(study, a, stuck)]
         n_simulated += _newton(study, box, stuck, envelope.arguments[o, a, stuck, 0].copy(), newton_iterations)
         # Where that converged to a local minimum above the certification tolerance (next
         # to a reversal the zero-error points can lie in a narrow strip beyond a switching
         # surface, on a face of the box), Newton starts again from the best of ``starts``
         # at that instant (the edge lattice).
         stuck = instants[envelope.bounds[o, a, instants, 0] > MULTISTART_ABOVE * envelope.peak_widths()[o]]
-        stuck = stuck[_zero_in_reach(study, a, stuck)]
         if stuck.size and starts is not None:
             inside = np.flatnonzero(np.all((starts >= box[:, 0]) & (starts <= box[:, 1]), axis=1))
             if start_values is None:
