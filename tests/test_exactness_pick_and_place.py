@@ -18,27 +18,21 @@ middle of the move, the end of the motion and the instants before it, the
 rest phase after it, and the 8 instants where the grid's interior beats its
 own points on the box edges by most (where extremes lie off the edges).  A
 minimum of e_sum is compared only where the search finds it clearly above 0
-(by more than 1e-2 of the peak).
+(by more than 1e-2 of the peak).  The search is ``independent_search``'s.
 """
 
-import itertools
 import pathlib
-import threading
 
 import numpy as np
 import pytest
-from scipy.optimize import minimize
+from independent_search import OUTPUTS, bound_misses, search
 
 import uncertainty
-from uncertainty.parameters import INDEX
 from uncertainty.scenario import load
 
 pytestmark = pytest.mark.slow
 
 EXAMPLE = pathlib.Path(__file__).resolve().parent.parent / "examples" / "pick_and_place.toml"
-OUTPUTS = ("e1", "e2", "e_sum", "xp", "yp")
-POINTS_PER_VARIABLE = 7
-STARTS = 3
 N_FROM_GAPS = 8
 #: Fixed instants (s) besides the one where the joint speeds reach the smoothing velocity.
 #: The motion ends at 1.0 s; the analysis' duration is 1.5 s.
@@ -46,180 +40,12 @@ FIXED_S = (0.002, 0.010, 0.060, 0.500, 0.950, 0.990, 1.000, 1.020, 1.100, 1.300,
 #: A minimum of e_sum carries information where the search finds it above this fraction of the peak.
 CLEARLY_ABOVE_ZERO = 1e-2
 TOLERANCE = 1e-3
-BATCH = 512
-
-
-def outputs_of(raw):
-    """(n, n_t, 5): e1, e2, |e1| + |e2|, xp, yp from the roll-out's (e1, e2, xp, yp, tau1, tau2)."""
-    return np.stack([raw[..., 0], raw[..., 1], np.abs(raw[..., 0]) + np.abs(raw[..., 1]), raw[..., 2],
-                     raw[..., 3]], axis=-1)
-
-
-class Problem:
-    """The example's simulator and its alpha = 0 box, in unit coordinates."""
-
-    def __init__(self, scenario):
-        self.scenario = scenario
-        self.simulator = scenario.simulator()
-        numbers = scenario.fuzzy_numbers()
-        self.names = tuple(numbers)
-        self.box = np.array([numbers[name].support for name in self.names])
-        self.indices = [INDEX[name] for name in self.names]
-
-    def outputs(self, unit_points):
-        plants = np.tile(self.scenario.robot, (len(unit_points), 1))
-        plants[:, self.indices] = self.box[:, 0] + np.asarray(unit_points) * (self.box[:, 1] - self.box[:, 0])
-        return outputs_of(self.simulator.outputs(plants)[1])
-
-
-def grid_search(problem):
-    """Max and min of every output at every instant over the grid, over its edge points, and the best starts.
-
-    Returns
-    -------
-    dict
-        ``max``, ``min``, ``edge_max``, ``edge_min`` (n_t, 5); ``best_max``,
-        ``best_min`` (STARTS, n_t, 5) grid indices of the best points, best first;
-        ``grid`` (n_grid, n_vars) unit points.
-    """
-    n = len(problem.names)
-    levels = np.linspace(0.0, 1.0, POINTS_PER_VARIABLE)
-    grid = np.array(list(itertools.product(levels, repeat=n)))
-    on_edge = np.sum((grid == 0.0) | (grid == 1.0), axis=1) >= n - 1
-    n_t = len(problem.simulator.times)
-    found = {key: np.full((n_t, 5), np.inf if "min" in key else -np.inf)
-             for key in ("max", "min", "edge_max", "edge_min")}
-    top = {side: (np.full((STARTS, n_t, 5), -np.inf), np.zeros((STARTS, n_t, 5), dtype=int))
-           for side in ("max", "min")}
-    for start in range(0, len(grid), BATCH):
-        values = problem.outputs(grid[start:start + BATCH])  # (m, n_t, 5)
-        edge = values[on_edge[start:start + BATCH]]
-        found["max"] = np.maximum(found["max"], values.max(axis=0))
-        found["min"] = np.minimum(found["min"], values.min(axis=0))
-        if len(edge):
-            found["edge_max"] = np.maximum(found["edge_max"], edge.max(axis=0))
-            found["edge_min"] = np.minimum(found["edge_min"], edge.min(axis=0))
-        index = np.broadcast_to(np.arange(start, start + len(values))[:, None, None], values.shape)
-        for side, sign in (("max", 1.0), ("min", -1.0)):
-            best, best_index = top[side]
-            merged = np.concatenate([best, sign * values])
-            merged_index = np.concatenate([best_index, index])
-            order = np.argsort(-merged, axis=0, kind="stable")[:STARTS]
-            top[side] = (np.take_along_axis(merged, order, axis=0), np.take_along_axis(merged_index, order, axis=0))
-    return {**found, "best_max": top["max"][1], "best_min": top["min"][1], "grid": grid}
-
-
-def lockstep_nelder_mead(problem, tasks, max_evaluations=600):
-    """Bounded Nelder-Mead on every task at once; every round of evaluations is one batch.
-
-    Parameters
-    ----------
-    tasks : list of (start, instant, output, sign)
-        A unit start point, the instant index, the output index and +1 (max) or -1 (min).
-
-    Returns
-    -------
-    (numpy.ndarray, numpy.ndarray)
-        The best value of each task's output found (in the output's unit), (n_tasks,),
-        and the unit point where it was found, (n_tasks, n_vars).
-    """
-    condition = threading.Condition()
-    pending = []
-    state = {"active": len(tasks)}
-    best = np.array([-sign * np.inf for _, _, _, sign in tasks])
-    best_points = np.array([start for start, _, _, _ in tasks], dtype=float)
-    errors = []
-
-    def objective(u, task):
-        slot = {}
-        with condition:
-            pending.append((np.clip(u, 0.0, 1.0), task, slot))
-            condition.notify_all()
-            while "value" not in slot:
-                condition.wait()
-        return slot["value"]
-
-    def run(i, start, instant, output, sign):
-        try:
-            n = len(start)
-            inward = np.where(start + 1.0 / (POINTS_PER_VARIABLE - 1) <= 1.0, 1.0, -1.0) / (POINTS_PER_VARIABLE - 1)
-            simplex = np.vstack([start, start + np.diag(inward)])
-            minimize(objective, start, args=(i,), method="Nelder-Mead", bounds=[(0.0, 1.0)] * n,
-                     options={"initial_simplex": simplex, "xatol": 1e-9, "fatol": 1e-12, "maxfev": max_evaluations})
-        except BaseException as error:  # re-raised in the caller's thread
-            errors.append(error)
-        finally:
-            with condition:
-                state["active"] -= 1
-                condition.notify_all()
-
-    threads = [threading.Thread(target=run, args=(i, *task), daemon=True) for i, task in enumerate(tasks)]
-    for thread in threads:
-        thread.start()
-    with condition:
-        while True:
-            while len(pending) < state["active"]:
-                condition.wait()
-            if not pending:
-                break
-            batch, pending[:] = list(pending), []
-            values = problem.outputs(np.array([u for u, _, _ in batch]))
-            for row, (u, i, slot) in enumerate(batch):
-                _, instant, output, sign = tasks[i]
-                value = values[row, instant, output]
-                if sign * value > sign * best[i]:
-                    best[i], best_points[i] = value, u
-                slot["value"] = -sign * value
-            condition.notify_all()
-    for thread in threads:
-        thread.join()
-    if errors:
-        raise errors[0]
-    return best, best_points
-
-
-def choose_instants(problem, grid):
-    """The fixed instants, the one where the joint speeds reach the smoothing velocity, and the widest gaps."""
-    dt = problem.scenario.simulation.dt
-    speeds = np.abs(problem.simulator.reference[2:4, ::2]).max(axis=0)
-    onset = int(np.argmax(speeds >= problem.scenario.simulation.coulomb_smoothing))
-    fixed = sorted({round(t / dt) for t in FIXED_S} | {onset})
-    peak = np.max(grid["max"] - grid["min"], axis=0)
-    gaps = np.maximum((grid["max"] - grid["edge_max"]) / peak, (grid["edge_min"] - grid["min"]) / peak)
-    gaps[:, 2] = (grid["max"][:, 2] - grid["edge_max"][:, 2]) / peak[2]  # e_sum: its maxima only
-    gap = gaps.max(axis=1)
-    chosen = list(fixed)
-    for k in np.argsort(-gap, kind="stable"):
-        if len(chosen) == len(fixed) + N_FROM_GAPS:
-            break
-        if all(abs(int(k) - c) >= 5 for c in chosen):
-            chosen.append(int(k))
-    return np.array(sorted(chosen)), onset, gap
 
 
 @pytest.fixture(scope="module")
 def searched():
     scenario = load(EXAMPLE)
-    result = uncertainty.analyze(scenario, progress=False)
-    problem = Problem(scenario)
-    grid = grid_search(problem)
-    instants, onset, gap = choose_instants(problem, grid)
-    tasks = []
-    for k in instants:
-        for o in range(5):
-            for sign, side in ((1.0, "max"), (-1.0, "min")):
-                for s in range(STARTS):
-                    tasks.append((grid["grid"][grid[f"best_{side}"][s, k, o]], int(k), o, sign))
-    found, points = lockstep_nelder_mead(problem, tasks)
-    true = {1.0: grid["max"][instants].copy(), -1.0: grid["min"][instants].copy()}
-    where = {sign: grid["grid"][grid[f"best_{side}"][0, instants]] for sign, side in ((1.0, "max"), (-1.0, "min"))}
-    for (_, k, o, sign), value, point in zip(tasks, found, points):
-        j = int(np.searchsorted(instants, k))
-        if sign * value > sign * true[sign][j, o]:
-            true[sign][j, o], where[sign][j, o] = value, point
-    return {"scenario": scenario, "result": result, "problem": problem, "instants": instants, "onset": onset,
-            "gap": gap, "true_max": true[1.0], "true_min": true[-1.0], "argmax": where[1.0], "argmin": where[-1.0],
-            "grid": grid}
+    return search(scenario, uncertainty.analyze(scenario, progress=False), FIXED_S, N_FROM_GAPS)
 
 
 def test_the_search_box_is_the_analysis_alpha_0_box(searched):
@@ -237,35 +63,7 @@ NOT_YET_EXACT = pytest.mark.xfail(strict=True, reason="issue 10: two bounds off 
 
 
 def test_every_bound_agrees_with_the_independent_search(searched):
-    result, problem, instants = searched["result"], searched["problem"], searched["instants"]
-    t = result.t[instants]
-    width = problem.box[:, 1] - problem.box[:, 0]
-    print(f"\ninstants (s): {np.array2string(t, precision=3, separator=', ')}; the joint speeds reach the smoothing "
-          f"velocity at t = {result.t[searched['onset']]:.3f} s; unit points in the order {', '.join(problem.names)}")
-    misses = {}
-    for o, name in enumerate(OUTPUTS):
-        bounds = result.bound(name, 0.0)
-        peak = np.max(bounds[:, 1] - bounds[:, 0])
-        informative = np.ones(len(instants), dtype=bool)
-        if name == "e_sum":
-            informative = searched["true_min"][:, o] > CLEARLY_ABOVE_ZERO * peak
-        for side, sign, key in ((1, 1.0, "max"), (0, -1.0, "min")):
-            miss = sign * (searched[f"true_{key}"][:, o] - bounds[instants, side]) / peak
-            if side == 0:
-                miss = np.where(informative, miss, -np.inf)
-            misses[name, key] = miss
-            if not np.isfinite(miss).any():
-                print(f"{name:6s} {key}: no informative instant (the search finds it at most "
-                      f"{CLEARLY_ABOVE_ZERO:g} of the peak above 0 everywhere)")
-                continue
-            j = int(np.argmax(miss))
-            a = result.alpha_levels.index(0.0)
-            analysis_point = (result.arguments[o, a, instants[j], side] - problem.box[:, 0]) / width
-            print(f"{name:6s} {key}: missed by at most {miss[j]:+.2e} of the peak {peak:.3e} (t = {t[j]:.3f} s; "
-                  f"search at {np.array2string(searched[f'arg{key}'][j, o], precision=4)}, analysis at "
-                  f"{np.array2string(analysis_point, precision=4)}); {int(np.sum(miss > TOLERANCE))} of "
-                  f"{int(np.isfinite(miss).sum())} instants beyond {TOLERANCE:g}; the search short of the analysis "
-                  f"by up to {-miss[np.isfinite(miss)].min():.2e}")
+    misses = bound_misses(searched, TOLERANCE, CLEARLY_ABOVE_ZERO)
     for (name, key), miss in misses.items():
         assert miss.max() <= TOLERANCE, f"{name} {key}: beyond the analysis by {miss.max():.2e} of the peak"
 
