@@ -54,23 +54,19 @@ def test_the_search_box_is_the_analysis_alpha_0_box(searched):
     np.testing.assert_array_equal(result.boxes[0], problem.box)
 
 
-#: The grid, compared at every instant, still beats two bounds by more than 1e-3 of the peak: the
-#: minima of x_P at t = 0.125 s (in a narrow curved valley of the (v2, d2) face) and of y_P at
-#: 0.146 s, instants the Nelder-Mead searches do not cover.  Strict: a run that passes fails here,
-#: to be unmarked.
-NOT_YET_EXACT = pytest.mark.xfail(strict=True, reason="issue 10: two bounds off the grid by 1.3-2.2e-3 of the "
-                                                      "peak at instants outside the 20 searched")
-
-
 def test_every_bound_agrees_with_the_independent_search(searched):
     misses = bound_misses(searched, TOLERANCE, CLEARLY_ABOVE_ZERO)
     for (name, key), miss in misses.items():
         assert miss.max() <= TOLERANCE, f"{name} {key}: beyond the analysis by {miss.max():.2e} of the peak"
 
 
-@NOT_YET_EXACT
 def test_the_grid_beats_no_bound_at_any_instant(searched):
-    """The 16,807 grid points, at every one of the 1501 instants, lie within the bounds to TOLERANCE of the peak."""
+    """The 16,807 grid points, at every one of the 1501 instants, lie within the bounds to TOLERANCE of the peak.
+
+    The instants the Nelder-Mead searches do not cover included two that the face grids of few votes
+    (``uncertainty.faces.SPARSE_GRID_SIDE``) made exact: the minima of x_P at t = 0.125 s (in a narrow
+    curved valley of the (v2, d2) face; 1.7e-3 of the peak short before) and of y_P at 0.146 s (1.3e-3).
+    """
     result, grid = searched["result"], searched["grid"]
     print()
     worst = {}

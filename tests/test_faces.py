@@ -8,12 +8,15 @@ import pytest
 from uncertainty.certify import first_order_gains
 from uncertainty.envelope import Envelope
 from uncertainty.faces import (
+    DENSE_VOTES,
     FACE_MIN_VOTES,
     FREE,
     GRID_SIDE,
     LOWER,
+    SPARSE_GRID_SIDE,
     UPPER,
     face_grid,
+    grid_side,
     held_faces,
     search_faces,
 )
@@ -69,18 +72,21 @@ def test_the_faces_searched_are_those_many_uncertified_bounds_would_climb_on():
     # Instants 30-39: along x0 alone (an edge, not a face); 40-49: along all three (not a face either).
     gradients[0, 0, 1, 30:40] = [1.0, 1.0, -1.0]
     gradients[0, 0, 1, 40:50] = [1.0, -1.0, 1.0]
-    # Instants 50-59: another face (x1, x2 free, x0 at its lower end), but too few of them.
+    # Instants 50-59: another face (x1, x2 free, x0 at its lower end).
     gradients[0, 0, 1, 50:] = [-1.0, -1.0, 1.0]
     gains[0, 0, 1, :] = 1.0
-    # A certified bound does not vote, whatever its gradient says.
-    gains[0, 0, 1, 55:] = 0.0
+    # A certified bound does not vote, whatever its gradient says: 5 votes are left for the second face.
+    gains[0, 0, 1, 50 + FACE_MIN_VOTES:] = 0.0
     faces = held_faces(envelope, _Certifier(gains, gradients), box[None], [0], tolerance=1e-4)
-    assert len(faces) == 1
-    level, key, votes = faces[0]
-    assert level == 0 and key.tolist() == [FREE, UPPER, FREE] and votes == 30
-    # Below the least number of votes a face is not searched, however large its share.
-    gains[0, 0, 1, FACE_MIN_VOTES - 1:50] = 0.0
-    assert held_faces(envelope, _Certifier(gains, gradients), box[None], [0], tolerance=1e-4) == []
+    assert [(level, key.tolist(), votes) for level, key, votes in faces] == [
+        (0, [FREE, UPPER, FREE], 30), (0, [LOWER, FREE, FREE], FACE_MIN_VOTES)]
+    # The face of many votes gets the dense grid, the other the sparse one.
+    assert [grid_side(votes) for _, _, votes in faces] == [GRID_SIDE, SPARSE_GRID_SIDE]
+    assert grid_side(DENSE_VOTES - 1) == SPARSE_GRID_SIDE and grid_side(DENSE_VOTES) == GRID_SIDE
+    # Below the least number of votes a face is not searched.
+    gains[0, 0, 1, 50 + FACE_MIN_VOTES - 1] = 0.0
+    faces = held_faces(envelope, _Certifier(gains, gradients), box[None], [0], tolerance=1e-4)
+    assert [key.tolist() for _, key, _ in faces] == [[FREE, UPPER, FREE]]
 
 
 class _HuntingStudy:

@@ -13,11 +13,15 @@ After the certification, every uncertified bound tells which face it would
 climb on: the coordinates its incumbent holds at an end of the box that its
 gradient pushes outward stay, the others are free.  Where exactly two are
 free, the bound votes for that face (those two free, the others at their
-ends).  The faces that gather many votes at a level (``FACE_SHARE`` of that
-level's two-free votes, and ``FACE_MIN_VOTES``) are sampled on a grid of
-``GRID_SIDE`` x ``GRID_SIDE`` points, as whole runs: each updates every bound it
-betters at every instant, and the bounds bettered are certified again at their
-new incumbents before the refinement starts from them.
+ends).  Every face that gathers ``FACE_MIN_VOTES`` votes at a level is sampled
+on a grid, of ``GRID_SIDE`` x ``GRID_SIDE`` points where ``DENSE_VOTES`` or more
+bounds voted for it and of ``SPARSE_GRID_SIDE`` x ``SPARSE_GRID_SIDE`` where
+fewer did, as whole runs: each updates every bound it betters at every
+instant, and the bounds bettered are certified again at their new incumbents
+before the refinement starts from them.  Faces of a few votes matter too: on
+the pick-and-place example one of 12 (v2 and the payload free, the others at
+their lower ends) holds the minimum of y_P at t = 0.146 s, which neither the
+refinement nor the faces of many votes reach.
 """
 
 import itertools
@@ -26,13 +30,14 @@ import numpy as np
 
 from uncertainty.refine import free_coordinates
 
-#: A face is searched when it holds at least this share of the uncertified bounds of its level
-#: whose incumbents have exactly two free coordinates...
-FACE_SHARE = 0.1
-#: ...and at least this many of them.
-FACE_MIN_VOTES = 20
-#: Points per side of each face's grid (their product is the face's runs).
+#: A face is searched when at least this many uncertified bounds of its level, whose incumbents have
+#: exactly two free coordinates, would climb on it...
+FACE_MIN_VOTES = 5
+#: ...on a grid of ``GRID_SIDE`` points per side (their product is the face's runs) when at least
+#: ``DENSE_VOTES`` would, else of ``SPARSE_GRID_SIDE``.
+DENSE_VOTES = 20
 GRID_SIDE = 15
+SPARSE_GRID_SIDE = 9
 #: The ends of a face's fixed coordinates and its free ones, in ``held_faces``' keys.
 LOWER, UPPER, FREE = 0, 1, 2
 #: Runs simulated at once.
@@ -77,9 +82,14 @@ def held_faces(envelope, certifier, boxes, levels, tolerance):
         unique, votes = np.unique(keys, axis=0, return_counts=True)
         order = np.argsort(-votes, kind="stable")
         for key, n in zip(unique[order], votes[order]):
-            if n >= max(FACE_SHARE * np.count_nonzero(two), FACE_MIN_VOTES):
+            if n >= FACE_MIN_VOTES:
                 faces.append((int(a), key, int(n)))
     return faces
+
+
+def grid_side(votes):
+    """Points per side of the grid of a face that ``votes`` uncertified bounds would climb on."""
+    return GRID_SIDE if votes >= DENSE_VOTES else SPARSE_GRID_SIDE
 
 
 def face_grid(box, key, side=GRID_SIDE):
@@ -128,7 +138,7 @@ def search_faces(study, certifier, boxes, levels, tolerance, progress=None):
     faces = held_faces(study.envelope, certifier, boxes, levels, tolerance)
     if not faces:
         return {"face_grids": 0, "face_simulations": 0}
-    points = np.unique(np.vstack([face_grid(boxes[a], key) for a, key, _ in faces]), axis=0)
+    points = np.unique(np.vstack([face_grid(boxes[a], key, grid_side(votes)) for a, key, votes in faces]), axis=0)
     before = study.envelope.bounds.copy()
     for done, _ in enumerate(study.simulate_batches(points[s:s + CHUNK] for s in range(0, len(points), CHUNK)), 1):
         if progress is not None:
