@@ -107,10 +107,14 @@ def test_payload_variant_gradients_equal_the_general_ones(scenario, simulator):
     _, y_general, general = adjoint.instant_gradients(simulator, plants, instants, seeds)
     assert payload.shape == (11, adjoint.N_SEEDS, len(indices))
     scale = np.abs(general[:, :, indices]).max(axis=2, keepdims=True)
-    # Rounding apart (two routes to the same dynamics): measured 1.3e-13 of each gradient's largest entry,
-    # and 2.8e-14 in the outputs (torques of about 100 N m among them).
+    # Rounding apart (two routes to the same dynamics): measured 1.3e-13 of each gradient's largest entry.
     np.testing.assert_allclose(payload / scale, general[:, :, indices] / scale, rtol=0, atol=1e-11)
-    np.testing.assert_allclose(y_payload, y_general, rtol=0, atol=1e-13)
+    # The outputs relative to each one's largest magnitude: the closed loop carries a rounding difference
+    # into the torques (up to 130 N m here) as it carries one ulp of a friction coefficient, which moves
+    # tau2 by 2.1e-12 N m (2.4e-14 of its largest), measured; the routes differed by 2.1e-12 N m on an
+    # AVX-512 machine, by 2.8e-14 on the one this test was written on (libmvec's last bits differ by width).
+    y_scale = np.maximum(np.abs(y_general).max(axis=0), 1.0)
+    np.testing.assert_allclose(y_payload / y_scale, y_general / y_scale, rtol=0, atol=1e-13)
 
 
 def test_study_gradients_by_adjoint_equal_forward_runs(scenario, monkeypatch):
