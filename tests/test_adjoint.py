@@ -109,10 +109,11 @@ def test_payload_variant_gradients_equal_the_general_ones(scenario, simulator):
     scale = np.abs(general[:, :, indices]).max(axis=2, keepdims=True)
     # Rounding apart (two routes to the same dynamics): measured 1.3e-13 of each gradient's largest entry.
     np.testing.assert_allclose(payload / scale, general[:, :, indices] / scale, rtol=0, atol=1e-11)
-    # The outputs relative to each one's largest magnitude: the closed loop carries a rounding difference
-    # into the torques (up to 130 N m here) as it carries one ulp of a friction coefficient, which moves
-    # tau2 by 2.1e-12 N m (2.4e-14 of its largest), measured; the routes differed by 2.1e-12 N m on an
-    # AVX-512 machine, by 2.8e-14 on the one this test was written on (libmvec's last bits differ by width).
+    # The outputs relative to each one's largest magnitude (at least 1, so angles and P stay at 1e-13
+    # absolute): the closed loop carries a rounding difference into the torques (up to 130 N m here) as it
+    # carries one ulp of a friction coefficient, which moves tau2 by 2.1e-12 N m (2.4e-14 of its largest),
+    # measured.  The two routes' torques differed by 2.8e-14 N m on the machine this test was written on
+    # and by 2.1e-12 N m on an AVX-512 one (both kernels built with -march=native); angles and P by 2e-16.
     y_scale = np.maximum(np.abs(y_general).max(axis=0), 1.0)
     np.testing.assert_allclose(y_payload / y_scale, y_general / y_scale, rtol=0, atol=1e-13)
 
