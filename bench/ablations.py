@@ -26,9 +26,9 @@ import numpy as np
 import uncertainty
 from bench import Table
 from bench.reference import load_or_build as load_reference
-from uncertainty.analysis import STAGES
-from uncertainty.parameters import INDEX
-from uncertainty.scenario import from_dict
+from uncertainty.model.parameters import INDEX
+from uncertainty.model.scenario import from_dict
+from uncertainty.search.analysis import STAGES
 
 #: (label, [analysis] changes, stages) of every row, the default analysis first.
 VARIANTS = (
@@ -58,7 +58,7 @@ MEMORY_SCRIPT = """
 import pathlib, re, sys
 import numpy as np
 import uncertainty
-from uncertainty.scenario import preset
+from uncertainty.model.scenario import preset
 scenario = preset("paper")
 if sys.argv[1] == "analyze":
     uncertainty.analyze(scenario, progress=False)

@@ -6,7 +6,7 @@ and is compared with ``bench/reference_envelope.npz`` (``python -m bench.referen
 rebuilt first when it is missing or stale: ``bench.reference.load_or_build``):
 
 a) the paper's protocol: Differential Evolution (DE/rand/1/bin, population 40,
-   100 generations, CR = F = 0.8; ``uncertainty.de``, one batched simulation per
+   100 generations, CR = F = 0.8; ``uncertainty.search.de``, one batched simulation per
    generation) per instant, per bound and per alpha-level, the objective being
    one output at one instant; timed on a sample of instants and extrapolated;
 b) the obvious Python approach: ``scipy.optimize.differential_evolution`` with the
@@ -45,13 +45,13 @@ from bench import Table
 from bench.reference import COMMAND as REFERENCE_COMMAND
 from bench.reference import load_or_build as load_reference
 from bench.simulation import IVP_OPTIONS, NumpyClosedLoop, solve_ivp_errors
-from uncertainty import de
-from uncertainty.analysis import fuzzy_parameters
-from uncertainty.envelope import output_values
-from uncertainty.fuzzy import alpha_cut_box
-from uncertainty.parameters import INDEX
-from uncertainty.scenario import preset
-from uncertainty.seeds import corners
+from uncertainty.model.fuzzy import alpha_cut_box
+from uncertainty.model.parameters import INDEX
+from uncertainty.model.scenario import preset
+from uncertainty.search import de
+from uncertainty.search.analysis import fuzzy_parameters
+from uncertainty.search.envelope import output_values
+from uncertainty.search.seeds import corners
 
 SEED = 20261213
 #: Instants (s) at which the paper's protocol (a) is run for e_sum: the early peak

@@ -37,7 +37,7 @@ _ANALYSIS = """
 import json, pathlib, re, sys, time
 import numpy as np
 import uncertainty
-from uncertainty.scenario import preset
+from uncertainty.model.scenario import preset
 name, out = sys.argv[1], sys.argv[2]
 if name == "paper":
     scenario = preset("paper")
@@ -58,10 +58,10 @@ print(json.dumps({"seconds": seconds, "n_simulations": result.n_simulations, "n_
 _COMPILE = """
 import json, sys, time
 from bench.reference_many import scenario as many
-from uncertainty.kernel_warmup import warm_kernels
-from uncertainty.parameters import INDEX
-from uncertainty.polish import BoundPolisher
-from uncertainty.scenario import preset
+from uncertainty.search.kernel_warmup import warm_kernels
+from uncertainty.model.parameters import INDEX
+from uncertainty.search.polish import BoundPolisher
+from uncertainty.model.scenario import preset
 scenario = preset("paper") if sys.argv[1] == "paper" else many(sys.argv[1])
 simulator = scenario.simulator()
 indices = [INDEX[name] for name in scenario.uncertain]

@@ -66,11 +66,11 @@ from scipy.optimize import linprog, minimize
 from scipy.stats import qmc
 
 from generated.fivebar import PAPER
-from uncertainty.analysis import fuzzy_parameters
-from uncertainty.fuzzy import FuzzyNumber, alpha_cut_box
-from uncertainty.parameters import INDEX, PARAMETERS
-from uncertainty.result import versions
-from uncertainty.scenario import describe_fuzzy_number, preset
+from uncertainty.model.fuzzy import FuzzyNumber, alpha_cut_box
+from uncertainty.model.parameters import INDEX, PARAMETERS
+from uncertainty.model.scenario import describe_fuzzy_number, preset
+from uncertainty.report.result import versions
+from uncertainty.search.analysis import fuzzy_parameters
 
 PATH = pathlib.Path(__file__).with_name("reference_envelope.npz")
 COMMAND = "python -m bench.reference"
@@ -160,7 +160,7 @@ class Search:
 
     Parameters
     ----------
-    scenario : uncertainty.scenario.Scenario
+    scenario : uncertainty.model.scenario.Scenario
         The paper preset.
     """
 
@@ -510,7 +510,7 @@ def stale_reasons(data, scenario):
     ----------
     data : dict
         As returned by `load`.
-    scenario : uncertainty.scenario.Scenario
+    scenario : uncertainty.model.scenario.Scenario
 
     Returns
     -------

@@ -12,7 +12,7 @@ coefficients fuzzy (`SCENARIOS`):
 
 Each reference is the union (running min and max at every instant, output
 and alpha-level) of searches that share nothing with ``uncertainty.analyze``
-but the simulator and the envelope's bookkeeping (``uncertainty.envelope``):
+but the simulator and the envelope's bookkeeping (``uncertainty.search.envelope``):
 none of its points comes from the analysis.  For the levels alpha = 0 and 0.5
 (alpha = 1 is the nominal run):
 
@@ -57,11 +57,11 @@ import time
 import numpy as np
 from scipy.optimize import linprog
 
-from uncertainty.envelope import Envelope, output_values
-from uncertainty.fuzzy import alpha_cut_box
-from uncertainty.parameters import INDEX, PARAMETERS
-from uncertainty.result import versions
-from uncertainty.scenario import from_dict
+from uncertainty.model.fuzzy import alpha_cut_box
+from uncertainty.model.parameters import INDEX, PARAMETERS
+from uncertainty.model.scenario import from_dict
+from uncertainty.report.result import versions
+from uncertainty.search.envelope import Envelope, output_values
 
 COMMAND = "python -m bench.reference_many"
 DIRECTORY = pathlib.Path(__file__).parent
@@ -177,7 +177,7 @@ class Search:
 
     Parameters
     ----------
-    scenario_ : uncertainty.scenario.Scenario
+    scenario_ : uncertainty.model.scenario.Scenario
     """
 
     def __init__(self, scenario_):

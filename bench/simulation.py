@@ -3,7 +3,7 @@
 Compares, on the same plant vectors (friction v1 v2 d1 d2 within +-5 %):
 
 - ours: ``Simulator.outputs`` (the lane-vectorised native roll-out of
-  ``uncertainty.lanes``, 8 plants per SIMD instruction, called through ctypes,
+  ``uncertainty.simulation.lanes``, 8 plants per SIMD instruction, called through ctypes,
   which releases the GIL, on a thread pool), with the default threads and
   with 1; it picks the friction-only roll-out, exact here since the plants
   differ from the model in friction only;
@@ -11,7 +11,7 @@ Compares, on the same plant vectors (friction v1 v2 d1 d2 within +-5 %):
   in any parameter), forced, on 2 threads and 1;
 - the scalar compiled roll-out that ``Simulator`` ran before the lanes
   (``_native_rollout``: ``generated.fivebar.rk4_rollout`` through
-  ``uncertainty.compiled.NativeFunction``, one plant per call), friction-only
+  ``uncertainty.simulation.compiled.NativeFunction``, one plant per call), friction-only
   and general, 2 threads and 1;
 - a Python loop of ``Simulator.run``;
 - the compiled friction-only roll-out loaded by ``casadi.external`` and called
@@ -38,12 +38,12 @@ from scipy.integrate import solve_ivp
 
 from bench import Table, best_of
 from generated import fivebar
-from uncertainty import lanes
-from uncertainty.compiled import compile_function
-from uncertainty.parameters import INDEX, paper_vector
-from uncertainty.sensitivity import output_sensitivities, sensitivity_function
-from uncertainty.simulate import SimulationSettings, Simulator, _native_rollout
-from uncertainty.trajectory import Circle, reference_function
+from uncertainty.model.parameters import INDEX, paper_vector
+from uncertainty.model.trajectory import Circle, reference_function
+from uncertainty.simulation import lanes
+from uncertainty.simulation.compiled import compile_function
+from uncertainty.simulation.sensitivity import output_sensitivities, sensitivity_function
+from uncertainty.simulation.simulate import SimulationSettings, Simulator, _native_rollout
 
 N_TRAJECTORIES = 64
 REPEATS = 10
@@ -216,7 +216,7 @@ class NumpyClosedLoop:
     ----------
     plant, model : array_like, shape (n_parameters,)
         Parameters of the simulated robot and of the controller's model.
-    trajectory : uncertainty.trajectory.Trajectory
+    trajectory : uncertainty.model.trajectory.Trajectory
         Path of P; the joint reference comes from its CasADi reference function,
         called once per evaluation.
     """
@@ -252,7 +252,7 @@ def solve_ivp_errors(simulator, plant, options=None):
 
     Parameters
     ----------
-    simulator : uncertainty.simulate.Simulator
+    simulator : uncertainty.simulation.simulate.Simulator
         Gives the trajectory, the model parameters, the initial state and the instants.
     plant : numpy.ndarray, shape (n_parameters,)
     options : dict, optional

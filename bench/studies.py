@@ -12,7 +12,7 @@ with another executor:
 - serial with 1 simulation thread, the work one case does per core;
 - a ``ProcessPoolExecutor`` of 2 processes (spawned), 1 simulation thread per case;
 - a Dask ``LocalCluster`` of 2 worker processes, 1 thread each
-  (``uncertainty.dask_cluster.local_cluster``, as ``fivebar study --dask-local``),
+  (``uncertainty.studies.dask_cluster.local_cluster``, as ``fivebar study --dask-local``),
   through ``Client.get_executor()``, 1 simulation thread per case.
 
 The times include starting the workers (they import the toolkit and load the
@@ -27,9 +27,9 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from bench import Table
-from uncertainty import study_description
-from uncertainty.dask_cluster import local_cluster
-from uncertainty.study_run import study
+from uncertainty.studies import description as study_description
+from uncertainty.studies.dask_cluster import local_cluster
+from uncertainty.studies.run import study
 
 N_WORKERS = 2
 STUDY = {

@@ -28,10 +28,10 @@ import numpy as np
 
 import uncertainty
 from bench import Table
-from uncertainty.parameters import INDEX
-from uncertainty.polish import BoundPolisher
-from uncertainty.scenario import load, preset
-from uncertainty.sensitivity import output_sensitivities
+from uncertainty.model.parameters import INDEX
+from uncertainty.model.scenario import load, preset
+from uncertainty.search.polish import BoundPolisher
+from uncertainty.simulation.sensitivity import output_sensitivities
 
 EXAMPLES = pathlib.Path(__file__).resolve().parent.parent / "examples"
 #: The scenario the acceptance ratio is about, and the ratio.
@@ -74,12 +74,12 @@ def timed_rounds(cases, repeats):
 
     Parameters
     ----------
-    cases : list of (str, uncertainty.scenario.Scenario)
+    cases : list of (str, uncertainty.model.scenario.Scenario)
     repeats : int
 
     Returns
     -------
-    list of (str, uncertainty.result.FuzzyResult, list of float)
+    list of (str, uncertainty.report.result.FuzzyResult, list of float)
         Per scenario, in the order of ``cases``: its name, the result of its
         first analysis and the wall seconds of every analysis.
 

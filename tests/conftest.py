@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from tests import properties
-from uncertainty.parameters import INDEX, paper_vector
+from uncertainty.model.parameters import INDEX, paper_vector
 
 
 @pytest.fixture(scope="session")

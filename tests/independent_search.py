@@ -20,7 +20,7 @@ import threading
 import numpy as np
 from scipy.optimize import minimize
 
-from uncertainty.parameters import INDEX
+from uncertainty.model.parameters import INDEX
 
 OUTPUTS = ("e1", "e2", "e_sum", "xp", "yp")
 POINTS_PER_VARIABLE = 7

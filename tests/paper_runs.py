@@ -5,7 +5,7 @@ from the model as it was before the payload and gravity were added to it (22
 parameters); the test of today's model with ``m_payload = 0`` and ``g = 0``
 computes the same runs with `paper_runs` and compares them with that file.
 
-The runs: the preset ``uncertainty.scenario.preset("paper").simulator()`` (RK4,
+The runs: the preset ``uncertainty.model.scenario.preset("paper").simulator()`` (RK4,
 dt = 1 ms, 2001 instants) for the nominal plant (row 0) and the 16 plants whose
 friction v1 v2 d1 d2 is each at -5 % or +5 % of its paper value (rows 1-16, in
 the order of ``itertools.product((-1, 1), repeat=4)`` over (v1, v2, d1, d2)),
@@ -18,8 +18,8 @@ import pathlib
 
 import numpy as np
 
-from uncertainty.parameters import INDEX, with_values
-from uncertainty.scenario import preset
+from uncertainty.model.parameters import INDEX, with_values
+from uncertainty.model.scenario import preset
 
 FRICTION = ("v1", "v2", "d1", "d2")
 DISPERSION = 0.05

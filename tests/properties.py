@@ -11,7 +11,7 @@ import os
 from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 
-from uncertainty.fuzzy import FuzzyNumber
+from uncertainty.model.fuzzy import FuzzyNumber
 
 QUICK_EXAMPLES = 25
 THOROUGH_EXAMPLES = 200

@@ -4,13 +4,14 @@ import numpy as np
 import pytest
 
 from generated import fivebar
-from uncertainty import adjoint, certify
-from uncertainty.analysis import Study
-from uncertainty.envelope import Envelope, output_gradients
-from uncertainty.parameters import INDEX, PARAMETERS
-from uncertainty.scenario import from_dict
-from uncertainty.sensitivity import output_sensitivities
-from uncertainty.validity import NonFiniteError
+from uncertainty.model.parameters import INDEX, PARAMETERS
+from uncertainty.model.scenario import from_dict
+from uncertainty.model.validity import NonFiniteError
+from uncertainty.search import certify
+from uncertainty.search.analysis import Study
+from uncertainty.search.envelope import Envelope, output_gradients
+from uncertainty.simulation import adjoint
+from uncertainty.simulation.sensitivity import output_sensitivities
 
 NAMES = ["v1", "d2", "m1_1", "m2_2", "r1_2", "l2_1", "I1_1", "xa_2", "m_payload", "g_y"]
 

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 import uncertainty
-from uncertainty.envelope import output_values
-from uncertainty.parameters import INDEX
-from uncertainty.result import FuzzyResult
-from uncertainty.scenario import preset
+from uncertainty.model.parameters import INDEX
+from uncertainty.model.scenario import preset
+from uncertainty.report.result import FuzzyResult
+from uncertainty.search.envelope import output_values
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ import pytest
 
 import uncertainty
 from bench import reference
-from uncertainty.scenario import from_dict, preset
+from uncertainty.model.scenario import from_dict, preset
 
 
 @pytest.fixture(scope="module")
@@ -69,8 +69,8 @@ def test_analyze_refuses_an_unknown_stage():
 
 def test_the_problem_key_reads_settings_written_before_payload_and_fuzzy_shapes():
     from bench.reference import problem_key
-    from uncertainty.parameters import PARAMETERS
-    from uncertainty.scenario import preset
+    from uncertainty.model.parameters import PARAMETERS
+    from uncertainty.model.scenario import preset
 
     now = preset("paper").to_dict()
     before = {**now, "robot": {name: now["robot"][name] for name in PARAMETERS[:22]},

@@ -22,9 +22,11 @@ from importlib import metadata
 import numpy as np
 import pytest
 
-from uncertainty import analysis_cli, cli, plots
-from uncertainty import scenario as scenarios
-from uncertainty.result import FuzzyResult
+from uncertainty.cli import analyze as analysis_cli
+from uncertainty.cli import parser as cli
+from uncertainty.model import scenario as scenarios
+from uncertainty.report import plots
+from uncertainty.report.result import FuzzyResult
 
 SHORT = """[trajectory]
 duration = 0.1

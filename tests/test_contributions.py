@@ -1,4 +1,4 @@
-"""Each fuzzy parameter's share of the envelope width (``uncertainty.contributions``).
+"""Each fuzzy parameter's share of the envelope width (``uncertainty.search.contributions``).
 
 * an analytic identity: for a response linear in the parameters the
   contributions are |g_i| (b_i - a_i) and sum to the width exactly;
@@ -28,11 +28,11 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 import uncertainty  # noqa: E402
-from uncertainty.contributions import first_order_contributions, ranking_table, shares  # noqa: E402
-from uncertainty.envelope import output_values  # noqa: E402
-from uncertainty.parameters import INDEX  # noqa: E402
-from uncertainty.result import FuzzyResult  # noqa: E402
-from uncertainty.scenario import from_dict, preset  # noqa: E402
+from uncertainty.model.parameters import INDEX  # noqa: E402
+from uncertainty.model.scenario import from_dict, preset  # noqa: E402
+from uncertainty.report.result import FuzzyResult  # noqa: E402
+from uncertainty.search.contributions import first_order_contributions, ranking_table, shares  # noqa: E402
+from uncertainty.search.envelope import output_values  # noqa: E402
 
 #: Seconds after a joint-velocity reversal that the ranking test leaves out.
 AFTER_REVERSAL_S = 0.25

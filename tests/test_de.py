@@ -1,4 +1,4 @@
-"""Tests of ``uncertainty.de`` (DE/rand/1/bin on batched objectives), partly against SciPy.
+"""Tests of ``uncertainty.search.de`` (DE/rand/1/bin on batched objectives), partly against SciPy.
 
 The reference is ``scipy.optimize.differential_evolution`` with the same strategy and
 settings (``rand1bin``, ``popsize=10``, ``mutation=0.8``, ``recombination=0.8``,
@@ -29,7 +29,7 @@ import numpy as np
 import pytest
 import scipy.optimize
 
-from uncertainty.de import DEResult, differential_evolution, make_rng
+from uncertainty.search.de import DEResult, differential_evolution, make_rng
 
 N_SEEDS = 15
 SEEDS = tuple(range(N_SEEDS))

@@ -1,4 +1,4 @@
-"""The DE's stall rule (``uncertainty.analysis._global_search``): a level's DE stops after ``stall_generations``
+"""The DE's stall rule (``uncertainty.search.analysis._global_search``): a level's DE stops after ``stall_generations``
 generations in a row that move no bound by more than ``STALL_TOLERANCE`` of its output's peak width, and runs all
 its generations while they keep moving one, however few."""
 
@@ -7,8 +7,8 @@ import types
 import numpy as np
 import pytest
 
-from uncertainty import analysis, de
-from uncertainty.envelope import Envelope
+from uncertainty.search import analysis, de
+from uncertainty.search.envelope import Envelope
 
 N_T = 400
 

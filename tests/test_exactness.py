@@ -24,9 +24,9 @@ import pytest
 from scipy.optimize import minimize
 
 import uncertainty
-import uncertainty.seeds
-from uncertainty.parameters import INDEX
-from uncertainty.scenario import preset
+import uncertainty.search.seeds
+from uncertainty.model.parameters import INDEX
+from uncertainty.model.scenario import preset
 
 pytestmark = pytest.mark.slow
 
@@ -266,7 +266,7 @@ def test_how_many_maxima_are_off_the_corners(analysed):
     scenario, result = analysed
     simulator = scenario.simulator()
     box = result.boxes[0]
-    corner_values = e_sum_at(simulator, scenario.robot, result.uncertain, uncertainty.seeds.corners(box),
+    corner_values = e_sum_at(simulator, scenario.robot, result.uncertain, uncertainty.search.seeds.corners(box),
                              np.arange(len(result.t)))
     bounds = result.bound("e_sum", 0.0)
     peak = np.max(bounds[:, 1] - bounds[:, 0])

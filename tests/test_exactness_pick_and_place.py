@@ -28,7 +28,7 @@ import pytest
 from independent_search import OUTPUTS, bound_misses, search
 
 import uncertainty
-from uncertainty.scenario import load
+from uncertainty.model.scenario import load
 
 pytestmark = pytest.mark.slow
 
@@ -64,7 +64,7 @@ def test_the_grid_beats_no_bound_at_any_instant(searched):
     """The 16,807 grid points, at every one of the 1501 instants, lie within the bounds to TOLERANCE of the peak.
 
     The instants the Nelder-Mead searches do not cover included two that the face grids of few votes
-    (``uncertainty.faces.SPARSE_GRID_SIDE``) made exact: the minima of x_P at t = 0.125 s (in a narrow
+    (``uncertainty.search.faces.SPARSE_GRID_SIDE``) made exact: the minima of x_P at t = 0.125 s (in a narrow
     curved valley of the (v2, d2) face; 1.7e-3 of the peak short before) and of y_P at 0.146 s (1.3e-3).
     """
     result, grid = searched["result"], searched["grid"]

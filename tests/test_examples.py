@@ -18,9 +18,9 @@ from matplotlib.path import Path  # noqa: E402
 from matplotlib.text import Annotation  # noqa: E402
 
 from tests.test_lanes import lane_run  # noqa: E402
-from uncertainty import plots  # noqa: E402
-from uncertainty.parameters import INDEX, with_values  # noqa: E402
-from uncertainty.scenario import from_dict, load, preset  # noqa: E402
+from uncertainty.model.parameters import INDEX, with_values  # noqa: E402
+from uncertainty.model.scenario import from_dict, load, preset  # noqa: E402
+from uncertainty.report import plots  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"

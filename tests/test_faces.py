@@ -5,9 +5,9 @@ a face (as a robot's hunting at rest puts it), against the analytic maxima."""
 import numpy as np
 import pytest
 
-from uncertainty.certify import first_order_gains
-from uncertainty.envelope import Envelope
-from uncertainty.faces import (
+from uncertainty.search.certify import first_order_gains
+from uncertainty.search.envelope import Envelope
+from uncertainty.search.faces import (
     DENSE_VOTES,
     FACE_MIN_VOTES,
     FREE,
@@ -20,7 +20,7 @@ from uncertainty.faces import (
     held_faces,
     search_faces,
 )
-from uncertainty.refine import free_coordinates
+from uncertainty.search.refine import free_coordinates
 
 BOX = np.array([[0.0, 1.0], [10.0, 20.0], [-1.0, 1.0], [5.0, 5.0]])
 
@@ -52,7 +52,7 @@ def test_a_face_grid_holds_the_fixed_coordinates_at_their_ends_and_spans_the_fre
 
 
 class _Certifier:
-    """Gains and gradients, as ``uncertainty.certify.BoundCertifier`` holds them (one output, one level)."""
+    """Gains and gradients, as ``uncertainty.search.certify.BoundCertifier`` holds them (one output, one level)."""
 
     def __init__(self, gains, gradients):
         self.gains, self.gradients = gains, gradients
@@ -126,7 +126,7 @@ class _HuntingStudy:
 
 
 class _HuntingCertifier:
-    """The first-order test of ``uncertainty.certify.BoundCertifier``, from the analytic gradients."""
+    """The first-order test of ``uncertainty.search.certify.BoundCertifier``, from the analytic gradients."""
 
     def __init__(self, study):
         self.study = study

@@ -1,11 +1,11 @@
-"""Tests of ``uncertainty.fuzzy``: fuzzy numbers, membership and alpha-cuts (Eqs. 20-23)."""
+"""Tests of ``uncertainty.model.fuzzy``: fuzzy numbers, membership and alpha-cuts (Eqs. 20-23)."""
 
 import dataclasses
 
 import numpy as np
 import pytest
 
-from uncertainty.fuzzy import FuzzyNumber, alpha_cut_box
+from uncertainty.model.fuzzy import FuzzyNumber, alpha_cut_box
 
 ALPHA_GRID = np.linspace(0.0, 1.0, 101)
 

@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 import uncertainty
-from uncertainty.envelope import output_values
-from uncertainty.fuzzy import FuzzyNumber, alpha_cut_box
-from uncertainty.parameters import INDEX
-from uncertainty.scenario import preset
+from uncertainty.model.fuzzy import FuzzyNumber, alpha_cut_box
+from uncertainty.model.parameters import INDEX
+from uncertainty.model.scenario import preset
+from uncertainty.search.envelope import output_values
 
 ALPHA_LEVELS = (0.0, 0.5, 1.0)
 

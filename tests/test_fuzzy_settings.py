@@ -5,10 +5,10 @@ import json
 import numpy as np
 import pytest
 
-from uncertainty import cli
-from uncertainty import scenario as scenarios
-from uncertainty.fuzzy import FuzzyNumber
-from uncertainty.parameters import INDEX
+from uncertainty.cli import parser as cli
+from uncertainty.model import scenario as scenarios
+from uncertainty.model.fuzzy import FuzzyNumber
+from uncertainty.model.parameters import INDEX
 
 SHAPES = """
 [fuzzy.parameters]

@@ -3,9 +3,10 @@
 import casadi as ca
 import numpy as np
 
-from uncertainty import compiled, kernel_warmup, lanes
-from uncertainty.parameters import INDEX
-from uncertainty.scenario import preset
+from uncertainty.model.parameters import INDEX
+from uncertainty.model.scenario import preset
+from uncertainty.search import kernel_warmup
+from uncertainty.simulation import compiled, lanes
 
 
 def small_function(name):

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from generated import fivebar
-from uncertainty import lanes
-from uncertainty.parameters import INDEX
-from uncertainty.sensitivity import output_sensitivities, sensitivity_function
-from uncertainty.simulate import SimulationSettings, Simulator, _native_rollout
-from uncertainty.trajectory import Circle
+from uncertainty.model.parameters import INDEX
+from uncertainty.model.trajectory import Circle
+from uncertainty.simulation import lanes
+from uncertainty.simulation.sensitivity import output_sensitivities, sensitivity_function
+from uncertainty.simulation.simulate import SimulationSettings, Simulator, _native_rollout
 
 FRICTION = [INDEX[name] for name in ("v1", "v2", "d1", "d2")]
 OTHERS = [INDEX[name] for name in ("m2_1", "m1_2", "l2_1", "r2_2", "I1_1", "xa_2")]

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from uncertainty import lines
-from uncertainty.envelope import Envelope
-from uncertainty.lines import box_edges, refine_segments, segment_lattice
-from uncertainty.refine import least_absolute_steps
+from uncertainty.search import lines
+from uncertainty.search.envelope import Envelope
+from uncertainty.search.lines import box_edges, refine_segments, segment_lattice
+from uncertainty.search.refine import least_absolute_steps
 
 #: Where the synthetic response jumps along x0, in the unit box.
 SWITCH = 0.3141592653589793
@@ -32,7 +32,7 @@ def response(points):
 
 
 class FunctionStudy:
-    """The part of ``uncertainty.analysis.Study`` the segment search uses, on ``function``."""
+    """The part of ``uncertainty.search.analysis.Study`` the segment search uses, on ``function``."""
 
     def __init__(self, box, function=response):
         self.envelope = Envelope(box[None], 2, 3)

@@ -23,14 +23,15 @@ import pytest
 from scipy.optimize import linprog
 
 import uncertainty
-from uncertainty import edge_ranking, lanes
-from uncertainty.certify import BoundCertifier
-from uncertainty.edge_ranking import VertexRanking, search_corners_and_edges
-from uncertainty.envelope import Envelope, output_values
-from uncertainty.parameters import INDEX, PARAMETERS
-from uncertainty.refine import least_absolute_steps
-from uncertainty.scenario import from_dict
-from uncertainty.sensitivity import DIRECTIONS_PER_PASS, output_sensitivities, pass_width, pass_widths
+from uncertainty.model.parameters import INDEX, PARAMETERS
+from uncertainty.model.scenario import from_dict
+from uncertainty.search import edge_ranking
+from uncertainty.search.certify import BoundCertifier
+from uncertainty.search.edge_ranking import VertexRanking, search_corners_and_edges
+from uncertainty.search.envelope import Envelope, output_values
+from uncertainty.search.refine import least_absolute_steps
+from uncertainty.simulation import lanes
+from uncertainty.simulation.sensitivity import DIRECTIONS_PER_PASS, output_sensitivities, pass_width, pass_widths
 
 
 def vertex_enumeration(errors, jacobians, lower, upper):
@@ -254,7 +255,7 @@ def synthetic_raw(points, coefficients):
 
 
 class SyntheticStudy:
-    """What ``search_corners_and_edges`` uses of ``uncertainty.analysis.Study``, on ``synthetic_raw``."""
+    """What ``search_corners_and_edges`` uses of ``uncertainty.search.analysis.Study``, on ``synthetic_raw``."""
 
     outputs = ("e1", "e2")
     adjoint = False  # every gradient from forward-sensitivity runs (``sensitivity_batches``)
@@ -323,7 +324,7 @@ def test_ranked_edges_find_the_supremum_at_a_switching_surface(n_vars):
 
 
 class _HopCertifier:
-    """What ``edge_hops`` uses of ``uncertainty.certify.BoundCertifier``: gains, gradients, scale, refresh."""
+    """What ``edge_hops`` uses of ``uncertainty.search.certify.BoundCertifier``: gains, gradients, scale, refresh."""
 
     def __init__(self, study, gains, gradients):
         self.gains, self.gradients = gains, gradients
@@ -430,7 +431,7 @@ def test_many_parameters_are_sound(name):
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_the_compiled_interval_test_decides_as_numpy(seed):
-    from uncertainty import lines, native_segments
+    from uncertainty.search import lines, native_segments
 
     if not native_segments.available():
         pytest.skip("no C compiler: the numpy test is the one used")

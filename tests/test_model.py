@@ -15,7 +15,7 @@ from derive import kinematics as kin
 from derive.parameters import chain_symbols, payload_symbols
 from generated import fivebar
 from tests.conftest import random_configurations
-from uncertainty.parameters import INDEX
+from uncertainty.model.parameters import INDEX
 
 
 def eq6_matrices(chain, payload=0):

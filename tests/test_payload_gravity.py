@@ -25,9 +25,9 @@ from tests.test_model import (
     payload_terms,
     potential_energy,
 )
-from uncertainty.parameters import INDEX, PARAMETERS, with_values
-from uncertainty.scenario import preset
-from uncertainty.sensitivity import output_sensitivities
+from uncertainty.model.parameters import INDEX, PARAMETERS, with_values
+from uncertainty.model.scenario import preset
+from uncertainty.simulation.sensitivity import output_sensitivities
 
 VERTICAL = {"g_x": 0.0, "g_y": -9.81}
 FRICTION = ("v1", "v2", "d1", "d2")

@@ -1,10 +1,10 @@
-"""``uncertainty.pipeline.ahead``: results in order, the next batch computed while the caller works."""
+"""``uncertainty.search.pipeline.ahead``: results in order, the next batch computed while the caller works."""
 
 import threading
 
 import pytest
 
-from uncertainty.pipeline import ahead
+from uncertainty.search.pipeline import ahead
 
 
 def test_results_come_in_order_and_complete():

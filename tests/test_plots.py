@@ -21,9 +21,10 @@ from matplotlib.colors import to_rgba  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 from generated import fivebar  # noqa: E402
-from uncertainty import cli, plots  # noqa: E402
-from uncertainty.parameters import PARAMETERS, paper_vector  # noqa: E402
-from uncertainty.result import FuzzyResult  # noqa: E402
+from uncertainty.cli import parser as cli  # noqa: E402
+from uncertainty.model.parameters import PARAMETERS, paper_vector  # noqa: E402
+from uncertainty.report import plots
+from uncertainty.report.result import FuzzyResult  # noqa: E402
 
 OUTPUTS = ("e1", "e2", "e_sum", "xp", "yp")
 FRICTION = ("v1", "v2", "d1", "d2")

@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from uncertainty.analysis import fuzzy_parameters
-from uncertainty.fuzzy import alpha_cut_box
-from uncertainty.parameters import INDEX
-from uncertainty.polish import BoundPolisher
-from uncertainty.scenario import preset
-from uncertainty.seeds import corners
+from uncertainty.model.fuzzy import alpha_cut_box
+from uncertainty.model.parameters import INDEX
+from uncertainty.model.scenario import preset
+from uncertainty.search.analysis import fuzzy_parameters
+from uncertainty.search.polish import BoundPolisher
+from uncertainty.search.seeds import corners
 
 #: An instant far from the velocity reversals, where the response is close to
 #: affine in the friction parameters, so that its extremes sit on corners.

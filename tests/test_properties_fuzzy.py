@@ -6,7 +6,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from tests.properties import count_example, fuzzy_numbers, levels
-from uncertainty.fuzzy import FuzzyNumber
+from uncertainty.model.fuzzy import FuzzyNumber
 
 
 @given(fuzzy_numbers(), st.lists(levels, min_size=2, max_size=6))

@@ -15,8 +15,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from tests.properties import costly, count_example
-from uncertainty import cli
-from uncertainty.parameters import PARAMETERS
+from uncertainty.cli import parser as cli
+from uncertainty.model.parameters import PARAMETERS
 
 NAMES = st.one_of(st.sampled_from(PARAMETERS), st.sampled_from(["mass", "V1", "l2", "", " v1 ", "m2_1x"]))
 VALUES = st.one_of(

@@ -12,8 +12,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from tests.properties import count_example
-from uncertainty.scenario import ScenarioError, from_dict
-from uncertainty.validity import PlantError
+from uncertainty.model.scenario import ScenarioError, from_dict
+from uncertainty.model.validity import PlantError
 
 #: Points anywhere around the robot: inside its workspace, near its singularities and far outside.
 coordinate_x = st.floats(min_value=-0.6, max_value=0.6, allow_nan=False)

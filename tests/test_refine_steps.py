@@ -6,10 +6,10 @@ import warnings
 
 import numpy as np
 
-from uncertainty import refine as refine_module
-from uncertainty.certify import first_order_gains
-from uncertainty.envelope import Envelope
-from uncertainty.refine import (
+from uncertainty.search import refine as refine_module
+from uncertainty.search.certify import first_order_gains
+from uncertainty.search.envelope import Envelope
+from uncertainty.search.refine import (
     INITIAL_RADIUS,
     PARALLEL_TANGENTS,
     ZERO_REACH,
@@ -157,7 +157,7 @@ class _RidgeStudy:
 
 
 class _RidgeCertifier:
-    """The first-order test of ``uncertainty.certify.BoundCertifier``, from the analytic gradients."""
+    """The first-order test of ``uncertainty.search.certify.BoundCertifier``, from the analytic gradients."""
 
     def __init__(self, study, box):
         self.study, self.box = study, box

@@ -8,9 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from uncertainty import cli
-from uncertainty import scenario as scenarios
-from uncertainty.fuzzy import FuzzyNumber
+from uncertainty.cli import parser as cli
+from uncertainty.model import scenario as scenarios
+from uncertainty.model.fuzzy import FuzzyNumber
 
 CASES = [
     ("[robot]\nmass = 3.0\n", "robot.mass: unknown key"),
@@ -166,7 +166,7 @@ def test_analyze_refuses_nothing_fuzzy_before_any_work(monkeypatch):
     ({"dispersion": [("v1", 5)]}, r"^fuzzy.dispersion: expected a mapping"),
     ({"fuzzy_parameters": {"mass": FuzzyNumber.triangular(1, 2, 3)}}, r"^fuzzy.parameters.mass: unknown key"),
     ({"fuzzy_parameters": {"m2_1": 5.0}},
-     r"^fuzzy.parameters.m2_1: expected an uncertainty.fuzzy.FuzzyNumber, got float 5.0 \(a dispersion"),
+     r"^fuzzy.parameters.m2_1: expected an uncertainty.model.fuzzy.FuzzyNumber, got float 5.0 \(a dispersion"),
     ({"fuzzy_parameters": {"m2_1": FuzzyNumber.triangular(1.1 * M21, 1.2 * M21, 1.3 * M21)}},
      r"^fuzzy.parameters.m2_1: the robot's \(model's\) value .* lies outside the support .*set robot.m2_1"),
     ({"robot": [1.0, 2.0]}, r"^robot: robot must have shape"),
@@ -289,8 +289,8 @@ def test_a_missing_scenario_file_is_refused(tmp_path):
 
 
 def test_each_kind_is_read_with_what_it_names(tmp_path):
-    from uncertainty.trajectories import Line, Samples, ViaPoints
-    from uncertainty.trajectory import Circle
+    from uncertainty.model.trajectories import Line, Samples, ViaPoints
+    from uncertainty.model.trajectory import Circle
 
     (tmp_path / "path.csv").write_text(SAMPLES_CSV)
     tables = {

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from generated import fivebar
-from uncertainty.parameters import INDEX, with_values
-from uncertainty.simulate import ControllerSettings, SimulationSettings, Simulator
-from uncertainty.trajectory import Circle, TrajectoryError, reference_function
+from uncertainty.model.parameters import INDEX, with_values
+from uncertainty.model.trajectory import Circle, TrajectoryError, reference_function
+from uncertainty.simulation.simulate import ControllerSettings, SimulationSettings, Simulator
 
 FRICTION = ("v1", "v2", "d1", "d2")
 

@@ -24,10 +24,14 @@ import pytest
 import xarray as xr
 
 import uncertainty
-from uncertainty import cli, lanes, study_cases, study_run, xarray_io
-from uncertainty import scenario as scenarios
-from uncertainty import study_description as descriptions
-from uncertainty.study_progress import StudyProgress
+from uncertainty.cli import parser as cli
+from uncertainty.model import scenario as scenarios
+from uncertainty.report import xarray_io
+from uncertainty.simulation import lanes
+from uncertainty.studies import cases as study_cases
+from uncertainty.studies import description as descriptions
+from uncertainty.studies import run as study_run
+from uncertainty.studies.progress import StudyProgress
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
@@ -253,9 +257,12 @@ def _malloc_trim_threshold():
 
 
 def test_the_local_dask_cluster_leaves_glibc_malloc_at_its_defaults():
-    """Dask's nanny sets MALLOC_TRIM_THRESHOLD_ in its workers unless told not to (``uncertainty.dask_cluster``)."""
+    """Dask's nanny sets MALLOC_TRIM_THRESHOLD_ in its workers unless told not to.
+
+    See ``uncertainty.studies.dask_cluster``.
+    """
     distributed = pytest.importorskip("distributed")
-    from uncertainty.dask_cluster import local_cluster
+    from uncertainty.studies.dask_cluster import local_cluster
 
     with local_cluster(1) as cluster, distributed.Client(cluster) as client:
         assert list(client.run(_malloc_trim_threshold).values()) == [os.environ.get("MALLOC_TRIM_THRESHOLD_")]
@@ -345,7 +352,7 @@ def test_a_killed_study_resumes_without_computing_a_finished_case_again(tmp_path
     study_file = write_study(tmp_path, '[sweep]\n"controller.omega_r" = [40, 70, 100]\n'
                                        '"fuzzy.dispersion.v1" = [2, 5]\n')
     out = tmp_path / "out"
-    command = [sys.executable, "-m", "uncertainty.cli", "study", str(study_file), "--out", str(out),
+    command = [sys.executable, "-m", "uncertainty.cli.parser", "study", str(study_file), "--out", str(out),
                "--workers", "1", "--no-case-figures"]
     with open(tmp_path / "first.log", "w") as log:
         process = subprocess.Popen(command, stdout=log, stderr=log, start_new_session=True)
@@ -392,8 +399,9 @@ def test_progress_is_one_log_line_per_case_off_a_terminal(serial):
 BUILD_SCRIPT = """
 import json, os, pathlib, subprocess, sys, time
 ready, go = pathlib.Path(sys.argv[1]), pathlib.Path(sys.argv[2])
-from uncertainty import lanes, simulate
-from uncertainty.scenario import preset
+from uncertainty.simulation import lanes
+from uncertainty.simulation import simulate
+from uncertainty.model.scenario import preset
 compilations = []
 real_run = subprocess.run
 def counting_run(arguments, *args, **kwargs):

@@ -9,8 +9,8 @@ import pytest
 from scipy.interpolate import CubicSpline
 
 from generated import fivebar
-from uncertainty import cli
-from uncertainty.trajectories import (
+from uncertainty.cli import parser as cli
+from uncertainty.model.trajectories import (
     Line,
     Samples,
     SamplesFileError,
@@ -18,8 +18,8 @@ from uncertainty.trajectories import (
     ViaPoints,
     read_samples,
 )
-from uncertainty.trajectory import Circle
-from uncertainty.trajectory_settings import KINDS
+from uncertainty.model.trajectory import Circle
+from uncertainty.model.trajectory_settings import KINDS
 
 START, END = (-0.05, 0.08), (0.05, 0.12)
 VIA_POINTS = [(-0.05, 0.08), (-0.02, 0.12), (0.03, 0.115), (0.05, 0.09), (0.0, 0.07)]
@@ -198,7 +198,7 @@ def test_samples_reproduce_their_samples_and_follow_the_clamped_spline():
 
 
 def test_the_joint_references_of_every_kind_are_the_inverse_kinematics_of_p(paper):
-    from uncertainty.trajectory import reference_function
+    from uncertainty.model.trajectory import reference_function
 
     for trajectory in EXAMPLES.values():
         times = np.linspace(0, 1.5, 31)

@@ -3,7 +3,7 @@
 The geometric verdicts are compared with the generated kinematics
 (``generated.fivebar.forward_kinematics`` is NaN where the loop cannot close,
 ``singularity_measures`` gives the measures), evaluated independently of the
-numpy formulas and the interval arithmetic of ``uncertainty.validity``.
+numpy formulas and the interval arithmetic of ``uncertainty.model.validity``.
 """
 
 import itertools
@@ -13,12 +13,14 @@ import pytest
 
 import uncertainty
 from generated import fivebar
-from uncertainty import cli, lanes, validity
-from uncertainty.parameters import INDEX, PARAMETERS, paper_vector, with_values
-from uncertainty.scenario import ScenarioError, from_dict
-from uncertainty.sensitivity import output_sensitivities
-from uncertainty.simulate import Simulator
-from uncertainty.trajectory import Circle
+from uncertainty.cli import parser as cli
+from uncertainty.model import validity
+from uncertainty.model.parameters import INDEX, PARAMETERS, paper_vector, with_values
+from uncertainty.model.scenario import ScenarioError, from_dict
+from uncertainty.model.trajectory import Circle
+from uncertainty.simulation import lanes
+from uncertainty.simulation.sensitivity import output_sensitivities
+from uncertainty.simulation.simulate import Simulator
 
 MARGIN = 0.1
 GEOMETRY = list(validity.GEOMETRY_INDICES)
@@ -272,7 +274,7 @@ def test_six_lengths_box_near_the_limit_agrees_with_its_corners_and_samples(coar
 
 def test_paper_box_and_one_percent_lengths_pass_in_one_pass(simulator):
     qa, times = simulator.reference[0:2], simulator.stage_times
-    paper = uncertainty.scenario.preset("paper")
+    paper = uncertainty.model.scenario.preset("paper")
     names = paper.uncertain
     nominal = paper.robot[[INDEX[n] for n in names]]
     proof = validity.check_box(names, nominal * 0.95, nominal * 1.05, paper.robot, qa, times, MARGIN)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from uncertainty import workspace
+from uncertainty.model import workspace
 
 
 def test_unreachable_point_names_the_point_and_chain(paper):

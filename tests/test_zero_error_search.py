@@ -6,8 +6,8 @@ import itertools
 import numpy as np
 import pytest
 
-from uncertainty.envelope import Envelope, output_values
-from uncertainty.refine import ZERO_ERROR, chord_settled, refine_zero_errors
+from uncertainty.search.envelope import Envelope, output_values
+from uncertainty.search.refine import ZERO_ERROR, chord_settled, refine_zero_errors
 
 BOX = np.array([[-1.0, 1.0], [-1.0, 1.0]])
 N_T = 4

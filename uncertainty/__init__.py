@@ -3,14 +3,14 @@
 The usual entry points::
 
     import uncertainty
-    scenario = uncertainty.scenario.preset("paper")
+    scenario = uncertainty.model.scenario.preset("paper")
     result = uncertainty.analyze(scenario)
     dataset = uncertainty.study("study.toml", directory="results/study")   # many analyses: xarray
 """
 
-from uncertainty import scenario
-from uncertainty.analysis import analyze
-from uncertainty.result import FuzzyResult
-from uncertainty.study_run import study
+from uncertainty.model import scenario
+from uncertainty.report.result import FuzzyResult
+from uncertainty.search.analysis import analyze
+from uncertainty.studies.run import study
 
 __all__ = ["analyze", "scenario", "study", "FuzzyResult"]

@@ -1,0 +1,74 @@
+"""``fivebar analyze``: the fuzzy analysis of a preset or scenario file, with Figs. 6-9."""
+
+from uncertainty.progress import Progress
+from uncertainty.report import plots, xarray_io
+from uncertainty.report.output import StagedOutput, add_run_arguments, non_negative_int, save_figure, select_scenario
+from uncertainty.search.analysis import analyze
+
+
+def add_parser(commands):
+    """Register the ``analyze`` sub-command."""
+    parser = commands.add_parser(
+        "analyze", help="fuzzy dynamic analysis: envelope.csv, meta.json and Figs. 6-9",
+        description="Fuzzy dynamic analysis (alpha-level optimisation): the bounds of every output at every "
+                    "alpha-level and instant; writes envelope.csv, meta.json, arrays.npz and Figs. 6-9.")
+    add_run_arguments(parser)
+    parser.add_argument("--polish-budget", type=non_negative_int, default=20, metavar="N",
+                        help="at most this many uncertified bounds polished by IPOPT (default 20)")
+    parser.add_argument("--magnification", type=float, default=plots.DEFAULT_MAGNIFICATION,
+                        help="how many times Fig. 9's plane view magnifies the deviation from the reference "
+                             f"(default {plots.DEFAULT_MAGNIFICATION:g}, fixed so that runs compare by eye)")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="no progress line on stderr, even on a terminal")
+    parser.set_defaults(run=run)
+
+
+def summary_table(result):
+    """Peak envelope width per output and alpha-level, simulations and wall time, as text."""
+    peaks = result.peak_envelope()
+    levels = result.alpha_levels
+    lines = ["output  " + "".join(f"alpha={a:<10g}" for a in levels)]
+    for output in result.outputs:
+        lines.append(f"{output:<8}" + "".join(f"{peaks[output][a]:<16.4e}" for a in levels))
+    lines.append(f"simulations: {result.n_simulations}   wall time: {result.wall_s:.1f} s   "
+                 f"bounds certified/polished/improved: {result.counts['certified']}/{result.counts['polished']}/"
+                 f"{result.counts['improved_by_polish']} of {result.counts['bounds']}")
+    return "\n".join(lines)
+
+
+def write_result(result, directory, magnification=None, figures=True):
+    """The contract files of an analysis: ``FuzzyResult.save``, ``envelope.nc`` and the figures its outputs allow.
+
+    ``figures=False`` writes the files without the figures (a study's cases, on request).
+    """
+    result.save(directory)
+    xarray_io.write_netcdf(result.to_xarray(), directory / "envelope.nc")
+    if not figures:
+        return
+    save_figure(result.plot_workspace(), directory / "fig6_workspace.png")
+    save_figure(result.plot_joint_reference(), directory / "fig7_joint_reference.png")
+    if {"e1", "e2"} <= set(result.outputs):
+        save_figure(result.plot_joint_error(), directory / "fig8_joint_error.png")
+    if "e_sum" in result.outputs:
+        save_figure(result.plot_error_sum(), directory / "fig8b_error_sum.png")
+    if {"xp", "yp"} <= set(result.outputs):
+        save_figure(result.plot_end_effector(magnification=magnification), directory / "fig9_end_effector.png")
+    save_figure(result.plot_contributions(), directory / "fig10_contributions.png")
+
+
+def run(args):
+    """Run the analysis; the output directory gets the whole result or nothing."""
+    scenario = select_scenario(args.scenario, args.preset)
+    scenario.require_uncertain()
+    plots.check_magnification(args.magnification)
+    output = StagedOutput(args.out, args.overwrite, inputs=[args.scenario])
+    with Progress(False if args.quiet or args.no_progress else None) as progress, output as staging:
+        result = analyze(scenario, progress=progress, polish_budget=args.polish_budget)
+        with output.writing():
+            write_result(result, staging, args.magnification)
+    if not args.quiet:
+        print("peak envelope width (upper - lower) per output and alpha-level:")
+        print(summary_table(result))
+        print(result.contribution_table())
+        print(f"wrote {args.out}")
+    return 0

@@ -1,0 +1,272 @@
+"""What the sub-commands of ``fivebar`` share: the scenario they run and where they write.
+
+An output directory is written whole or not at all (``StagedOutput``): it is
+checked before any work, the result is written into a staging directory beside
+it, and only a complete result is renamed into place, replacing an old one as
+a whole.  A failure or Ctrl-C leaves the file system as it was.
+"""
+
+import argparse
+import contextlib
+import os
+import pathlib
+import secrets
+import shutil
+import signal
+import threading
+
+from uncertainty.model import scenario as scenario_module
+from uncertainty.report import plots
+
+#: Files by which a directory is recognised as the result of an earlier run
+#: (``analyze`` writes meta.json, ``simulate`` simulation.json); only such a
+#: directory is replaced by ``--overwrite``.
+RESULT_MARKERS = ("meta.json", "simulation.json")
+
+
+class OutputError(Exception):
+    """An output directory that cannot be used or written; the message names it."""
+
+
+def select_scenario(scenario_file=None, preset_name=None):
+    """The scenario of a command line: a TOML file or a preset (``"paper"`` when neither is given).
+
+    Parameters
+    ----------
+    scenario_file : str, optional
+        Path of a scenario TOML file.
+    preset_name : str, optional
+        Name of a preset (``uncertainty.model.scenario.PRESETS``).
+
+    Returns
+    -------
+    uncertainty.model.scenario.Scenario
+
+    Raises
+    ------
+    uncertainty.model.scenario.ScenarioError
+        Both given, a missing or unreadable file, or a bad setting.
+    """
+    if scenario_file and preset_name:
+        raise scenario_module.ScenarioError(f"preset: give either a scenario file ({scenario_file}) or "
+                                            f"--preset {preset_name}, not both")
+    if scenario_file:
+        return scenario_module.load(scenario_file)
+    return scenario_module.preset(preset_name or "paper")
+
+
+def save_figure(figure, path):
+    """Write a figure as PNG (130 dpi) and close it."""
+    figure.savefig(path, dpi=130)
+    plots.plt.close(figure)
+
+
+@contextlib.contextmanager
+def interrupts_deferred():
+    """Hold back Ctrl-C (SIGINT) until the block is done, then raise ``KeyboardInterrupt``.
+
+    For the few renames that put a result in place, which must not stop half-way.
+    Outside the main thread (where no signal handler can be set) the block runs as is.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    received = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if received:
+        if callable(previous) and previous is not signal.default_int_handler:
+            previous(signal.SIGINT, None)
+        elif previous is not signal.SIG_IGN:
+            raise KeyboardInterrupt
+
+
+def _missing_ancestors(path):
+    """The directories to create for ``path`` (outermost first) and the nearest existing ancestor."""
+    missing = []
+    current = path
+    while not os.path.lexists(current):
+        missing.append(current)
+        if current.parent == current:
+            break
+        current = current.parent
+    return missing[::-1], current
+
+
+class StagedOutput:
+    """An output directory, written whole or not at all.
+
+    Creating the object checks the directory (before any work); ``with output
+    as staging:`` creates a staging directory beside it, to be filled by the
+    block.  When the block ends normally the staging directory replaces the
+    output directory (the old one, if any, is renamed aside and deleted); when
+    it raises (any exception, Ctrl-C included) the staging directory and any
+    parent directories created for it are removed and the old directory is
+    left as it was.  Wrap the writing itself in ``output.writing()``, so that
+    a full disk is an ``OutputError`` naming the directory.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The output directory (``--out``).
+    overwrite : bool
+        Replace a directory that holds the result of an earlier run.  Without
+        it only a missing or empty directory is accepted.
+    inputs : sequence of path, optional
+        Input files of the run (e.g. the scenario file), which must not lie in
+        a directory that is to be replaced.
+
+    Raises
+    ------
+    OutputError
+        ``path`` is an existing file, lies under a file, cannot be created,
+        holds files of another run (without ``overwrite``), or holds something
+        that is not a result, the current directory or an input (with it).
+    """
+
+    def __init__(self, path, overwrite=False, inputs=()):
+        self.name = os.fspath(path)
+        target = pathlib.Path(os.path.abspath(path))
+        if target.is_symlink():
+            target = target.resolve()
+        self.target = target
+        self.overwrite = overwrite
+        self.staging = None
+        self._created = []
+        if target.parent == target:
+            raise OutputError(f"{self.name}: is the root of the file system; name a directory to write")
+        if os.path.lexists(target):
+            self._check_existing(inputs)
+        else:
+            self._check_creatable()
+
+    def _check_existing(self, inputs):
+        if not self.target.is_dir():
+            raise OutputError(f"{self.name}: exists and is not a directory; --out names the directory to write")
+        try:
+            entries = sorted(entry.name for entry in self.target.iterdir())
+        except OSError as error:
+            raise OutputError(f"{self.name}: cannot be read: {error.strerror or error}") from None
+        if entries and not self.overwrite:
+            shown = ", ".join(entries[:4]) + (", ..." if len(entries) > 4 else "")
+            raise OutputError(f"{self.name}: holds files of another run ({shown}); use --overwrite to replace "
+                              f"the directory as a whole, or another --out")
+        if entries:
+            if not any(marker in entries for marker in RESULT_MARKERS):
+                raise OutputError(f"{self.name}: holds files that are not a fivebar result (no "
+                                  f"{' or '.join(RESULT_MARKERS)}); not replaced even with --overwrite")
+            protected = [("the current directory", os.getcwd())] + [(f"the input {p}", p) for p in inputs if p]
+            for what, path in protected:
+                path = pathlib.Path(os.path.abspath(path))
+                if path == self.target or self.target in path.parents:
+                    relation = "is" if path == self.target else "holds"
+                    raise OutputError(f"{self.name}: {relation} {what}; not replaced even with --overwrite")
+        if not os.access(self.target.parent, os.W_OK | os.X_OK):
+            raise OutputError(f"{self.name}: cannot be written: no permission to write in {self.target.parent}")
+
+    def _check_creatable(self):
+        _, ancestor = _missing_ancestors(self.target)
+        if not ancestor.is_dir():
+            raise OutputError(f"{self.name}: cannot be created: {ancestor} is not a directory")
+        if not os.access(ancestor, os.W_OK | os.X_OK):
+            raise OutputError(f"{self.name}: cannot be created: no permission to write in {ancestor}")
+
+    def __enter__(self):
+        missing, _ = _missing_ancestors(self.target.parent)
+        try:
+            for directory in missing:
+                directory.mkdir()
+                self._created.append(directory)
+            self.staging = self._new_name("partial")
+            self.staging.mkdir()
+        except OSError as error:
+            self._discard()
+            raise OutputError(f"{self.name}: cannot be created: {error.strerror or error}") from None
+        return self.staging
+
+    def __exit__(self, exc_type, exc, traceback):
+        if exc_type is not None:
+            with interrupts_deferred():
+                self._discard()
+            return False
+        try:
+            with interrupts_deferred():
+                self._commit()
+        except OutputError:
+            self._discard()
+            raise
+        except OSError as error:
+            self._discard()
+            raise OutputError(f"{self.name}: cannot be written: {error.strerror or error}") from None
+        return False
+
+    @contextlib.contextmanager
+    def writing(self):
+        """A block that writes into the staging directory: its ``OSError`` becomes an ``OutputError``."""
+        try:
+            yield
+        except OSError as error:
+            raise OutputError(f"{self.name}: cannot be written: {error.strerror or error}") from None
+
+    def _new_name(self, purpose):
+        """A fresh hidden path beside the target (same file system, so renames are atomic)."""
+        return self.target.parent / f".{self.target.name}.{purpose}-{os.getpid()}-{secrets.token_hex(4)}"
+
+    def _commit(self):
+        if not os.path.lexists(self.target):
+            os.rename(self.staging, self.target)
+            self.staging = None
+            return
+        if not self.target.is_dir():
+            raise OutputError(f"{self.name}: became a file during the run; the result is not written")
+        if not self.overwrite and any(self.target.iterdir()):
+            raise OutputError(f"{self.name}: got files during the run; the result is not written "
+                              f"(use --overwrite to replace them)")
+        aside = self._new_name("old")
+        os.rename(self.target, aside)
+        try:
+            os.rename(self.staging, self.target)
+        except BaseException:
+            os.rename(aside, self.target)
+            raise
+        self.staging = None
+        shutil.rmtree(aside, ignore_errors=True)
+
+    def _discard(self):
+        if self.staging is not None:
+            shutil.rmtree(self.staging, ignore_errors=True)
+            self.staging = None
+        for directory in reversed(self._created):
+            with contextlib.suppress(OSError):
+                directory.rmdir()
+        self._created = []
+
+
+def non_negative_int(text):
+    """``argparse`` type: an integer >= 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def add_run_arguments(parser):
+    """The arguments every sub-command that runs a scenario takes: what to run, where to write, how loud."""
+    parser.add_argument("scenario", nargs="?", metavar="SCENARIO.toml",
+                        help="scenario file: a preset and the settings it changes (see the README); "
+                             "without it, --preset (paper by default)")
+    parser.add_argument("--preset", choices=scenario_module.PRESETS,
+                        help="run a named preset instead of a scenario file (default: paper)")
+    parser.add_argument("--out", required=True, metavar="DIR",
+                        help="output directory; created, or empty, or (with --overwrite) an earlier result. "
+                             "It is written whole or not at all")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace an output directory that holds an earlier result, as a whole")
+    parser.add_argument("--quiet", action="store_true",
+                        help="print nothing on stdout and no progress (errors still go to stderr)")

@@ -1,0 +1,146 @@
+"""IPOPT polish of one bound: max or min of an output at one instant over a box.
+
+The problems are built once per study with CasADi's ``nlpsol('ipopt')`` on the
+compiled RK4 roll-out, with exact gradients by automatic differentiation (the
+Hessian by IPOPT's limited-memory approximation).  Which output and instant is
+chosen by parameters: two selection vectors over the flattened outputs, so one
+solver serves every instant and output.
+
+The absolute values of e_sum = |e1| + |e2| are handled smoothly: a maximum is
+polished on the smooth branch s1 e1 + s2 e2 of the incumbent's signs; a minimum
+by the epigraph min t1 + t2 subject to -t_i <= e_i <= t_i.
+"""
+
+import casadi as ca
+import numpy as np
+
+from generated import fivebar
+from uncertainty.simulation.compiled import compile_function
+
+#: Rows of the roll-out outputs that the polish can select.
+OUTPUT_ROWS = {"e1": 0, "e2": 1, "xp": 2, "yp": 3}
+IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                 "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-9,
+                 "ipopt.acceptable_tol": 1e-7, "ipopt.acceptable_iter": 5, "ipopt.max_iter": 50,
+                 "ipopt.mu_strategy": "adaptive"}
+
+
+def selected_outputs(simulator, base_plant, indices):
+    """The roll-out the polish differentiates: (x, selection) -> selection^T vec(e1, e2, x_P, y_P over time).
+
+    ``x`` are the values of the parameters ``indices`` (the others those of
+    ``base_plant``), ``selection`` (4 n_instants x 2) two weightings of the
+    outputs; its library (with its Jacobian) is what `BoundPolisher` compiles.
+    """
+    indices = list(indices)
+    base_plant = np.asarray(base_plant, dtype=float)
+    variant = str(simulator.variant_rows(base_plant[None], indices)[0])
+    n_steps = simulator.settings.n_steps
+    x = ca.MX.sym("x", len(indices))
+    plant = ca.MX(ca.DM(base_plant))
+    for j, index in enumerate(indices):
+        plant[index] = x[j]
+    _, y = fivebar.rk4_rollout(n_steps, variant)(simulator.initial_state, simulator.reference, plant,
+                                                 simulator.model_parameters, simulator.control_vector,
+                                                 simulator.settings.dt)
+    selection = ca.MX.sym("selection", len(OUTPUT_ROWS) * (n_steps + 1), 2)
+    name = f"polish_outputs_{'' if variant == 'general' else variant + '_'}{n_steps}_{len(indices)}"
+    return ca.Function(name, [x, selection], [ca.mtimes(selection.T, ca.vec(y[0:len(OUTPUT_ROWS), :]))])
+
+
+class BoundPolisher:
+    """IPOPT problems over the uncertain parameters of one simulator.
+
+    Parameters
+    ----------
+    simulator : uncertainty.simulation.simulate.Simulator
+    base_plant : ndarray (n_parameters,)
+        Values of the parameters that are not uncertain.
+    indices : sequence of int
+        Indices of the uncertain parameters (the optimisation variables).
+    """
+
+    def __init__(self, simulator, base_plant, indices):
+        self.indices = list(indices)
+        self.base_plant = np.asarray(base_plant, dtype=float)
+        self.n_instants = simulator.settings.n_steps + 1
+        n_selected = len(OUTPUT_ROWS) * self.n_instants
+        picked = compile_function(selected_outputs(simulator, self.base_plant, self.indices), with_jacobian=True)
+        # IPOPT works in the unit box u in [0, 1]^n (x = lower + u * width) on the
+        # objective divided by the output's envelope width: unscaled, an objective
+        # of 1e-3 rad under IPOPT's first barrier term (mu = 0.1) stays at the
+        # centre of the box for dozens of iterations.
+        n_vars = len(self.indices)
+        u, lower, width = ca.MX.sym("u", n_vars), ca.MX.sym("lower", n_vars), ca.MX.sym("width", n_vars)
+        inverse_scale = ca.MX.sym("inverse_scale")
+        w = ca.MX.sym("w", n_selected, 2)
+        values = picked(lower + u * width, w) * inverse_scale
+        parameters = ca.vertcat(ca.vec(w), lower, width, inverse_scale)
+        self._linear = ca.nlpsol("polish_linear", "ipopt", {"x": u, "p": parameters, "f": -values[0]},
+                                 IPOPT_OPTIONS)
+        t = ca.MX.sym("t", 2)
+        self._epigraph = ca.nlpsol(
+            "polish_epigraph", "ipopt",
+            {"x": ca.vertcat(u, t), "p": parameters, "f": t[0] + t[1],
+             "g": ca.vertcat(t[0] - values[0], t[0] + values[0], t[1] - values[1], t[1] + values[1])},
+            IPOPT_OPTIONS)
+
+    def _selection(self, pairs):
+        """Selection matrix (n_rows * n_instants, 2) from {column: [(row, instant, weight), ...]}."""
+        w = np.zeros((len(OUTPUT_ROWS) * self.n_instants, 2))
+        for column, entries in pairs.items():
+            for row, instant, weight in entries:
+                w[instant * len(OUTPUT_ROWS) + row, column] = weight
+        return w.ravel(order="F")
+
+    def plant(self, x):
+        """The full plant vector for values ``x`` of the uncertain parameters."""
+        plant = self.base_plant.copy()
+        plant[self.indices] = x
+        return plant
+
+    def polish(self, output, direction, instant, box, start, e_start, scale=1.0):
+        """Run IPOPT from ``start``; return the candidate point and IPOPT's status.
+
+        Parameters
+        ----------
+        output : {"e1", "e2", "xp", "yp", "e_sum"}
+        direction : {1, -1}
+            1 for the maximum, -1 for the minimum.
+        instant : int
+        box : ndarray (n_vars, 2)
+        start : ndarray (n_vars,)
+        e_start : ndarray (2,)
+            e1, e2 at ``start`` (for e_sum: the branch of a maximum, the start of the epigraph).
+        scale : float
+            Typical size of the output (its envelope width): IPOPT sees the output divided by it.
+
+        Returns
+        -------
+        (numpy.ndarray, str)
+            The point, clipped to the box against IPOPT's bound relaxation, and the return status.
+        """
+        lbx, ubx = box[:, 0], box[:, 1]
+        width = np.where(ubx > lbx, ubx - lbx, 1.0)
+        start_unit = np.clip((start - lbx) / width, 0.0, 1.0)
+        zero, one = np.zeros(len(start)), np.where(ubx > lbx, 1.0, 0.0)
+        scaling = np.concatenate([lbx, width, [1.0 / scale]])
+        if output == "e_sum" and direction < 0:
+            weights = self._selection({0: [(0, instant, 1.0)], 1: [(1, instant, 1.0)]})
+            solution = self._epigraph(x0=np.concatenate([start_unit, np.abs(e_start) / scale]),
+                                      p=np.concatenate([weights, scaling]),
+                                      lbx=np.concatenate([zero, [0.0, 0.0]]),
+                                      ubx=np.concatenate([one, [np.inf, np.inf]]), lbg=0.0, ubg=np.inf)
+            status = self._epigraph.stats()["return_status"]
+            u = np.asarray(solution["x"]).ravel()[: len(self.indices)]
+        else:
+            if output == "e_sum":
+                signs = np.where(np.asarray(e_start) >= 0, 1.0, -1.0)
+                entries = [(0, instant, signs[0]), (1, instant, signs[1])]
+            else:
+                entries = [(OUTPUT_ROWS[output], instant, 1.0)]
+            weights = self._selection({0: [(row, k, direction * weight) for row, k, weight in entries]})
+            solution = self._linear(x0=start_unit, p=np.concatenate([weights, scaling]), lbx=zero, ubx=one)
+            status = self._linear.stats()["return_status"]
+            u = np.asarray(solution["x"]).ravel()
+        return np.clip(lbx + u * width, lbx, ubx), status

@@ -1,0 +1,389 @@
+"""Closed-loop simulation: the plant under computed torque + PID, single and batched.
+
+``Simulator`` fixes what all runs of a study share (trajectory, model
+parameters, controller, time grid) and runs the RK4 roll-out of
+``generated.fivebar`` for one plant parameter vector or a batch of them, as
+the lane-vectorised native code of ``uncertainty.simulation.lanes`` (several plants per
+SIMD instruction).  Every batch is checked before its runs (the physical
+admissibility of each plant, ``uncertainty.model.validity.check_plants``) and after
+them (no NaN or infinite number, ``uncertainty.model.validity.check_finite``).
+``_native_rollout`` keeps the scalar compiled roll-out of
+``generated.fivebar.rk4_rollout`` for comparisons.
+"""
+
+import math
+import os
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from generated import fivebar
+from uncertainty.model import validity
+from uncertainty.model.parameters import PARAMETERS, as_parameter_vector
+from uncertainty.model.trajectory import sample_reference
+from uncertainty.simulation import lanes
+from uncertainty.simulation.compiled import NativeFunction
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """Computed torque + PID (Eqs. 15-17).
+
+    Parameters
+    ----------
+    omega_r : float
+        Closed-loop pole (rad/s).
+    xi : float
+        Damping of the second-order factor.
+    acceleration_feedforward : bool
+        Add theta_a^d'' to w_c (False: Eq. 17 as printed, the paper preset).
+    """
+
+    omega_r: float = 70.0
+    xi: float = 1.0
+    acceleration_feedforward: bool = False
+
+    def __post_init__(self):
+        for name in ("omega_r", "xi"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                    or value <= 0:
+                raise ValueError(f"controller {name} must be a positive number, got {value!r}")
+        if not isinstance(self.acceleration_feedforward, bool):
+            raise TypeError(f"controller acceleration_feedforward must be true or false, "
+                            f"got {self.acceleration_feedforward!r}")
+
+    def gains(self):
+        """(k_P, k_D, k_I) from omega_r and xi."""
+        return tuple(float(g) for g in np.asarray(fivebar.pid_gains(self.omega_r, self.xi)).ravel())
+
+
+@dataclass(frozen=True)
+class SimulationSettings:
+    """Time grid and numerical choices.
+
+    Parameters
+    ----------
+    duration : float
+        Simulated time (s); a whole multiple of ``dt``.
+    dt : float
+        RK4 step (s); outputs are reported at every step.
+    coulomb_smoothing : float
+        eps of sign(v) ~ tanh(v / eps) (rad/s); 0 for the exact sign.
+    singularity_margin : float
+        Least admissible singularity measure along the reference (a sine).
+    """
+
+    duration: float = 2.0
+    dt: float = 1e-3
+    coulomb_smoothing: float = 0.01
+    singularity_margin: float = 0.1
+
+    def __post_init__(self):
+        for name in ("duration", "dt"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                    or value <= 0:
+                raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
+        n = round(self.duration / self.dt)
+        if abs(n * self.dt - self.duration) > 1e-9 * self.duration:
+            raise ValueError(f"duration {self.duration!r} s is not a whole multiple of dt {self.dt!r} s")
+        if not (isinstance(self.coulomb_smoothing, (int, float)) and math.isfinite(self.coulomb_smoothing)
+                and self.coulomb_smoothing >= 0):
+            raise ValueError(f"coulomb_smoothing must be >= 0, got {self.coulomb_smoothing!r}")
+        if not (isinstance(self.singularity_margin, (int, float)) and 0 <= self.singularity_margin < 1):
+            raise ValueError(f"singularity_margin must be in [0, 1), got {self.singularity_margin!r}")
+
+    @property
+    def n_steps(self):
+        """Number of RK4 steps."""
+        return round(self.duration / self.dt)
+
+    @property
+    def times(self):
+        """The output instants t_k = k dt, k = 0..n_steps."""
+        return np.arange(self.n_steps + 1) * self.dt
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """One closed-loop run; arrays have one row per instant.
+
+    Attributes
+    ----------
+    t : (n,) time (s); qa, dqa : (n, 2) active joints (rad, rad/s);
+    qd, dqd : (n, 2) their references; e : (n, 2) e = qd - qa (rad);
+    tau : (n, 2) active torques (N m); xy : (n, 2) end effector P of the plant (m);
+    xy_reference : (n, 2) the reference path; plant : (n_parameters,) the plant vector.
+    """
+
+    t: np.ndarray
+    qa: np.ndarray
+    dqa: np.ndarray
+    qd: np.ndarray
+    dqd: np.ndarray
+    e: np.ndarray
+    tau: np.ndarray
+    xy: np.ndarray
+    xy_reference: np.ndarray
+    plant: np.ndarray
+
+    CSV_COLUMNS = ("t", "qa1", "qa2", "dqa1", "dqa2", "qd1", "qd2", "e1", "e2", "xp", "yp", "tau1", "tau2")
+
+    def table(self):
+        """The columns of ``CSV_COLUMNS`` as an (n, 13) array."""
+        return np.column_stack([self.t, self.qa, self.dqa, self.qd, self.e, self.xy, self.tau])
+
+    def to_csv(self, path):
+        """Write ``simulation.csv``-style text: a header of ``CSV_COLUMNS``, one row per instant."""
+        np.savetxt(path, self.table(), delimiter=",", header=",".join(self.CSV_COLUMNS), comments="", fmt="%.17g")
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """Many runs sharing one time grid; arrays have shape (n_samples, n_instants, 2)."""
+
+    t: np.ndarray
+    qa: np.ndarray
+    dqa: np.ndarray
+    e: np.ndarray
+    tau: np.ndarray
+    xy: np.ndarray
+    qd: np.ndarray
+    dqd: np.ndarray
+    xy_reference: np.ndarray
+    plants: np.ndarray
+
+    def __len__(self):
+        return self.plants.shape[0]
+
+    def __getitem__(self, i):
+        return SimulationResult(self.t, self.qa[i], self.dqa[i], self.qd, self.dqd, self.e[i], self.tau[i],
+                                self.xy[i], self.xy_reference, self.plants[i])
+
+
+#: Per roll-out variant, the plant parameters its step reads from the model instead (``Simulator.variant_rows``).
+_READ_FROM_MODEL = {name: np.array([parameter not in names for parameter in PARAMETERS])
+                    for name, names in fivebar.VARIANTS.items()}
+
+
+@lru_cache(maxsize=8)
+def _native_rollout(n_steps, variant):
+    """The scalar compiled ``generated.fivebar.rk4_rollout`` of ``variant`` (one plant per call), for comparisons."""
+    return NativeFunction(fivebar.rk4_rollout(n_steps, variant))
+
+
+#: Environment variable that fixes the threads of every `Simulator` built without ``n_threads``
+#: (e.g. 1 in each worker process of a study, whose workers already occupy the cores).
+THREADS_VARIABLE = "FIVEBAR_THREADS"
+
+
+def default_threads():
+    """Threads for batches: ``$FIVEBAR_THREADS`` when set, else the CPUs this process may use."""
+    text = os.environ.get(THREADS_VARIABLE, "").strip()
+    if text:
+        if not text.isdigit() or int(text) < 1:
+            raise ValueError(f"{THREADS_VARIABLE}: expected a positive integer, got {text!r}")
+        return int(text)
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+class Simulator:
+    """The closed loop of one study: trajectory, model (controller) parameters, grid.
+
+    Parameters
+    ----------
+    trajectory : uncertainty.model.trajectory.Trajectory
+        Reference path of P.
+    model_parameters : array_like (n_parameters,)
+        Parameters of the controller's model (the nominal robot); they also
+        give the joint references through the inverse kinematics.
+    controller : ControllerSettings
+    settings : SimulationSettings
+    n_threads : int, optional
+        Threads for batches (default: the usable CPUs).  The compiled roll-out
+        runs outside Python's interpreter lock, `uncertainty.simulation.lanes.WIDTH` plants
+        per call; each run is independent, so the numbers do not depend on the
+        number of threads, the batch or a plant's place in it.
+
+    Raises
+    ------
+    uncertainty.model.trajectory.TrajectoryError
+        When any point of the reference is unreachable, leaves the working
+        mode or comes within the margin of a singularity.
+    """
+
+    def __init__(self, trajectory, model_parameters, controller=None, settings=None, n_threads=None):
+        if n_threads is not None and (isinstance(n_threads, bool) or not isinstance(n_threads, int)
+                                      or n_threads < 1):
+            raise ValueError(f"n_threads must be a positive integer, got {n_threads!r}")
+        self.n_threads = n_threads or default_threads()
+        self.trajectory = trajectory
+        self.model_parameters = as_parameter_vector(model_parameters, "model parameters")
+        self.controller = controller or ControllerSettings()
+        self.settings = settings or SimulationSettings()
+        n = self.settings.n_steps
+        #: The RK4 stage times t_k = k dt / 2, k = 0..2 n_steps, of ``reference``.
+        self.stage_times = np.arange(2 * n + 1) * (self.settings.dt / 2)
+        self.reference, self.xy_reference_stages = sample_reference(
+            trajectory, self.model_parameters, self.stage_times, self.settings.singularity_margin)
+        self.times = self.settings.times
+        k_p, k_d, k_i = self.controller.gains()
+        self.control_vector = np.array([k_p, k_d, k_i, float(self.controller.acceleration_feedforward),
+                                        self.settings.coulomb_smoothing])
+        self.initial_state = np.concatenate([self.reference[0:4, 0], np.zeros(2)])
+        # Inputs shared by every run, laid out once as the compiled code reads them.
+        self._shared = [np.asfortranarray(a, dtype=float) for a in
+                        (self.initial_state, self.reference, self.model_parameters, self.control_vector,
+                         np.array([[self.settings.dt]]))]
+
+    def friction_only(self, plants):
+        """True when every plant equals the model but for friction (the faster, exact roll-out applies)."""
+        return bool(np.all(self.friction_only_rows(plants)))
+
+    def friction_only_rows(self, plants):
+        """Per plant (row of ``plants``), whether it equals the model but for friction."""
+        return self.variant_rows(plants) == "friction"
+
+    def variant_rows(self, plants, indices=()):
+        """Per plant, the cheapest roll-out variant of ``generated.fivebar.VARIANTS`` that runs it exactly.
+
+        A variant runs a plant that equals the model outside the variant's
+        parameters.  With ``indices`` (parameters differentiated with respect
+        to), the variant must also hold those: the others are read from the
+        model, so derivatives with respect to them would be lost.
+
+        Returns
+        -------
+        numpy.ndarray (n_plants,) of str
+        """
+        plants = np.atleast_2d(plants)
+        differs = plants != self.model_parameters
+        differs[:, list(indices)] = True
+        result = np.full(len(plants), "general", dtype=object)
+        for name in reversed(fivebar.VARIANTS):  # cheapest last: it wins
+            result[~np.any(differs[:, _READ_FROM_MODEL[name]], axis=1)] = name
+        return result.astype(str)
+
+    def check_plants(self, plants):
+        """Refuse the first plant that is not physically admissible (``uncertainty.model.validity.check_plants``).
+
+        Signs of every parameter, and where a plant's geometry differs from the
+        model's, the closure of its loop beyond the singularity margin at the
+        reference joint angles of every RK4 stage time.
+
+        Raises
+        ------
+        uncertainty.model.validity.PlantError
+            Naming the plant (its row in the batch), the parameter values at
+            fault and the instant.
+        """
+        validity.check_plants(plants, self.reference[0:2], self.stage_times, self.model_parameters,
+                              self.settings.singularity_margin)
+
+    def run(self, plant=None):
+        """One run; ``plant`` defaults to the model parameters.
+
+        The same code as a batch's (``outputs``), so the same numbers, bit for
+        bit; it fills a whole block of lanes, costing about as much as
+        `uncertainty.simulation.lanes.WIDTH` runs in a batch.
+
+        Raises
+        ------
+        uncertainty.model.validity.PlantError
+            For a plant that is not physically admissible (``check_plants``), or
+            whose roll-out produced a non-finite number (``NonFiniteError``).
+        """
+        plant = self.model_parameters if plant is None else as_parameter_vector(plant, "plant parameters")
+        states, outputs = self.outputs(plant[None])
+        return self._result(plant, states[0], outputs[0])
+
+    def outputs(self, plants, horizons=None):
+        """Raw states and outputs of a batch of runs.
+
+        Parameters
+        ----------
+        plants : array_like (n_samples, n_parameters)
+        horizons : ndarray (n_samples,) of int, optional
+            The last instant each run is needed at: runs are grouped by them
+            into blocks of `uncertainty.simulation.lanes.WIDTH` (``lanes.horizon_blocks``)
+            and a block stops at its latest; states and outputs after it are
+            NaN, up to it those of a whole run bit for bit.  Default: every run
+            goes to the end.
+
+        Returns
+        -------
+        (numpy.ndarray, numpy.ndarray)
+            States (n_samples, n_instants, 6) of ``generated.fivebar.STATE`` and
+            outputs (n_samples, n_instants, 6) of ``generated.fivebar.OUTPUTS``.
+            Each run is independent of the others in its batch: each plant
+            runs the cheapest roll-out variant that takes it (``variant_rows``:
+            friction-only, payload and friction, or general), in blocks of
+            `uncertainty.simulation.lanes.WIDTH` spread over ``n_threads`` threads.
+
+        Raises
+        ------
+        uncertainty.model.validity.PlantError
+            Before any run, for the first plant that is not physically
+            admissible (``check_plants``).
+        uncertainty.model.validity.NonFiniteError
+            After the runs, for the first plant whose states or outputs hold a
+            NaN or an infinite number, naming it and the first such instant.
+        """
+        plants = np.ascontiguousarray(np.atleast_2d(np.asarray(plants, dtype=float)))
+        if plants.ndim != 2 or plants.shape[1] != len(PARAMETERS):
+            raise ValueError(f"plants must have shape (n_samples, {len(PARAMETERS)}), got {plants.shape}")
+        self.check_plants(plants)
+        n_samples, n_instants = plants.shape[0], self.settings.n_steps + 1
+        # The kernels write each time series contiguously; the arrays returned are views of them.
+        states = np.empty((n_samples, 6, n_instants))
+        outputs = np.empty((n_samples, 6, n_instants))
+        variants = self.variant_rows(plants)
+        x0, r, p_model, s, dt = self._shared
+        if horizons is not None:
+            horizons = np.minimum(np.asarray(horizons, dtype=np.int64), n_instants - 1)
+            if horizons.shape != (n_samples,) or np.any(horizons < 0):
+                raise ValueError(f"horizons must be {n_samples} non-negative instants, got {horizons!r}")
+        calls, partial = [], []
+        for variant, rows in lanes.variant_groups(variants):
+            kernel = lanes.rollout_kernel(variant)  # loaded (or built) before the threads start
+            if horizons is None:
+                calls += kernel.blocks(rows, x0, r, plants, p_model, s, dt, None, states, outputs)
+                continue
+            for block, steps in lanes.horizon_blocks(rows, horizons):
+                arrays = (np.ascontiguousarray(plants[block]), np.empty((len(block), 6, steps + 1)),
+                          np.empty((len(block), 6, steps + 1)))
+                calls += kernel.blocks(np.arange(len(block)), x0, np.asfortranarray(r[:, :2 * steps + 1]), arrays[0],
+                                       p_model, s, dt, None, arrays[1], arrays[2])
+                partial.append((block, steps, arrays))
+        lanes.run_blocks(calls, self.n_threads)
+        for block, steps, (_, block_states, block_outputs) in partial:
+            states[block, :, :steps + 1], outputs[block, :, :steps + 1] = block_states, block_outputs
+            states[block, :, steps + 1:] = outputs[block, :, steps + 1:] = np.nan
+        if horizons is None:
+            validity.check_finite(plants, self.times, self.model_parameters,
+                                  ((fivebar.STATE, states), (fivebar.OUTPUTS, outputs)),
+                                  joint_angles=lambda i: states[i, 0:2], margin=self.settings.singularity_margin)
+        for block, steps, (_, block_states, block_outputs) in partial:
+            validity.check_finite_rows(plants, block, self.times[:steps + 1], self.model_parameters,
+                                       ((fivebar.STATE, block_states), (fivebar.OUTPUTS, block_outputs)),
+                                       joint_angles=lambda i, x=block_states: x[i, 0:2],
+                                       margin=self.settings.singularity_margin)
+        return states.transpose(0, 2, 1), outputs.transpose(0, 2, 1)
+
+    def run_batch(self, plants):
+        """Runs for every row of ``plants`` (n_samples x n_parameters); checked as in ``outputs``."""
+        plants = np.atleast_2d(np.asarray(plants, dtype=float))
+        states, outputs = self.outputs(plants)
+        return BatchResult(self.times, states[:, :, 0:2], states[:, :, 2:4], outputs[:, :, 0:2],
+                           outputs[:, :, 4:6], outputs[:, :, 2:4], self.reference[0:2, ::2].T,
+                           self.reference[2:4, ::2].T, self.xy_reference_stages[:, ::2].T, plants.copy())
+
+    def _result(self, plant, x, y):
+        return SimulationResult(self.times, x[:, 0:2], x[:, 2:4], self.reference[0:2, ::2].T,
+                                self.reference[2:4, ::2].T, y[:, 0:2], y[:, 4:6], y[:, 2:4],
+                                self.xy_reference_stages[:, ::2].T, plant.copy())
