@@ -29,6 +29,7 @@ from bench.reference import load_or_build as load_reference
 from uncertainty.model.parameters import INDEX
 from uncertainty.model.scenario import from_dict
 from uncertainty.search.analysis import STAGES
+from uncertainty.simulation.simulate import Simulator
 
 #: (label, [analysis] changes, stages) of every row, the default analysis first.
 VARIANTS = (
@@ -59,11 +60,12 @@ import pathlib, re, sys
 import numpy as np
 import uncertainty
 from uncertainty.model.scenario import preset
+from uncertainty.simulation.simulate import Simulator
 scenario = preset("paper")
 if sys.argv[1] == "analyze":
     uncertainty.analyze(scenario, progress=False)
 else:
-    scenario.simulator().outputs(np.asarray(scenario.robot, dtype=float)[None])
+    Simulator.from_scenario(scenario).outputs(np.asarray(scenario.robot, dtype=float)[None])
 print(re.search(r"VmHWM:\\s*(\\d+) kB", pathlib.Path("/proc/self/status").read_text()).group(1))
 """
 
@@ -128,7 +130,7 @@ def perturbations(result):
     signs = rng.choice([-1.0, 1.0], (N_PERTURBATIONS, len(point)))
     box = result.boxes[a]
     points = np.clip(point * (1 + signs * sizes[:, None]), box[:, 0], box[:, 1])
-    values = e_sum_at(scenario.simulator(), scenario.robot, result.uncertain, points, k)
+    values = e_sum_at(Simulator.from_scenario(scenario), scenario.robot, result.uncertain, points, k)
     bounds = result.bound("e_sum", 0.0)
     peak = np.max(bounds[:, 1] - bounds[:, 0])
     excess = (values - bounds[k, 1]) / peak
@@ -152,7 +154,7 @@ def switch_along_v1(dt):
         The v1 of the switch and the size of the jump there, relative to e_sum's range on the scan.
     """
     scenario = scenario_with(trajectory={"dt": dt})
-    simulator = scenario.simulator()
+    simulator = Simulator.from_scenario(scenario)
     names = scenario.uncertain
     k = round(SWITCH_INSTANT_S / dt)
     lower = np.array([scenario.robot[INDEX[name]] * (1 - scenario.dispersion[name] / 100) for name in names])

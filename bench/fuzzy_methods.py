@@ -52,6 +52,7 @@ from uncertainty.search import de
 from uncertainty.search.analysis import fuzzy_parameters
 from uncertainty.search.envelope import output_values
 from uncertainty.search.seeds import corners
+from uncertainty.simulation.simulate import Simulator
 
 SEED = 20261213
 #: Instants (s) at which the paper's protocol (a) is run for e_sum: the early peak
@@ -85,7 +86,7 @@ class Problem:
 
     def __init__(self, reference):
         self.scenario = preset("paper")
-        self.simulator = self.scenario.simulator()
+        self.simulator = Simulator.from_scenario(self.scenario)
         self.outputs = tuple(self.scenario.analysis.outputs)
         self.alpha_levels = np.asarray(self.scenario.alpha_levels, dtype=float)
         self.numbers = fuzzy_parameters(self.scenario)

@@ -62,8 +62,9 @@ from uncertainty.search.kernel_warmup import warm_kernels
 from uncertainty.model.parameters import INDEX
 from uncertainty.search.polish import BoundPolisher
 from uncertainty.model.scenario import preset
+from uncertainty.simulation.simulate import Simulator
 scenario = preset("paper") if sys.argv[1] == "paper" else many(sys.argv[1])
-simulator = scenario.simulator()
+simulator = Simulator.from_scenario(scenario)
 indices = [INDEX[name] for name in scenario.uncertain]
 start = time.perf_counter()
 warm_kernels(simulator, scenario.robot, indices, polish=True)

@@ -71,6 +71,7 @@ from uncertainty.model.parameters import INDEX, PARAMETERS
 from uncertainty.model.scenario import describe_fuzzy_number, preset
 from uncertainty.report.result import versions
 from uncertainty.search.analysis import fuzzy_parameters
+from uncertainty.simulation.simulate import Simulator
 
 PATH = pathlib.Path(__file__).with_name("reference_envelope.npz")
 COMMAND = "python -m bench.reference"
@@ -166,7 +167,7 @@ class Search:
 
     def __init__(self, scenario):
         self.scenario = scenario
-        self.simulator = scenario.simulator()
+        self.simulator = Simulator.from_scenario(scenario)
         self.alpha_levels = np.asarray(scenario.alpha_levels, dtype=float)
         numbers = fuzzy_parameters(scenario)
         self.boxes = np.array([alpha_cut_box(numbers, level) for level in self.alpha_levels])
@@ -474,7 +475,7 @@ def fingerprint_plants(scenario):
 
 def fingerprint(scenario):
     """Raw outputs (3, n, 6) of `fingerprint_plants` at every `FINGERPRINT_STRIDE`-th instant."""
-    _, raw = scenario.simulator().outputs(fingerprint_plants(scenario))
+    _, raw = Simulator.from_scenario(scenario).outputs(fingerprint_plants(scenario))
     return raw[:, ::FINGERPRINT_STRIDE]
 
 

@@ -62,6 +62,7 @@ from uncertainty.model.parameters import INDEX, PARAMETERS
 from uncertainty.model.scenario import from_dict
 from uncertainty.report.result import versions
 from uncertainty.search.envelope import Envelope, output_values
+from uncertainty.simulation.simulate import Simulator
 
 COMMAND = "python -m bench.reference_many"
 DIRECTORY = pathlib.Path(__file__).parent
@@ -145,7 +146,7 @@ def fingerprint(scenario_):
     -------
     numpy.ndarray (3, 4, len(FINGERPRINT_INSTANTS_S))
     """
-    simulator = scenario_.simulator()
+    simulator = Simulator.from_scenario(scenario_)
     indices = [INDEX[name] for name in scenario_.uncertain]
     box = alpha_cut_box(list(scenario_.fuzzy_numbers().values()), 0.0)
     plants = np.tile(scenario_.robot, (3, 1))
@@ -182,7 +183,7 @@ class Search:
 
     def __init__(self, scenario_):
         self.scenario = scenario_
-        self.simulator = scenario_.simulator()
+        self.simulator = Simulator.from_scenario(scenario_)
         self.outputs = tuple(scenario_.analysis.outputs)
         self.alpha_levels = np.asarray(scenario_.alpha_levels, dtype=float)
         numbers = list(scenario_.fuzzy_numbers().values())

@@ -39,11 +39,12 @@ from scipy.integrate import solve_ivp
 from bench import Table, best_of
 from generated import fivebar
 from uncertainty.model.parameters import INDEX, paper_vector
+from uncertainty.model.settings import SimulationSettings
 from uncertainty.model.trajectory import Circle, reference_function
 from uncertainty.simulation import lanes
 from uncertainty.simulation.compiled import compile_function
 from uncertainty.simulation.sensitivity import output_sensitivities, sensitivity_function
-from uncertainty.simulation.simulate import SimulationSettings, Simulator, _native_rollout
+from uncertainty.simulation.simulate import Simulator, _native_rollout
 
 N_TRAJECTORIES = 64
 REPEATS = 10

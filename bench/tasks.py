@@ -32,6 +32,7 @@ from uncertainty.model.parameters import INDEX
 from uncertainty.model.scenario import load, preset
 from uncertainty.search.polish import BoundPolisher
 from uncertainty.simulation.sensitivity import output_sensitivities
+from uncertainty.simulation.simulate import Simulator
 
 EXAMPLES = pathlib.Path(__file__).resolve().parent.parent / "examples"
 #: The scenario the acceptance ratio is about, and the ratio.
@@ -54,7 +55,7 @@ def scenarios():
 def warm_up(scenario):
     """Load (or build) the kernels and the IPOPT polish an analysis of ``scenario`` runs, so that no timing
     includes a build."""
-    simulator = scenario.simulator()
+    simulator = Simulator.from_scenario(scenario)
     names = scenario.uncertain
     indices = [INDEX[name] for name in names]
     plants = np.tile(scenario.robot, (len(names) + 1, 1))

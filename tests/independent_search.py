@@ -21,6 +21,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from uncertainty.model.parameters import INDEX
+from uncertainty.simulation.simulate import Simulator
 
 OUTPUTS = ("e1", "e2", "e_sum", "xp", "yp")
 POINTS_PER_VARIABLE = 7
@@ -39,7 +40,7 @@ class Problem:
 
     def __init__(self, scenario):
         self.scenario = scenario
-        self.simulator = scenario.simulator()
+        self.simulator = Simulator.from_scenario(scenario)
         numbers = scenario.fuzzy_numbers()
         self.names = tuple(numbers)
         self.box = np.array([numbers[name].support for name in self.names])

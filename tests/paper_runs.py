@@ -5,7 +5,7 @@ from the model as it was before the payload and gravity were added to it (22
 parameters); the test of today's model with ``m_payload = 0`` and ``g = 0``
 computes the same runs with `paper_runs` and compares them with that file.
 
-The runs: the preset ``uncertainty.model.scenario.preset("paper").simulator()`` (RK4,
+The runs: the preset ``uncertainty.model.scenario.Simulator.from_scenario(preset("paper"))`` (RK4,
 dt = 1 ms, 2001 instants) for the nominal plant (row 0) and the 16 plants whose
 friction v1 v2 d1 d2 is each at -5 % or +5 % of its paper value (rows 1-16, in
 the order of ``itertools.product((-1, 1), repeat=4)`` over (v1, v2, d1, d2)),
@@ -20,6 +20,7 @@ import numpy as np
 
 from uncertainty.model.parameters import INDEX, with_values
 from uncertainty.model.scenario import preset
+from uncertainty.simulation.simulate import Simulator
 
 FRICTION = ("v1", "v2", "d1", "d2")
 DISPERSION = 0.05
@@ -40,7 +41,7 @@ def paper_runs():
         ``signs`` (17, 4), ``plants`` (17, n_parameters), ``t`` (2001,),
         ``e`` (17, 2, 2001) rad and ``xy`` (17, 2, 2001) m.
     """
-    simulator = preset("paper").simulator()
+    simulator = Simulator.from_scenario(preset("paper"))
     base = simulator.model_parameters
     signs = corner_signs()
     plants = np.array([with_values(base, {name: base[INDEX[name]] * (1 + DISPERSION * sign)

@@ -12,6 +12,7 @@ from uncertainty.search.analysis import Study
 from uncertainty.search.envelope import Envelope, output_gradients
 from uncertainty.simulation import adjoint
 from uncertainty.simulation.sensitivity import output_sensitivities
+from uncertainty.simulation.simulate import Simulator
 
 NAMES = ["v1", "d2", "m1_1", "m2_2", "r1_2", "l2_1", "I1_1", "xa_2", "m_payload", "g_y"]
 
@@ -23,7 +24,7 @@ def scenario():
 
 @pytest.fixture(scope="module")
 def simulator(scenario):
-    return scenario.simulator()
+    return Simulator.from_scenario(scenario)
 
 
 def random_plants(scenario, n, rng):
@@ -124,7 +125,7 @@ def test_study_gradients_by_adjoint_equal_forward_runs(scenario, monkeypatch):
     names = NAMES[:6]
     indices = [INDEX[name] for name in names]
     assert adjoint.preferred(indices)
-    simulator = scenario.simulator()
+    simulator = Simulator.from_scenario(scenario)
     box = np.column_stack([scenario.robot[indices] * 0.97, scenario.robot[indices] * 1.03])
     n_instants = simulator.settings.n_steps + 1
     outputs = ("e1", "e2", "e_sum", "xp", "yp")
@@ -184,7 +185,7 @@ def test_sweeps_from_kept_runs_equal_those_that_run_again(scenario):
     """``gradients_from_runs`` and a study's kept runs: the numbers of sweeps that roll out again, bit for bit."""
     names = ["v1", "v2", "d1", "d2", "m_payload"]
     indices = [INDEX[name] for name in names]
-    simulator = scenario.simulator()
+    simulator = Simulator.from_scenario(scenario)
     rng = np.random.default_rng(28)
     plants = np.tile(scenario.robot, (13, 1))
     plants[:, indices] *= 1.0 + 0.05 * (2.0 * rng.random((13, len(indices))) - 1.0)
@@ -224,7 +225,7 @@ def test_sweeps_from_kept_runs_equal_those_that_run_again(scenario):
 
 def test_swept_points_are_those_needing_few_sweeps(scenario):
     indices = [INDEX[name] for name in NAMES[:6]]  # two passes: points of up to 4 sweeps swept
-    simulator = scenario.simulator()
+    simulator = Simulator.from_scenario(scenario)
     box = np.column_stack([scenario.robot[indices] * 0.97, scenario.robot[indices] * 1.03])
     study = Study(scenario, simulator, Envelope(box[None], 5, simulator.settings.n_steps + 1), indices)
     points = np.array([box[:, 0], box[:, 1], np.mean(box, axis=1)])

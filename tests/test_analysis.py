@@ -16,6 +16,7 @@ from uncertainty.model.parameters import INDEX
 from uncertainty.model.scenario import preset
 from uncertainty.report.result import FuzzyResult
 from uncertainty.search.envelope import output_values
+from uncertainty.simulation.simulate import Simulator
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +39,7 @@ def test_bounds_are_nested_across_alpha_levels(result):
 
 
 def test_alpha_one_is_the_crisp_nominal_simulation(result, scenario):
-    nominal = scenario.simulator().run()
+    nominal = Simulator.from_scenario(scenario).run()
     raw = np.column_stack([nominal.e, nominal.xy, nominal.tau])
     expected = output_values(raw, result.outputs)
     np.testing.assert_allclose(result.bounds[:, 2, :, 0], expected, rtol=0, atol=1e-12)
@@ -51,7 +52,7 @@ def test_no_random_point_of_the_box_falls_outside(result, scenario):
     points = box[:, 0] + rng.random((512, len(box))) * (box[:, 1] - box[:, 0])
     plants = np.tile(scenario.robot, (512, 1))
     plants[:, [INDEX[name] for name in result.uncertain]] = points
-    _, raw = scenario.simulator().outputs(plants)
+    _, raw = Simulator.from_scenario(scenario).outputs(plants)
     values = output_values(raw, result.outputs)
     lower, upper = result.bounds[:, 0, :, 0], result.bounds[:, 0, :, 1]
     assert np.max(lower[None] - values) <= 1e-9
@@ -60,7 +61,7 @@ def test_no_random_point_of_the_box_falls_outside(result, scenario):
 
 def test_bounds_are_attained_by_their_arguments(result, scenario):
     rng = np.random.default_rng(3)
-    simulator = scenario.simulator()
+    simulator = Simulator.from_scenario(scenario)
     for _ in range(5):
         o, a, k, side = rng.integers(len(result.outputs)), rng.integers(2), rng.integers(2001), rng.integers(2)
         plant = scenario.robot.copy()
@@ -120,7 +121,7 @@ def test_a_crisp_level_alone_is_the_nominal_run():
     base = preset("paper")
     crisp = dataclasses.replace(base, alpha_levels=(1.0,))
     result = uncertainty.analyze(crisp, progress=False)
-    nominal = crisp.simulator().run()
+    nominal = Simulator.from_scenario(crisp).run()
     expected = output_values(np.column_stack([nominal.e, nominal.xy, nominal.tau]), result.outputs)
     assert result.bounds.shape == (len(result.outputs), 1, len(result.t), 2)
     np.testing.assert_array_equal(result.bounds[:, 0, :, 0], expected)

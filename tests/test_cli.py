@@ -27,6 +27,7 @@ from uncertainty.cli import parser as cli
 from uncertainty.model import scenario as scenarios
 from uncertainty.report import plots
 from uncertainty.report.result import FuzzyResult
+from uncertainty.simulation.simulate import Simulator
 
 SHORT = """[trajectory]
 duration = 0.1
@@ -86,7 +87,7 @@ def no_work(monkeypatch):
         raise AssertionError("work started before the refusal")
 
     monkeypatch.setattr(analysis_cli, "analyze", refuse)
-    monkeypatch.setattr(scenarios.Scenario, "simulator", refuse)
+    monkeypatch.setattr(Simulator, "from_scenario", refuse)
     return calls
 
 

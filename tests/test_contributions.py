@@ -30,9 +30,11 @@ import pytest  # noqa: E402
 import uncertainty  # noqa: E402
 from uncertainty.model.parameters import INDEX  # noqa: E402
 from uncertainty.model.scenario import from_dict, preset  # noqa: E402
+from uncertainty.report.contribution_table import ranking_table, shares
 from uncertainty.report.result import FuzzyResult  # noqa: E402
-from uncertainty.search.contributions import first_order_contributions, ranking_table, shares  # noqa: E402
+from uncertainty.search.contributions import first_order_contributions  # noqa: E402
 from uncertainty.search.envelope import output_values  # noqa: E402
+from uncertainty.simulation.simulate import Simulator
 
 #: Seconds after a joint-velocity reversal that the ranking test leaves out.
 AFTER_REVERSAL_S = 0.25
@@ -139,7 +141,7 @@ def paper():
 
 def _one_at_a_time_widths(scenario, result, points=257):
     """(n_outputs, n_instants, n_uncertain): the envelope width at alpha = 0 with one parameter fuzzy at a time."""
-    simulator = scenario.simulator()
+    simulator = Simulator.from_scenario(scenario)
     box = result.boxes[result.alpha_levels.index(0.0)]
     widths = np.empty((len(result.outputs), len(result.t), len(result.uncertain)))
     for j, name in enumerate(result.uncertain):
@@ -152,7 +154,7 @@ def _one_at_a_time_widths(scenario, result, points=257):
 
 def _smooth_instants(scenario, width, count=10):
     """``count`` instants evenly spread where the width is >= 0.1 of its peak, not just after a reversal."""
-    simulator = scenario.simulator()
+    simulator = Simulator.from_scenario(scenario)
     dqd = simulator.reference[2:4, ::2]
     allowed = width >= 0.1 * width.max()
     after = round(AFTER_REVERSAL_S / scenario.simulation.dt)

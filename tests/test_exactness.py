@@ -27,6 +27,7 @@ import uncertainty
 import uncertainty.search.seeds
 from uncertainty.model.parameters import INDEX
 from uncertainty.model.scenario import preset
+from uncertainty.simulation.simulate import Simulator
 
 pytestmark = pytest.mark.slow
 
@@ -165,7 +166,7 @@ def largest_apart(score, excluded, n, separation):
 def independent():
     """The independent search over the alpha = 0 box: instants, bounds (5, n_instants_checked, 2), peaks."""
     scenario = preset("paper")
-    simulator = scenario.simulator()
+    simulator = Simulator.from_scenario(scenario)
     names = scenario.uncertain
     widths = [scenario.robot[INDEX[n]] * scenario.dispersion[n] / 100 for n in names]
     box = np.array([[scenario.robot[INDEX[n]] - w, scenario.robot[INDEX[n]] + w] for n, w in zip(names, widths)])
@@ -264,7 +265,7 @@ def test_bounds_match_an_independent_search(independent, analysed):
 
 def test_how_many_maxima_are_off_the_corners(analysed):
     scenario, result = analysed
-    simulator = scenario.simulator()
+    simulator = Simulator.from_scenario(scenario)
     box = result.boxes[0]
     corner_values = e_sum_at(simulator, scenario.robot, result.uncertain, uncertainty.search.seeds.corners(box),
                              np.arange(len(result.t)))
@@ -282,7 +283,7 @@ def test_full_preset_is_sound_nested_and_nominal(analysed):
     rng = np.random.default_rng(24680)  # not the analysis seed
     box = result.boxes[0]
     points = box[:, 0] + rng.random((512, len(box))) * (box[:, 1] - box[:, 0])
-    values = np.stack([e_sum_at(scenario.simulator(), scenario.robot, result.uncertain, points,
+    values = np.stack([e_sum_at(Simulator.from_scenario(scenario), scenario.robot, result.uncertain, points,
                                 np.arange(len(result.t)))])[0]
     bounds = result.bound("e_sum", 0.0)
     assert np.max(bounds[None, :, 0] - values) <= 1e-9
@@ -303,7 +304,7 @@ HARD_INSTANTS_S = (0.278, 0.947, 0.948, 0.949)
 
 def test_e_sum_maxima_at_the_known_hard_instants(analysed):
     scenario, result = analysed
-    simulator = scenario.simulator()
+    simulator = Simulator.from_scenario(scenario)
     names = result.uncertain
     box = result.boxes[0]
     instants = [round(t / scenario.simulation.dt) for t in HARD_INSTANTS_S]

@@ -21,6 +21,7 @@ from tests.test_lanes import lane_run  # noqa: E402
 from uncertainty.model.parameters import INDEX, with_values  # noqa: E402
 from uncertainty.model.scenario import from_dict, load, preset  # noqa: E402
 from uncertainty.report import plots  # noqa: E402
+from uncertainty.simulation.simulate import Simulator
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
@@ -37,7 +38,7 @@ def test_the_examples_are_there():
 def test_every_example_loads_and_has_something_fuzzy(path):
     scenario = load(path)
     assert scenario.require_uncertain()
-    scenario.simulator()  # the path is checked point by point against the workspace here
+    Simulator.from_scenario(scenario)  # the path is checked point by point against the workspace here
     assert path.read_text().startswith("#"), f"{path.name}: starts with a comment header saying what it is"
 
 
@@ -100,12 +101,12 @@ def test_gravity_is_compensated_exactly_on_the_vertical_example():
     """
     vertical = feedforward(load(EXAMPLES / "vertical_via_points.toml"))
     horizontal = feedforward(vertical, {"g_y": 0.0})
-    simulator = vertical.simulator()
+    simulator = Simulator.from_scenario(vertical)
     nominal = simulator.model_parameters[None]
     assert simulator.friction_only(nominal)
     error = simulator.run().e
     _, general = lane_run(simulator, nominal, "general")
-    flat = horizontal.simulator().run().e
+    flat = Simulator.from_scenario(horizontal).run().e
     print(f"\nmax |e| with gravity, feed-forward on: {np.abs(error).max():.3e} rad (friction-only roll-out), "
           f"{np.abs(general[0, :, 0:2]).max():.3e} rad (general); without gravity {np.abs(flat).max():.3e} rad")
     np.testing.assert_array_equal(error, flat)
@@ -116,7 +117,7 @@ def test_gravity_is_compensated_exactly_on_the_vertical_example():
     peaks = []
     for dt in (1e-3, 5e-4, 2.5e-4):
         refined = dataclasses.replace(vertical, simulation=dataclasses.replace(vertical.simulation, dt=dt))
-        peaks.append(np.abs(refined.simulator().run().e).max())
+        peaks.append(np.abs(Simulator.from_scenario(refined).run().e).max())
     print("max |e| at dt = 1, 0.5, 0.25 ms: " + ", ".join(f"{peak:.3e}" for peak in peaks) + " rad")
     assert peaks[1] == np.abs(error).max()
     for coarse, fine in zip(peaks, peaks[1:]):
@@ -127,9 +128,9 @@ def test_without_feedforward_the_vertical_example_needs_no_gravity_model_error()
     """Plant = model, no feed-forward: the nominal error does not depend on gravity (e'' = qd'' - w)."""
     vertical = load(EXAMPLES / "vertical_via_points.toml")
     horizontal = dataclasses.replace(vertical, robot=with_values(vertical.robot, {"g_y": 0.0}))
-    simulator = vertical.simulator()
+    simulator = Simulator.from_scenario(vertical)
     _, upright = lane_run(simulator, simulator.model_parameters[None], "general")
-    flat = horizontal.simulator().run().e
+    flat = Simulator.from_scenario(horizontal).run().e
     assert np.abs(flat).max() > 1e-5
     assert np.abs(upright[0, :, 0:2] - flat).max() <= 1e-12
 
@@ -139,7 +140,7 @@ def test_without_feedforward_the_vertical_example_needs_no_gravity_model_error()
 def test_fig6_arrow_points_along_the_path(path):
     """The drawn arrow of Fig. 6 runs forward along the path, however short the path is on the page."""
     scenario = load(path)
-    simulator = scenario.simulator()
+    simulator = Simulator.from_scenario(scenario)
     xy = simulator.xy_reference_stages[:, ::2].T
     fig = plots.workspace(xy, scenario.robot, simulator.reference[0:2, 0])
     fig.canvas.draw()

@@ -7,6 +7,7 @@ from uncertainty.model.parameters import INDEX
 from uncertainty.model.scenario import preset
 from uncertainty.search import kernel_warmup
 from uncertainty.simulation import compiled, lanes
+from uncertainty.simulation.simulate import Simulator
 
 
 def small_function(name):
@@ -28,7 +29,7 @@ def test_a_library_build_is_a_job_run_apart_and_found_afterwards(tmp_path, monke
 
 def test_the_polish_is_built_beside_the_kernels_only_when_a_kernel_is_built(monkeypatch):
     scenario = preset("paper")
-    simulator = scenario.simulator()
+    simulator = Simulator.from_scenario(scenario)
     indices = [INDEX[name] for name in scenario.uncertain]
     jobs, prebuilt = [], []
 

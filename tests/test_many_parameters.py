@@ -32,6 +32,7 @@ from uncertainty.search.envelope import Envelope, output_values
 from uncertainty.search.refine import least_absolute_steps
 from uncertainty.simulation import lanes
 from uncertainty.simulation.sensitivity import DIRECTIONS_PER_PASS, output_sensitivities, pass_width, pass_widths
+from uncertainty.simulation.simulate import Simulator
 
 
 def vertex_enumeration(errors, jacobians, lower, upper):
@@ -100,7 +101,7 @@ def test_passes_never_need_a_kernel_of_more_directions():
 
 def test_sensitivities_in_passes_equal_single_directions_and_finite_differences():
     scenario = from_dict({"preset": "paper", "trajectory": {"duration": 0.3}})
-    simulator = scenario.simulator()
+    simulator = Simulator.from_scenario(scenario)
     names = ["v1", "d2", "m1_1", "m2_2", "r1_2", "l2_1", "I1_1", "xa_2", "v2", "r2_1"]  # 10: passes of 4, 4, 2
     indices = [INDEX[name] for name in names]
     rng = np.random.default_rng(11)
@@ -418,7 +419,7 @@ def test_many_parameters_are_sound(name):
     points = box[:, 0] + rng.random((512, len(box))) * (box[:, 1] - box[:, 0])
     plants = np.tile(scenario.robot, (512, 1))
     plants[:, [INDEX[parameter] for parameter in result.uncertain]] = points
-    values = output_values(scenario.simulator().outputs(plants)[1], result.outputs)
+    values = output_values(Simulator.from_scenario(scenario).outputs(plants)[1], result.outputs)
     lower, upper = result.bounds[:, 0, :, 0], result.bounds[:, 0, :, 1]
     assert np.max(lower[None] - values) <= 1e-9
     assert np.max(values - upper[None]) <= 1e-9

@@ -28,6 +28,7 @@ from tests.test_model import (
 from uncertainty.model.parameters import INDEX, PARAMETERS, with_values
 from uncertainty.model.scenario import preset
 from uncertainty.simulation.sensitivity import output_sensitivities
+from uncertainty.simulation.simulate import Simulator
 
 VERTICAL = {"g_x": 0.0, "g_y": -9.81}
 FRICTION = ("v1", "v2", "d1", "d2")
@@ -181,7 +182,7 @@ def vertical_simulator(feedforward, robot_changes=VERTICAL):
     scenario = preset("paper")
     robot = with_values(scenario.robot, robot_changes)
     controller = dataclasses.replace(scenario.controller, acceleration_feedforward=feedforward)
-    return dataclasses.replace(scenario, robot=robot, controller=controller).simulator()
+    return Simulator.from_scenario(dataclasses.replace(scenario, robot=robot, controller=controller))
 
 
 def test_gravity_is_compensated_with_the_plant_equal_to_the_model():

@@ -9,6 +9,7 @@ from uncertainty.model.scenario import preset
 from uncertainty.search.analysis import fuzzy_parameters
 from uncertainty.search.polish import BoundPolisher
 from uncertainty.search.seeds import corners
+from uncertainty.simulation.simulate import Simulator
 
 #: An instant far from the velocity reversals, where the response is close to
 #: affine in the friction parameters, so that its extremes sit on corners.
@@ -18,7 +19,7 @@ INSTANT = 100
 @pytest.fixture(scope="module")
 def setting():
     scenario = preset("paper")
-    simulator = scenario.simulator()
+    simulator = Simulator.from_scenario(scenario)
     indices = [INDEX[name] for name in scenario.uncertain]
     box = alpha_cut_box(fuzzy_parameters(scenario), 0.0)
     return scenario, simulator, indices, box, BoundPolisher(simulator, scenario.robot, indices)

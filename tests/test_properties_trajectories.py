@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from tests.properties import count_example
 from uncertainty.model.scenario import ScenarioError, from_dict
 from uncertainty.model.validity import PlantError
+from uncertainty.simulation.simulate import Simulator
 
 #: Points anywhere around the robot: inside its workspace, near its singularities and far outside.
 coordinate_x = st.floats(min_value=-0.6, max_value=0.6, allow_nan=False)
@@ -50,7 +51,7 @@ def test_a_path_builds_and_runs_or_is_refused_naming_the_trajectory(table):
         assert str(error).startswith("trajectory"), str(error)
         return
     try:
-        run = scenario.simulator().run()
+        run = Simulator.from_scenario(scenario).run()
     except PlantError as error:
         assert "plant" in str(error) and " at t = " in str(error), str(error)
         return

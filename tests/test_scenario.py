@@ -11,6 +11,7 @@ import pytest
 from uncertainty.cli import parser as cli
 from uncertainty.model import scenario as scenarios
 from uncertainty.model.fuzzy import FuzzyNumber
+from uncertainty.simulation.simulate import Simulator
 
 CASES = [
     ("[robot]\nmass = 3.0\n", "robot.mass: unknown key"),
@@ -146,7 +147,7 @@ def test_analyze_refuses_nothing_fuzzy_before_any_work(monkeypatch):
     def refuse(self):
         raise AssertionError("the simulator was built")
 
-    monkeypatch.setattr(scenarios.Scenario, "simulator", refuse)
+    monkeypatch.setattr(Simulator, "from_scenario", refuse)
     with pytest.raises(scenarios.ScenarioError, match="fuzzy.dispersion: nothing is fuzzy"):
         uncertainty.analyze(scenario(dispersion={"v1": 0.0}), progress=False)
 

@@ -7,8 +7,9 @@ import pytest
 
 from generated import fivebar
 from uncertainty.model.parameters import INDEX, with_values
+from uncertainty.model.settings import ControllerSettings, SimulationSettings
 from uncertainty.model.trajectory import Circle, TrajectoryError, reference_function
-from uncertainty.simulation.simulate import ControllerSettings, SimulationSettings, Simulator
+from uncertainty.simulation.simulate import Simulator
 
 FRICTION = ("v1", "v2", "d1", "d2")
 

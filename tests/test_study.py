@@ -402,6 +402,7 @@ ready, go = pathlib.Path(sys.argv[1]), pathlib.Path(sys.argv[2])
 from uncertainty.simulation import lanes
 from uncertainty.simulation import simulate
 from uncertainty.model.scenario import preset
+from uncertainty.simulation.simulate import Simulator
 compilations = []
 real_run = subprocess.run
 def counting_run(arguments, *args, **kwargs):
@@ -414,7 +415,7 @@ while not go.exists():
     time.sleep(0.001)
 kernel = lanes.rollout_kernel("friction")
 scalar = simulate._native_rollout(7, "friction")
-run = preset().simulator().run()
+run = Simulator.from_scenario(preset()).run()
 print(json.dumps({"library": str(kernel.library), "vectorised": kernel.vectorised,
                   "max_e1": float(abs(run.e[:, 0]).max()), "compilations": len(compilations)}))
 """

@@ -1,8 +1,9 @@
 """``fivebar analyze``: the fuzzy analysis of a preset or scenario file, with Figs. 6-9."""
 
+from uncertainty.cli.arguments import add_run_arguments, non_negative_int, select_scenario
 from uncertainty.progress import Progress
-from uncertainty.report import plots, xarray_io
-from uncertainty.report.output import StagedOutput, add_run_arguments, non_negative_int, save_figure, select_scenario
+from uncertainty.report import plots
+from uncertainty.report.output import StagedOutput, write_result
 from uncertainty.search.analysis import analyze
 
 
@@ -34,26 +35,6 @@ def summary_table(result):
                  f"bounds certified/polished/improved: {result.counts['certified']}/{result.counts['polished']}/"
                  f"{result.counts['improved_by_polish']} of {result.counts['bounds']}")
     return "\n".join(lines)
-
-
-def write_result(result, directory, magnification=None, figures=True):
-    """The contract files of an analysis: ``FuzzyResult.save``, ``envelope.nc`` and the figures its outputs allow.
-
-    ``figures=False`` writes the files without the figures (a study's cases, on request).
-    """
-    result.save(directory)
-    xarray_io.write_netcdf(result.to_xarray(), directory / "envelope.nc")
-    if not figures:
-        return
-    save_figure(result.plot_workspace(), directory / "fig6_workspace.png")
-    save_figure(result.plot_joint_reference(), directory / "fig7_joint_reference.png")
-    if {"e1", "e2"} <= set(result.outputs):
-        save_figure(result.plot_joint_error(), directory / "fig8_joint_error.png")
-    if "e_sum" in result.outputs:
-        save_figure(result.plot_error_sum(), directory / "fig8b_error_sum.png")
-    if {"xp", "yp"} <= set(result.outputs):
-        save_figure(result.plot_end_effector(magnification=magnification), directory / "fig9_end_effector.png")
-    save_figure(result.plot_contributions(), directory / "fig10_contributions.png")
 
 
 def run(args):

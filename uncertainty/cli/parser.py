@@ -16,10 +16,12 @@ import sys
 
 from uncertainty.cli import analyze as analysis_cli
 from uncertainty.cli import study as study_cli
+from uncertainty.cli.arguments import add_run_arguments, select_scenario
 from uncertainty.model.parameters import parse_assignments, with_values
 from uncertainty.report import plots
-from uncertainty.report.output import OutputError, StagedOutput, add_run_arguments, save_figure, select_scenario
+from uncertainty.report.output import OutputError, StagedOutput, save_figure
 from uncertainty.report.result import versions
+from uncertainty.simulation.simulate import Simulator
 
 DESCRIPTION = """Fuzzy dynamic analysis of a five-bar (2-DOF planar parallel) robot: one
 closed-loop simulation, or the bounds of the tracking error and of the end-effector
@@ -42,7 +44,7 @@ def simulate(args):
     plant = with_values(scenario.robot, overrides, "plant parameter")
     output = StagedOutput(args.out, args.overwrite, inputs=[args.scenario])
     with output as staging:
-        result = scenario.simulator().run(plant)
+        result = Simulator.from_scenario(scenario).run(plant)
         summary = {"max_abs_e1": float(abs(result.e[:, 0]).max()), "max_abs_e2": float(abs(result.e[:, 1]).max()),
                    "plant_overrides": overrides}
         with output.writing():

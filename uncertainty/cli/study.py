@@ -14,8 +14,8 @@ import signal
 import sys
 import time
 
+from uncertainty.cli.arguments import non_negative_int
 from uncertainty.report import plots
-from uncertainty.report.output import non_negative_int
 from uncertainty.simulation.simulate import default_threads
 from uncertainty.studies import description as descriptions
 from uncertainty.studies.cases import CaseStore

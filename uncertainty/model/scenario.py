@@ -19,9 +19,9 @@ from uncertainty.model import trajectory_settings
 from uncertainty.model.fuzzy import FuzzyNumber
 from uncertainty.model.fuzzy_settings import parse_fuzzy_parameters
 from uncertainty.model.parameters import INDEX, PARAMETERS, as_parameter_vector, paper_vector
+from uncertainty.model.settings import ControllerSettings, SimulationSettings
 from uncertainty.model.trajectories import TrajectorySettingError
 from uncertainty.model.trajectory import Circle, Trajectory
-from uncertainty.simulation.simulate import ControllerSettings, SimulationSettings, Simulator
 
 OUTPUTS = ("e1", "e2", "e_sum", "xp", "yp")
 PRESETS = ("paper",)
@@ -165,10 +165,6 @@ class Scenario:
                                     f"(e.g. to the number's nominal, {number.nominal!r})")
         object.__setattr__(self, "dispersion", dispersion)
         object.__setattr__(self, "fuzzy_parameters", numbers)
-
-    def simulator(self):
-        """The closed loop of this scenario (the trajectory is checked here)."""
-        return Simulator(self.trajectory, self.robot, self.controller, self.simulation)
 
     def _all_numbers(self):
         """{name: FuzzyNumber} of every parameter given a dispersion or a fuzzy number, crisp ones included."""

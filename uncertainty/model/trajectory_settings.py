@@ -26,8 +26,7 @@ from uncertainty.model.trajectories import (
     finite_number,
     read_samples,
 )
-from uncertainty.model.trajectory import Circle, TrajectoryError, check_reachable
-from uncertainty.simulation.simulate import Simulator
+from uncertainty.model.trajectory import Circle, TrajectoryError, check_reachable, sample_reference
 
 #: Keys of ``[trajectory]`` that every kind accepts (all but ``kind`` are simulation settings).
 SHARED_KEYS = ("kind", "duration", "dt", "singularity_margin")
@@ -249,7 +248,7 @@ def check_path(trajectory, robot, simulation):
     the point, with the empty key (the trajectory as a whole).
     """
     try:
-        Simulator(trajectory, robot, settings=simulation)
+        sample_reference(trajectory, robot, simulation.stage_times, simulation.singularity_margin)
     except TrajectoryError as error:
         reason = str(error).removeprefix("trajectory: ")
         raise TrajectorySettingError("", reason) from None

@@ -6,17 +6,15 @@ it, and only a complete result is renamed into place, replacing an old one as
 a whole.  A failure or Ctrl-C leaves the file system as it was.
 """
 
-import argparse
 import contextlib
 import os
 import pathlib
-import secrets
 import shutil
 import signal
 import threading
 
-from uncertainty.model import scenario as scenario_module
-from uncertainty.report import plots
+from uncertainty.report import plots, xarray_io
+from uncertainty.report.files import staging_name
 
 #: Files by which a directory is recognised as the result of an earlier run
 #: (``analyze`` writes meta.json, ``simulate`` simulation.json); only such a
@@ -26,33 +24,6 @@ RESULT_MARKERS = ("meta.json", "simulation.json")
 
 class OutputError(Exception):
     """An output directory that cannot be used or written; the message names it."""
-
-
-def select_scenario(scenario_file=None, preset_name=None):
-    """The scenario of a command line: a TOML file or a preset (``"paper"`` when neither is given).
-
-    Parameters
-    ----------
-    scenario_file : str, optional
-        Path of a scenario TOML file.
-    preset_name : str, optional
-        Name of a preset (``uncertainty.model.scenario.PRESETS``).
-
-    Returns
-    -------
-    uncertainty.model.scenario.Scenario
-
-    Raises
-    ------
-    uncertainty.model.scenario.ScenarioError
-        Both given, a missing or unreadable file, or a bad setting.
-    """
-    if scenario_file and preset_name:
-        raise scenario_module.ScenarioError(f"preset: give either a scenario file ({scenario_file}) or "
-                                            f"--preset {preset_name}, not both")
-    if scenario_file:
-        return scenario_module.load(scenario_file)
-    return scenario_module.preset(preset_name or "paper")
 
 
 def save_figure(figure, path):
@@ -213,7 +184,7 @@ class StagedOutput:
 
     def _new_name(self, purpose):
         """A fresh hidden path beside the target (same file system, so renames are atomic)."""
-        return self.target.parent / f".{self.target.name}.{purpose}-{os.getpid()}-{secrets.token_hex(4)}"
+        return staging_name(self.target, purpose)
 
     def _commit(self):
         if not os.path.lexists(self.target):
@@ -245,28 +216,21 @@ class StagedOutput:
         self._created = []
 
 
-def non_negative_int(text):
-    """``argparse`` type: an integer >= 0."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
+def write_result(result, directory, magnification=None, figures=True):
+    """The contract files of an analysis: ``FuzzyResult.save``, ``envelope.nc`` and the figures its outputs allow.
 
-
-def add_run_arguments(parser):
-    """The arguments every sub-command that runs a scenario takes: what to run, where to write, how loud."""
-    parser.add_argument("scenario", nargs="?", metavar="SCENARIO.toml",
-                        help="scenario file: a preset and the settings it changes (see the README); "
-                             "without it, --preset (paper by default)")
-    parser.add_argument("--preset", choices=scenario_module.PRESETS,
-                        help="run a named preset instead of a scenario file (default: paper)")
-    parser.add_argument("--out", required=True, metavar="DIR",
-                        help="output directory; created, or empty, or (with --overwrite) an earlier result. "
-                             "It is written whole or not at all")
-    parser.add_argument("--overwrite", action="store_true",
-                        help="replace an output directory that holds an earlier result, as a whole")
-    parser.add_argument("--quiet", action="store_true",
-                        help="print nothing on stdout and no progress (errors still go to stderr)")
+    ``figures=False`` writes the files without the figures (a study's cases, on request).
+    """
+    result.save(directory)
+    xarray_io.write_netcdf(result.to_xarray(), directory / "envelope.nc")
+    if not figures:
+        return
+    save_figure(result.plot_workspace(), directory / "fig6_workspace.png")
+    save_figure(result.plot_joint_reference(), directory / "fig7_joint_reference.png")
+    if {"e1", "e2"} <= set(result.outputs):
+        save_figure(result.plot_joint_error(), directory / "fig8_joint_error.png")
+    if "e_sum" in result.outputs:
+        save_figure(result.plot_error_sum(), directory / "fig8b_error_sum.png")
+    if {"xp", "yp"} <= set(result.outputs):
+        save_figure(result.plot_end_effector(magnification=magnification), directory / "fig9_end_effector.png")
+    save_figure(result.plot_contributions(), directory / "fig10_contributions.png")

@@ -13,8 +13,7 @@ from importlib import metadata
 
 import numpy as np
 
-from uncertainty.report import contribution_plots, plots
-from uncertainty.search import contributions
+from uncertainty.report import contribution_plots, contribution_table, plots
 
 ARRAYS = ("t", "bounds", "arguments", "boxes", "nominal", "xy_reference", "qd", "robot")
 #: Arrays saved when present (results of older versions lack them).
@@ -99,14 +98,15 @@ class FuzzyResult:
             raise ValueError("this result has no contributions (it was saved by an older version)")
         self.bound(output, alpha_level)  # names the output or level when unknown
         level = [i for i, a in enumerate(self.alpha_levels) if abs(a - alpha_level) < 1e-12][0]
-        return contributions.shares(self.width_contributions[self.outputs.index(output), level])
+        return contribution_table.shares(self.width_contributions[self.outputs.index(output), level])
 
     def contribution_table(self, top=None):
         """Text table ranking the fuzzy parameters by their largest share of the width (``ranking_table``)."""
         if self.width_contributions is None:
             raise ValueError("this result has no contributions (it was saved by an older version)")
-        return contributions.ranking_table(self.t, contributions.shares(self.width_contributions), self.bounds,
-                                           self.outputs, self.alpha_levels, self.uncertain, top=top)
+        shares = contribution_table.shares(self.width_contributions)
+        return contribution_table.ranking_table(self.t, shares, self.bounds, self.outputs, self.alpha_levels,
+                                                self.uncertain, top=top)
 
     def plot_contributions(self, alpha_level=None, axes=None, top=contribution_plots.DEFAULT_TOP):
         """Each fuzzy parameter's share of the width over time, stacked, one panel per output.

@@ -16,6 +16,8 @@ from importlib import metadata
 
 import numpy as np
 
+from uncertainty.report.files import write_file_whole
+
 #: Units of each output.
 UNITS = {"e1": "rad", "e2": "rad", "e_sum": "rad", "xp": "m", "yp": "m"}
 ENGINE = "netcdf4"
@@ -163,8 +165,6 @@ def write_netcdf(dataset, path):
     dataset : xarray.Dataset
     path : pathlib.Path
     """
-    from uncertainty.studies.cases import write_file_whole
-
     encoding = {name: {"zlib": True, "complevel": 4} for name in ("bounds", "nominal") if name in dataset}
     write_file_whole(path, lambda partial: dataset.to_netcdf(partial, engine=ENGINE, encoding=encoding))
 

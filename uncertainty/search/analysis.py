@@ -57,6 +57,7 @@ from uncertainty.search.refine import refine, refine_zero_errors
 from uncertainty.simulation import adjoint
 from uncertainty.simulation.adjoint import gradients_from_runs, instant_gradients
 from uncertainty.simulation.sensitivity import output_sensitivities, points_per_batch
+from uncertainty.simulation.simulate import Simulator
 
 #: The polish stops after this many polished bounds in a row that it did not improve:
 #: candidates come largest predicted gain first, and after the segment search and
@@ -499,7 +500,7 @@ def analyze(scenario, progress=None, polish_budget=20, stages=STAGES):
     report = progress if callable(progress) else Progress(progress)
     uncertain = scenario.require_uncertain()
     numbers = list(uncertain.values())
-    simulator = scenario.simulator()
+    simulator = Simulator.from_scenario(scenario)
     alpha_levels = np.asarray(scenario.alpha_levels, dtype=float)
     boxes = np.array([alpha_cut_box(numbers, level) for level in alpha_levels])
     # Before any simulation: the widest box (alpha = 0's) holds every plant the analysis simulates.

@@ -11,7 +11,6 @@ them (no NaN or infinite number, ``uncertainty.model.validity.check_finite``).
 ``generated.fivebar.rk4_rollout`` for comparisons.
 """
 
-import math
 import os
 from dataclasses import dataclass
 from functools import lru_cache
@@ -21,89 +20,10 @@ import numpy as np
 from generated import fivebar
 from uncertainty.model import validity
 from uncertainty.model.parameters import PARAMETERS, as_parameter_vector
+from uncertainty.model.settings import ControllerSettings, SimulationSettings
 from uncertainty.model.trajectory import sample_reference
 from uncertainty.simulation import lanes
 from uncertainty.simulation.compiled import NativeFunction
-
-
-@dataclass(frozen=True)
-class ControllerSettings:
-    """Computed torque + PID (Eqs. 15-17).
-
-    Parameters
-    ----------
-    omega_r : float
-        Closed-loop pole (rad/s).
-    xi : float
-        Damping of the second-order factor.
-    acceleration_feedforward : bool
-        Add theta_a^d'' to w_c (False: Eq. 17 as printed, the paper preset).
-    """
-
-    omega_r: float = 70.0
-    xi: float = 1.0
-    acceleration_feedforward: bool = False
-
-    def __post_init__(self):
-        for name in ("omega_r", "xi"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-                    or value <= 0:
-                raise ValueError(f"controller {name} must be a positive number, got {value!r}")
-        if not isinstance(self.acceleration_feedforward, bool):
-            raise TypeError(f"controller acceleration_feedforward must be true or false, "
-                            f"got {self.acceleration_feedforward!r}")
-
-    def gains(self):
-        """(k_P, k_D, k_I) from omega_r and xi."""
-        return tuple(float(g) for g in np.asarray(fivebar.pid_gains(self.omega_r, self.xi)).ravel())
-
-
-@dataclass(frozen=True)
-class SimulationSettings:
-    """Time grid and numerical choices.
-
-    Parameters
-    ----------
-    duration : float
-        Simulated time (s); a whole multiple of ``dt``.
-    dt : float
-        RK4 step (s); outputs are reported at every step.
-    coulomb_smoothing : float
-        eps of sign(v) ~ tanh(v / eps) (rad/s); 0 for the exact sign.
-    singularity_margin : float
-        Least admissible singularity measure along the reference (a sine).
-    """
-
-    duration: float = 2.0
-    dt: float = 1e-3
-    coulomb_smoothing: float = 0.01
-    singularity_margin: float = 0.1
-
-    def __post_init__(self):
-        for name in ("duration", "dt"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-                    or value <= 0:
-                raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
-        n = round(self.duration / self.dt)
-        if abs(n * self.dt - self.duration) > 1e-9 * self.duration:
-            raise ValueError(f"duration {self.duration!r} s is not a whole multiple of dt {self.dt!r} s")
-        if not (isinstance(self.coulomb_smoothing, (int, float)) and math.isfinite(self.coulomb_smoothing)
-                and self.coulomb_smoothing >= 0):
-            raise ValueError(f"coulomb_smoothing must be >= 0, got {self.coulomb_smoothing!r}")
-        if not (isinstance(self.singularity_margin, (int, float)) and 0 <= self.singularity_margin < 1):
-            raise ValueError(f"singularity_margin must be in [0, 1), got {self.singularity_margin!r}")
-
-    @property
-    def n_steps(self):
-        """Number of RK4 steps."""
-        return round(self.duration / self.dt)
-
-    @property
-    def times(self):
-        """The output instants t_k = k dt, k = 0..n_steps."""
-        return np.arange(self.n_steps + 1) * self.dt
 
 
 @dataclass(frozen=True)
@@ -226,9 +146,8 @@ class Simulator:
         self.model_parameters = as_parameter_vector(model_parameters, "model parameters")
         self.controller = controller or ControllerSettings()
         self.settings = settings or SimulationSettings()
-        n = self.settings.n_steps
         #: The RK4 stage times t_k = k dt / 2, k = 0..2 n_steps, of ``reference``.
-        self.stage_times = np.arange(2 * n + 1) * (self.settings.dt / 2)
+        self.stage_times = self.settings.stage_times
         self.reference, self.xy_reference_stages = sample_reference(
             trajectory, self.model_parameters, self.stage_times, self.settings.singularity_margin)
         self.times = self.settings.times
@@ -240,6 +159,22 @@ class Simulator:
         self._shared = [np.asfortranarray(a, dtype=float) for a in
                         (self.initial_state, self.reference, self.model_parameters, self.control_vector,
                          np.array([[self.settings.dt]]))]
+
+    @classmethod
+    def from_scenario(cls, scenario, n_threads=None):
+        """The closed loop of a scenario: its trajectory, robot (the model), controller and simulation settings.
+
+        Parameters
+        ----------
+        scenario : uncertainty.model.scenario.Scenario
+        n_threads : int, optional
+            As for ``Simulator``.
+
+        Returns
+        -------
+        Simulator
+        """
+        return cls(scenario.trajectory, scenario.robot, scenario.controller, scenario.simulation, n_threads=n_threads)
 
     def friction_only(self, plants):
         """True when every plant equals the model but for friction (the faster, exact roll-out applies)."""

@@ -19,11 +19,11 @@ import os
 import pathlib
 import platform
 import re
-import secrets
 import shutil
 import subprocess
 from importlib import metadata
 
+from uncertainty.report.files import staging_name
 from uncertainty.report.output import OutputError, interrupts_deferred
 from uncertainty.studies.description import canonical
 
@@ -135,28 +135,6 @@ def _alive(pid):
     except PermissionError:
         return True
     return True
-
-
-def _staging_name(target, purpose):
-    return target.parent / f".{target.name}.{purpose}-{os.getpid()}-{secrets.token_hex(4)}"
-
-
-def write_file_whole(path, write):
-    """Write a file so that it appears whole or not at all: ``write(partial_path)``, then a rename.
-
-    Parameters
-    ----------
-    path : pathlib.Path
-    write : callable
-        Writes the file's content to the path it is given.
-    """
-    partial = _staging_name(path, "partial")
-    try:
-        write(partial)
-        os.replace(partial, path)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(partial)
 
 
 class CaseStore:
@@ -284,7 +262,7 @@ class CaseStore:
         pathlib.Path
         """
         target = self.path(identifier)
-        staging = _staging_name(target, "partial")
+        staging = staging_name(target, "partial")
         try:
             staging.mkdir()
             for name, content in files.items():
@@ -301,7 +279,7 @@ class CaseStore:
     @staticmethod
     def _commit(staging, target):
         if os.path.lexists(target):
-            aside = _staging_name(target, "old")
+            aside = staging_name(target, "old")
             try:
                 os.rename(target, aside)
             except FileNotFoundError:

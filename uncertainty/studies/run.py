@@ -84,8 +84,8 @@ def run_case(scenario, polish_budget, n_threads=None, record=None, case_figures=
     -------
     CaseOutcome
     """
-    from uncertainty.cli.analyze import write_result
     from uncertainty.report import plots
+    from uncertainty.report.output import write_result
     from uncertainty.search.analysis import analyze
 
     with simulation_threads(n_threads):

@@ -1,0 +1,93 @@
+"""Settings of the closed loop: the controller's gains and the time grid with its numerical choices."""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """Computed torque + PID (Eqs. 15-17).
+
+    Parameters
+    ----------
+    omega_r : float
+        Closed-loop pole (rad/s).
+    xi : float
+        Damping of the second-order factor.
+    acceleration_feedforward : bool
+        Add theta_a^d'' to w_c (False: Eq. 17 as printed, the paper preset).
+    """
+
+    omega_r: float = 70.0
+    xi: float = 1.0
+    acceleration_feedforward: bool = False
+
+    def __post_init__(self):
+        for name in ("omega_r", "xi"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                    or value <= 0:
+                raise ValueError(f"controller {name} must be a positive number, got {value!r}")
+        if not isinstance(self.acceleration_feedforward, bool):
+            raise TypeError(f"controller acceleration_feedforward must be true or false, "
+                            f"got {self.acceleration_feedforward!r}")
+
+    def gains(self):
+        """(k_P, k_D, k_I) from omega_r and xi."""
+        from generated import fivebar  # CasADi: loaded when a closed loop is built, not when settings are read
+
+        return tuple(float(g) for g in np.asarray(fivebar.pid_gains(self.omega_r, self.xi)).ravel())
+
+
+@dataclass(frozen=True)
+class SimulationSettings:
+    """Time grid and numerical choices.
+
+    Parameters
+    ----------
+    duration : float
+        Simulated time (s); a whole multiple of ``dt``.
+    dt : float
+        RK4 step (s); outputs are reported at every step.
+    coulomb_smoothing : float
+        eps of sign(v) ~ tanh(v / eps) (rad/s); 0 for the exact sign.
+    singularity_margin : float
+        Least admissible singularity measure along the reference (a sine).
+    """
+
+    duration: float = 2.0
+    dt: float = 1e-3
+    coulomb_smoothing: float = 0.01
+    singularity_margin: float = 0.1
+
+    def __post_init__(self):
+        for name in ("duration", "dt"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                    or value <= 0:
+                raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
+        n = round(self.duration / self.dt)
+        if abs(n * self.dt - self.duration) > 1e-9 * self.duration:
+            raise ValueError(f"duration {self.duration!r} s is not a whole multiple of dt {self.dt!r} s")
+        if not (isinstance(self.coulomb_smoothing, (int, float)) and math.isfinite(self.coulomb_smoothing)
+                and self.coulomb_smoothing >= 0):
+            raise ValueError(f"coulomb_smoothing must be >= 0, got {self.coulomb_smoothing!r}")
+        if not (isinstance(self.singularity_margin, (int, float)) and 0 <= self.singularity_margin < 1):
+            raise ValueError(f"singularity_margin must be in [0, 1), got {self.singularity_margin!r}")
+
+    @property
+    def n_steps(self):
+        """Number of RK4 steps."""
+        return round(self.duration / self.dt)
+
+    @property
+    def stage_times(self):
+        """The RK4 stage times k dt / 2, k = 0..2 n_steps, at which the reference is sampled."""
+        return np.arange(2 * self.n_steps + 1) * (self.dt / 2)
+
+    @property
+    def times(self):
+        """The output instants t_k = k dt, k = 0..n_steps."""
+        return np.arange(self.n_steps + 1) * self.dt
