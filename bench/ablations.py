@@ -27,7 +27,7 @@ import uncertainty
 from bench import Table
 from bench.reference import load_or_build as load_reference
 from uncertainty.model.parameters import INDEX
-from uncertainty.model.scenario import from_dict
+from uncertainty.model.scenario_file import from_dict
 from uncertainty.search.analysis import STAGES
 from uncertainty.simulation.simulate import Simulator
 

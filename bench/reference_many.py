@@ -59,7 +59,7 @@ from scipy.optimize import linprog
 
 from uncertainty.model.fuzzy import alpha_cut_box
 from uncertainty.model.parameters import INDEX, PARAMETERS
-from uncertainty.model.scenario import from_dict
+from uncertainty.model.scenario_file import from_dict
 from uncertainty.report.result import versions
 from uncertainty.search.envelope import Envelope, output_values
 from uncertainty.simulation.simulate import Simulator

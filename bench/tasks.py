@@ -29,7 +29,8 @@ import numpy as np
 import uncertainty
 from bench import Table
 from uncertainty.model.parameters import INDEX
-from uncertainty.model.scenario import load, preset
+from uncertainty.model.scenario import preset
+from uncertainty.model.scenario_file import load
 from uncertainty.search.polish import BoundPolisher
 from uncertainty.simulation.sensitivity import output_sensitivities
 from uncertainty.simulation.simulate import Simulator

@@ -5,7 +5,7 @@ import pytest
 
 from generated import fivebar
 from uncertainty.model.parameters import INDEX, PARAMETERS
-from uncertainty.model.scenario import from_dict
+from uncertainty.model.scenario_file import from_dict
 from uncertainty.model.validity import NonFiniteError
 from uncertainty.search import certify
 from uncertainty.search.analysis import Study

@@ -7,7 +7,8 @@ import pytest
 
 import uncertainty
 from bench import reference
-from uncertainty.model.scenario import from_dict, preset
+from uncertainty.model.scenario import preset
+from uncertainty.model.scenario_file import from_dict
 
 
 @pytest.fixture(scope="module")

@@ -24,7 +24,7 @@ import pytest
 
 from uncertainty.cli import analyze as analysis_cli
 from uncertainty.cli import parser as cli
-from uncertainty.model import scenario as scenarios
+from uncertainty.model import scenario_file
 from uncertainty.report import plots
 from uncertainty.report.result import FuzzyResult
 from uncertainty.simulation.simulate import Simulator
@@ -74,7 +74,7 @@ def short_result(tmp_path_factory):
     """The FuzzyResult of the short scenario (computed once)."""
     path = tmp_path_factory.mktemp("short") / "short.toml"
     path.write_text(SHORT)
-    return analysis_cli.analyze(scenarios.load(path), progress=False)
+    return analysis_cli.analyze(scenario_file.load(path), progress=False)
 
 
 @pytest.fixture

@@ -29,7 +29,8 @@ import pytest  # noqa: E402
 
 import uncertainty  # noqa: E402
 from uncertainty.model.parameters import INDEX  # noqa: E402
-from uncertainty.model.scenario import from_dict, preset  # noqa: E402
+from uncertainty.model.scenario import preset  # noqa: E402
+from uncertainty.model.scenario_file import from_dict
 from uncertainty.report.contribution_table import ranking_table, shares
 from uncertainty.report.result import FuzzyResult  # noqa: E402
 from uncertainty.search.contributions import first_order_contributions  # noqa: E402

@@ -28,7 +28,7 @@ import pytest
 from independent_search import OUTPUTS, bound_misses, search
 
 import uncertainty
-from uncertainty.model.scenario import load
+from uncertainty.model.scenario_file import load
 
 pytestmark = pytest.mark.slow
 

@@ -19,7 +19,7 @@ import pytest
 from independent_search import bound_misses, search
 
 import uncertainty
-from uncertainty.model.scenario import load
+from uncertainty.model.scenario_file import load
 
 pytestmark = pytest.mark.slow
 

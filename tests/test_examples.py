@@ -19,7 +19,8 @@ from matplotlib.text import Annotation  # noqa: E402
 
 from tests.test_lanes import lane_run  # noqa: E402
 from uncertainty.model.parameters import INDEX, with_values  # noqa: E402
-from uncertainty.model.scenario import from_dict, load, preset  # noqa: E402
+from uncertainty.model.scenario import preset  # noqa: E402
+from uncertainty.model.scenario_file import from_dict, load
 from uncertainty.report import plots  # noqa: E402
 from uncertainty.simulation.simulate import Simulator
 

@@ -7,6 +7,7 @@ import pytest
 
 from uncertainty.cli import parser as cli
 from uncertainty.model import scenario as scenarios
+from uncertainty.model import scenario_file
 from uncertainty.model.fuzzy import FuzzyNumber
 from uncertainty.model.parameters import INDEX
 
@@ -21,7 +22,7 @@ l2_1 = { points = [0.243, 0.2435, 0.244, 0.245], memberships = [0, 0.5, 1, 0] }
 def test_every_shape_is_read_as_the_fuzzy_number_it_names(tmp_path):
     path = tmp_path / "shapes.toml"
     path.write_text(SHAPES)
-    scenario = scenarios.load(path)
+    scenario = scenario_file.load(path)
     assert scenario.fuzzy_parameters == {
         "m2_1": FuzzyNumber.triangular(0.9, 1.0, 1.2),
         "m2_2": FuzzyNumber.trapezoidal(0.95, 0.98, 1.02, 1.1),
@@ -38,11 +39,12 @@ def test_every_shape_is_read_as_the_fuzzy_number_it_names(tmp_path):
 
 
 def test_a_value_set_in_robot_is_the_model_value_and_must_lie_in_the_support():
-    scenario = scenarios.from_dict({"robot": {"m2_1": 1.1},
+    scenario = scenario_file.from_dict({"robot": {"m2_1": 1.1},
                                     "fuzzy": {"parameters": {"m2_1": {"triangular": [0.9, 1.0, 1.2]}}}})
     assert scenario.robot[INDEX["m2_1"]] == 1.1
     with pytest.raises(scenarios.ScenarioError, match=r"^fuzzy.parameters.m2_1: the robot's \(model's\) value 1.3"):
-        scenarios.from_dict({"robot": {"m2_1": 1.3}, "fuzzy": {"parameters": {"m2_1": {"triangular": [0.9, 1, 1.2]}}}})
+        scenario_file.from_dict({"robot": {"m2_1": 1.3},
+                                 "fuzzy": {"parameters": {"m2_1": {"triangular": [0.9, 1, 1.2]}}}})
 
 
 BAD = [
@@ -70,13 +72,13 @@ BAD = [
 @pytest.mark.parametrize("table, message", BAD)
 def test_a_bad_fuzzy_number_is_refused_naming_its_key(table, message):
     with pytest.raises(scenarios.ScenarioError, match=message):
-        scenarios.from_dict({"fuzzy": {"parameters": table}})
+        scenario_file.from_dict({"fuzzy": {"parameters": table}})
 
 
 def test_a_parameter_in_both_tables_names_both_keys():
     with pytest.raises(scenarios.ScenarioError,
                        match=r"^fuzzy.parameters.v1: also given by fuzzy.dispersion.v1"):
-        scenarios.from_dict({"fuzzy": {"parameters": {"v1": {"triangular": [95, 100, 105]}},
+        scenario_file.from_dict({"fuzzy": {"parameters": {"v1": {"triangular": [95, 100, 105]}},
                                        "dispersion": {"v1": 5}}})
 
 

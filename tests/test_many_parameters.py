@@ -24,7 +24,7 @@ from scipy.optimize import linprog
 
 import uncertainty
 from uncertainty.model.parameters import INDEX, PARAMETERS
-from uncertainty.model.scenario import from_dict
+from uncertainty.model.scenario_file import from_dict
 from uncertainty.search import edge_ranking
 from uncertainty.search.certify import BoundCertifier
 from uncertainty.search.edge_ranking import VertexRanking, search_corners_and_edges

@@ -15,7 +15,8 @@ from hypothesis import strategies as st
 import uncertainty
 from tests.properties import costly, count_example
 from uncertainty.model.parameters import INDEX
-from uncertainty.model.scenario import ScenarioError, from_dict
+from uncertainty.model.scenario import ScenarioError
+from uncertainty.model.scenario_file import from_dict
 
 FRICTION_SETS = (("v1", "d2"), ("v1", "v2", "d1", "d2"), ("v2", "m2_1"), ("v1", "d1", "m2_1"))
 

@@ -12,7 +12,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from tests.properties import count_example
-from uncertainty.model.scenario import ScenarioError, from_dict
+from uncertainty.model.scenario import ScenarioError
+from uncertainty.model.scenario_file import from_dict
 from uncertainty.model.validity import PlantError
 from uncertainty.simulation.simulate import Simulator
 

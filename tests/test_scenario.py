@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from uncertainty.cli import parser as cli
+from uncertainty.model import inputs, scenario_file
 from uncertainty.model import scenario as scenarios
 from uncertainty.model.fuzzy import FuzzyNumber
 from uncertainty.simulation.simulate import Simulator
@@ -37,14 +38,14 @@ def test_bad_scenarios_name_the_key(tmp_path, text, message):
     path = tmp_path / "bad.toml"
     path.write_text(text)
     with pytest.raises(scenarios.ScenarioError, match=message):
-        scenarios.load(path)
+        scenario_file.load(path)
 
 
 def test_invalid_toml_is_reported(tmp_path):
     path = tmp_path / "broken.toml"
     path.write_text("[robot\n")
     with pytest.raises(scenarios.ScenarioError, match="not valid TOML"):
-        scenarios.load(path)
+        scenario_file.load(path)
 
 
 def test_a_scenario_sets_what_it_names(tmp_path):
@@ -52,7 +53,7 @@ def test_a_scenario_sets_what_it_names(tmp_path):
     path.write_text('preset = "paper"\n[robot]\nl2_1 = 0.25\n[friction]\nv = [90, 95]\ncoulomb_smoothing = 0.02\n'
                     '[trajectory]\ncentre = [0.0, 0.12]\nradius = 0.04\n[fuzzy]\nalpha_levels = [0, 1]\n'
                     '[fuzzy.dispersion]\nm2_1 = 3\n[analysis]\noutputs = ["e1", "xp"]\nseed = 4\n')
-    loaded = scenarios.load(path)
+    loaded = scenario_file.load(path)
     names = scenarios.PARAMETERS
     assert loaded.robot[names.index("l2_1")] == 0.25
     assert loaded.robot[names.index("v2")] == 95.0
@@ -66,25 +67,25 @@ def test_a_scenario_sets_what_it_names(tmp_path):
 
 def test_a_missing_or_unreadable_file_names_the_path(tmp_path):
     with pytest.raises(scenarios.ScenarioError, match=r"^\S*missing.toml: no such file$"):
-        scenarios.load(tmp_path / "missing.toml")
+        scenario_file.load(tmp_path / "missing.toml")
     with pytest.raises(scenarios.ScenarioError, match=r": is a directory, not a file$"):
-        scenarios.load(tmp_path)
+        scenario_file.load(tmp_path)
     binary = tmp_path / "binary.toml"
     binary.write_bytes(b"[robot]\nl2_1 = \xff\n")
     with pytest.raises(scenarios.ScenarioError, match=r"binary.toml: not valid TOML: not UTF-8 text \(byte 15\)"):
-        scenarios.load(binary)
+        scenario_file.load(binary)
 
 
 def test_file_errors_name_the_key_when_there_is_one(tmp_path):
     # Tests run as root, so a permission error is made, not provoked.
-    denied = scenarios.file_error("samples.csv", PermissionError(13, "Permission denied"), "trajectory.file")
+    denied = inputs.file_error("samples.csv", PermissionError(13, "Permission denied"), "trajectory.file")
     assert isinstance(denied, scenarios.ScenarioError)
     assert str(denied) == "trajectory.file: samples.csv: cannot be read: Permission denied"
     with pytest.raises(scenarios.ScenarioError, match=r"^trajectory.file: \S*nothing.csv: no such file$"):
-        scenarios.read_input_file(tmp_path / "nothing.csv", "trajectory.file")
+        inputs.read_input_file(tmp_path / "nothing.csv", "trajectory.file")
     present = tmp_path / "samples.csv"
     present.write_bytes(b"t,x\n")
-    assert scenarios.read_input_file(present, "trajectory.file") == b"t,x\n"
+    assert inputs.read_input_file(present, "trajectory.file") == b"t,x\n"
 
 
 # ----------------------------------------------------------------------------- fuzzy numbers of any shape
@@ -198,7 +199,7 @@ def test_to_dict_records_every_number():
 
 
 def test_from_dict_keeps_the_checks_of_the_toml_file():
-    loaded = scenarios.from_dict({"fuzzy": {"dispersion": {"v1": 0, "m2_1": 2}}})
+    loaded = scenario_file.from_dict({"fuzzy": {"dispersion": {"v1": 0, "m2_1": 2}}})
     assert loaded.uncertain == ("m2_1",) and loaded.fuzzy_parameters == {}
 
 
@@ -276,17 +277,17 @@ def test_bad_trajectories_name_the_key(tmp_path, table, samples, message):
     path = tmp_path / "bad.toml"
     path.write_text("[trajectory]\n" + table)
     with pytest.raises(scenarios.ScenarioError, match=f"^{message}"):
-        scenarios.load(path)
+        scenario_file.load(path)
 
 
 def test_a_trajectory_that_is_not_a_table_is_refused():
     with pytest.raises(scenarios.ScenarioError, match="^trajectory: expected a table"):
-        scenarios.from_dict({"trajectory": 3})
+        scenario_file.from_dict({"trajectory": 3})
 
 
 def test_a_missing_scenario_file_is_refused(tmp_path):
     with pytest.raises(scenarios.ScenarioError, match="none.toml: no such file"):
-        scenarios.load(tmp_path / "none.toml")
+        scenario_file.load(tmp_path / "none.toml")
 
 
 def test_each_kind_is_read_with_what_it_names(tmp_path):
@@ -310,13 +311,13 @@ def test_each_kind_is_read_with_what_it_names(tmp_path):
     for name, (table, cls, described) in tables.items():
         path = tmp_path / f"{name}.toml"
         path.write_text("[trajectory]\n" + table + "duration = 2.0\ndt = 0.002\nsingularity_margin = 0.2\n")
-        loaded = scenarios.load(path)
+        loaded = scenario_file.load(path)
         assert type(loaded.trajectory) is cls
         assert loaded.trajectory.describe() == described
         assert loaded.to_dict()["trajectory"] == described
         assert (loaded.simulation.duration, loaded.simulation.dt, loaded.simulation.singularity_margin) == \
             (2.0, 0.002, 0.2)
-    assert scenarios.from_dict({"trajectory": {"kind": "circle"}}).trajectory == scenarios.preset().trajectory
+    assert scenario_file.from_dict({"trajectory": {"kind": "circle"}}).trajectory == scenarios.preset().trajectory
 
 
 def test_a_samples_file_is_found_beside_the_scenario_or_in_the_current_directory(tmp_path, monkeypatch):
@@ -325,13 +326,13 @@ def test_a_samples_file_is_found_beside_the_scenario_or_in_the_current_directory
     (folder / "path.csv").write_text(SAMPLES_CSV)
     (folder / "task.toml").write_text('[trajectory]\nkind = "samples"\nfile = "path.csv"\n')
     monkeypatch.chdir(tmp_path)
-    assert scenarios.load(folder / "task.toml").trajectory.source == str(folder / "path.csv")
+    assert scenario_file.load(folder / "task.toml").trajectory.source == str(folder / "path.csv")
     settings = {"trajectory": {"kind": "samples", "file": "path.csv"}}
     with pytest.raises(scenarios.ScenarioError, match="^trajectory.file: path.csv: no such file"):
-        scenarios.from_dict(settings)
-    assert scenarios.from_dict(settings, base_dir=folder).trajectory.source == str(folder / "path.csv")
+        scenario_file.from_dict(settings)
+    assert scenario_file.from_dict(settings, base_dir=folder).trajectory.source == str(folder / "path.csv")
     monkeypatch.chdir(folder)
-    assert scenarios.from_dict(settings).trajectory.source == "path.csv"
+    assert scenario_file.from_dict(settings).trajectory.source == "path.csv"
 
 
 def test_an_unreachable_line_fails_without_writing(tmp_path, capsys):

@@ -25,7 +25,7 @@ import xarray as xr
 
 import uncertainty
 from uncertainty.cli import parser as cli
-from uncertainty.model import scenario as scenarios
+from uncertainty.model import scenario_file
 from uncertainty.report import xarray_io
 from uncertainty.simulation import lanes
 from uncertainty.studies import cases as study_cases
@@ -64,7 +64,7 @@ def write_study(folder, body, base=SHORT_BASE_TOML, name="study.toml"):
 
 def hand_built_scenario(omega_r, v1_percent):
     """The scenario a case of ``six_cases`` must be, written out without the study's overrides."""
-    return scenarios.from_dict({"trajectory": {"duration": 0.1}, "controller": {"omega_r": omega_r},
+    return scenario_file.from_dict({"trajectory": {"duration": 0.1}, "controller": {"omega_r": omega_r},
                                 "fuzzy": {"alpha_levels": [0, 1], "dispersion": {"v1": v1_percent, "d1": 5}},
                                 "analysis": {"generations": 1}})
 

@@ -16,7 +16,8 @@ from generated import fivebar
 from uncertainty.cli import parser as cli
 from uncertainty.model import validity
 from uncertainty.model.parameters import INDEX, PARAMETERS, paper_vector, with_values
-from uncertainty.model.scenario import ScenarioError, from_dict
+from uncertainty.model.scenario import ScenarioError
+from uncertainty.model.scenario_file import from_dict
 from uncertainty.model.trajectory import Circle
 from uncertainty.simulation import lanes
 from uncertainty.simulation.sensitivity import output_sensitivities

@@ -3,6 +3,7 @@
 import argparse
 
 from uncertainty.model import scenario as scenario_module
+from uncertainty.model.scenario_file import load as load_scenario
 
 
 def select_scenario(scenario_file=None, preset_name=None):
@@ -28,7 +29,7 @@ def select_scenario(scenario_file=None, preset_name=None):
         raise scenario_module.ScenarioError(f"preset: give either a scenario file ({scenario_file}) or "
                                             f"--preset {preset_name}, not both")
     if scenario_file:
-        return scenario_module.load(scenario_file)
+        return load_scenario(scenario_file)
     return scenario_module.preset(preset_name or "paper")
 
 

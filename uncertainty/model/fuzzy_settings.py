@@ -15,12 +15,11 @@ import math
 from numbers import Real
 
 from uncertainty.model.fuzzy import FuzzyNumber
+from uncertainty.model.inputs import ScenarioError
 
 
 def _numbers(key, value, length=None):
     """A list of finite numbers (of ``length`` items when given); ``ScenarioError`` naming ``key`` otherwise."""
-    from uncertainty.model.scenario import ScenarioError
-
     if not isinstance(value, list):
         raise ScenarioError(f"{key}: expected a list of numbers, got {type(value).__name__} {value!r}")
     if length is not None and len(value) != length:
@@ -40,8 +39,6 @@ def _trapezoidal(key, table):
 
 
 def _points(key, table):
-    from uncertainty.model.scenario import ScenarioError
-
     if "memberships" not in table:
         raise ScenarioError(f"{key}: points need memberships (one per point)")
     points = _numbers(f"{key}.points", table["points"])
@@ -77,8 +74,6 @@ def parse_fuzzy_number(key, table):
         For another type, no or several shapes, an unknown key, bad numbers, or a
         number that is not ordered, convex or normal (peak 1).
     """
-    from uncertainty.model.scenario import ScenarioError
-
     if not isinstance(table, dict):
         raise ScenarioError(f"{key}: expected a table such as {{ triangular = [a, b, c] }}, "
                             f"got {type(table).__name__} {table!r}")
@@ -116,8 +111,6 @@ def parse_fuzzy_parameters(table, parameters):
     -------
     dict
     """
-    from uncertainty.model.scenario import ScenarioError
-
     if not isinstance(table, dict):
         raise ScenarioError(f"fuzzy.parameters: expected a table, got {type(table).__name__} {table!r}")
     numbers = {}

@@ -1,9 +1,12 @@
-"""Settings of the closed loop: the controller's gains and the time grid with its numerical choices."""
+"""Settings of a scenario: the controller's gains, the time grid with its numerical choices, the analysis' search."""
 
 import math
 from dataclasses import dataclass
 
 import numpy as np
+
+#: The outputs an analysis can bound: the joint errors, their sum (Eq. 24) and the end effector's position.
+OUTPUTS = ("e1", "e2", "e_sum", "xp", "yp")
 
 
 @dataclass(frozen=True)
@@ -91,3 +94,19 @@ class SimulationSettings:
     def times(self):
         """The output instants t_k = k dt, k = 0..n_steps."""
         return np.arange(self.n_steps + 1) * self.dt
+
+
+@dataclass(frozen=True)
+class AnalysisSettings:
+    """How the fuzzy response is computed (Eq. 22 by alpha-level optimisation)."""
+
+    outputs: tuple = OUTPUTS
+    seed: int = 0
+    population_per_variable: int = 10
+    generations: int = 100
+    #: DE stops once this many generations in a row have moved no bound by more
+    #: than ``uncertainty.search.analysis.STALL_TOLERANCE`` of its peak (0: all generations).
+    stall_generations: int = 10
+    crossover: float = 0.8
+    mutation: float = 0.8
+    polish: bool = True

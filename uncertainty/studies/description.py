@@ -27,7 +27,7 @@ the others (also when the base takes its dispersions from the preset).
 
 Cases are numbered from 0 in the order of the sweep (or of ``[[cases]]``),
 as along the ``case`` dimension of ``study.nc``.  Every case is checked with
-``uncertainty.model.scenario.from_dict`` (and must have something fuzzy) when the
+``uncertainty.model.scenario_file.from_dict`` (and must have something fuzzy) when the
 study is read; a bad case raises ``ScenarioError`` naming the case, its swept
 values and the key.  All cases must share the time grid, the alpha-levels and
 the outputs, so that their bounds stack into one array.
@@ -43,6 +43,7 @@ from collections.abc import Mapping
 import numpy as np
 import tomllib
 
+from uncertainty.model import inputs, scenario_file
 from uncertainty.model import scenario as scenario_module
 from uncertainty.model.parameters import INDEX
 from uncertainty.model.scenario import ScenarioError
@@ -64,7 +65,7 @@ class Case:
     overrides : dict
         Dotted key -> value set on the base scenario (linked keys included).
     settings : dict
-        The scenario settings of the case (``uncertainty.model.scenario.from_dict``'s input).
+        The scenario settings of the case (``uncertainty.model.scenario_file.from_dict``'s input).
     scenario : uncertainty.model.scenario.Scenario
     """
 
@@ -267,7 +268,7 @@ def effective_value(scenario, key):
 
 def _read_toml(path, key=None):
     """The tables of a TOML file; ``ScenarioError`` naming the file (and ``key``) otherwise."""
-    data = scenario_module.read_input_file(path, key)
+    data = inputs.read_input_file(path, key)
     prefix = f"{key}: " if key else ""
     try:
         return tomllib.loads(data.decode("utf-8"))
@@ -387,7 +388,7 @@ def _validated(index, overrides, coordinates, base, base_dir):
     case = Case(index, coordinates, overrides, {}, None)
     try:
         settings = apply_overrides(base, overrides)
-        scenario = scenario_module.from_dict(settings, base_dir=base_dir)
+        scenario = scenario_file.from_dict(settings, base_dir=base_dir)
         scenario.require_uncertain()
     except (ValueError, TypeError) as error:
         raise ScenarioError(f"{case.label}: {error}") from None
