@@ -24,6 +24,7 @@ test-all: setup
 
 paper: setup
 	$(VENV)/bin/fivebar analyze --preset paper --out results/paper --overwrite
+	@echo "run fivebar as $(VENV)/bin/fivebar, or after: source $(VENV)/bin/activate"
 
 # The benchmarks also need the `bench` extra (pyfuzzy-toolbox), installed once beside the dev one.
 BENCH_STAMP := $(VENV)/.installed-bench
@@ -37,6 +38,7 @@ bench: $(BENCH_STAMP)
 
 lint: setup
 	$(VENV)/bin/ruff check derive uncertainty tests bench
+	$(VENV)/bin/lint-imports --no-cache
 
 clean:
 	rm -rf $(VENV) results .pytest_cache

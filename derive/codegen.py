@@ -2,7 +2,8 @@
 
 Each block of ``generated/expressions.py`` is one set of sympy expressions with
 common subexpressions eliminated, printed as straight-line Python over CasADi
-types.  ``generated/fivebar.py`` (from ``derive/templates/fivebar.py``) composes
+types.  ``generated/table.py`` (from ``derive/templates/table.py``) holds Table I
+and the vectors' names without CasADi.  ``generated/fivebar.py`` (from ``derive/templates/fivebar.py``) composes
 the blocks into CasADi functions: the 2x2 linear solves for J, dJ/dt and the
 accelerations are done there numerically, never as a symbolic inverse.
 """
@@ -24,6 +25,8 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 DERIVE_DIR = ROOT / "derive"
 GENERATED_DIR = ROOT / "generated"
 TEMPLATE = DERIVE_DIR / "templates" / "fivebar.py"
+TABLE_TEMPLATE = DERIVE_DIR / "templates" / "table.py"
+TABLE_PLACEHOLDER = "TABLE_I = None  # filled in by derive.codegen"
 HEADER = "# Written by `make derive` from derive/; do not edit by hand.\n"
 
 
@@ -198,9 +201,13 @@ def _table_literal():
 
 
 def fivebar_source():
-    """The source of ``generated/fivebar.py``: the template with Table I filled in."""
-    template = TEMPLATE.read_text()
-    return HEADER + template.replace("TABLE_I = None  # filled in by derive.codegen", "TABLE_I = " + _table_literal())
+    """The source of ``generated/fivebar.py``: the template as it is."""
+    return HEADER + TEMPLATE.read_text()
+
+
+def table_source():
+    """The source of ``generated/table.py``: the template with Table I filled in."""
+    return HEADER + TABLE_TEMPLATE.read_text().replace(TABLE_PLACEHOLDER, "TABLE_I = " + _table_literal())
 
 
 def source_hash():
@@ -220,7 +227,7 @@ def manifest():
         "derive_sha256": source_hash(),
         "sympy": metadata.version("sympy"),
         "casadi": metadata.version("casadi"),
-        "files": ["__init__.py", "expressions.py", "fivebar.py"],
+        "files": ["__init__.py", "expressions.py", "fivebar.py", "table.py"],
     }
 
 
@@ -230,6 +237,7 @@ def generated_files():
         "__init__.py": HEADER + '"""Code generated from derive/ by `make derive`."""\n',
         "expressions.py": expressions_source(),
         "fivebar.py": fivebar_source(),
+        "table.py": table_source(),
         "manifest.json": json.dumps(manifest(), indent=2, sort_keys=True) + "\n",
     }
 

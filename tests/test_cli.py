@@ -22,11 +22,11 @@ from importlib import metadata
 import numpy as np
 import pytest
 
-from uncertainty.cli import analyze as analysis_cli
 from uncertainty.cli import parser as cli
 from uncertainty.model import scenario_file
 from uncertainty.report import plots
 from uncertainty.report.result import FuzzyResult
+from uncertainty.search import analysis as search_analysis
 from uncertainty.simulation.simulate import Simulator
 
 SHORT = """[trajectory]
@@ -74,7 +74,7 @@ def short_result(tmp_path_factory):
     """The FuzzyResult of the short scenario (computed once)."""
     path = tmp_path_factory.mktemp("short") / "short.toml"
     path.write_text(SHORT)
-    return analysis_cli.analyze(scenario_file.load(path), progress=False)
+    return search_analysis.analyze(scenario_file.load(path), progress=False)
 
 
 @pytest.fixture
@@ -86,7 +86,7 @@ def no_work(monkeypatch):
         calls.append(args)
         raise AssertionError("work started before the refusal")
 
-    monkeypatch.setattr(analysis_cli, "analyze", refuse)
+    monkeypatch.setattr(search_analysis, "analyze", refuse)
     monkeypatch.setattr(Simulator, "from_scenario", refuse)
     return calls
 
@@ -223,7 +223,7 @@ def test_an_empty_directory_is_used_without_overwrite(tmp_path, short, capsys):
 
 def test_overwrite_replaces_the_directory_as_a_whole(tmp_path, short, capsys, old_result, short_result,
                                                     monkeypatch):
-    monkeypatch.setattr(analysis_cli, "analyze", lambda *args, **kwargs: short_result)
+    monkeypatch.setattr(search_analysis, "analyze", lambda *args, **kwargs: short_result)
     out, _ = old_result
     code, _, err = run(capsys, "analyze", short, "--out", out, "--overwrite", "--quiet")
     assert code == 0, err
@@ -274,7 +274,7 @@ def test_ctrl_c_in_the_analysis_is_one_line_and_leaves_the_old_result(tmp_path, 
         assert len(glob.glob(str(tmp_path / ".old.partial-*"))) == 1  # the staging directory exists meanwhile
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(analysis_cli, "analyze", interrupted)
+    monkeypatch.setattr(search_analysis, "analyze", interrupted)
     code, stdout, err = run(capsys, "analyze", short, "--out", out, "--overwrite")
     assert code == 130 and stdout == ""
     assert err == "fivebar analyze: interrupted\n"
@@ -282,7 +282,7 @@ def test_ctrl_c_in_the_analysis_is_one_line_and_leaves_the_old_result(tmp_path, 
 
 
 def test_ctrl_c_while_writing_leaves_nothing(tmp_path, short, capsys, short_result, monkeypatch):
-    monkeypatch.setattr(analysis_cli, "analyze", lambda *args, **kwargs: short_result)
+    monkeypatch.setattr(search_analysis, "analyze", lambda *args, **kwargs: short_result)
 
     def interrupted_save(self, directory):
         (directory / "envelope.csv").write_text("output,alpha,t,lower,upper\n")
@@ -298,7 +298,7 @@ def test_a_bug_shows_its_traceback_and_leaves_nothing(tmp_path, short, capsys, m
     def bug(*args, **kwargs):
         raise RuntimeError("a bug")
 
-    monkeypatch.setattr(analysis_cli, "analyze", bug)
+    monkeypatch.setattr(search_analysis, "analyze", bug)
     with pytest.raises(RuntimeError, match="a bug"):
         cli.main(["analyze", str(short), "--out", str(tmp_path / "out")])
     assert sorted(os.listdir(tmp_path)) == ["short.toml"]
@@ -362,7 +362,7 @@ def test_quiet_prints_nothing_and_shows_no_progress(tmp_path, short, capsys, sho
         seen["progress"], seen["polish_budget"] = progress, polish_budget
         return short_result
 
-    monkeypatch.setattr(analysis_cli, "analyze", analyze)
+    monkeypatch.setattr(search_analysis, "analyze", analyze)
     code, stdout, err = run(capsys, "analyze", short, "--out", tmp_path / "quiet", "--quiet", "--polish-budget", 4)
     assert (code, stdout, err) == (0, "", "")
     assert seen["progress"].enabled is False and seen["polish_budget"] == 4

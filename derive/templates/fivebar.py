@@ -19,18 +19,18 @@ from types import MappingProxyType
 import casadi as ca
 
 from generated import expressions as ex
-
-TABLE_I = None  # filled in by derive.codegen
-
-PARAMETERS = tuple(row[0] for row in TABLE_I)
-PAPER = MappingProxyType({row[0]: row[1] for row in TABLE_I})
-UNITS = MappingProxyType({row[0]: row[2] for row in TABLE_I})
-DESCRIPTIONS = MappingProxyType({row[0]: row[3] for row in TABLE_I})
-N_PARAMETERS = len(PARAMETERS)
-STATE = ("qa1", "qa2", "dqa1", "dqa2", "ie1", "ie2")
-REFERENCE = ("qd1", "qd2", "dqd1", "dqd2", "ddqd1", "ddqd2")
-SETTINGS = ("k_p", "k_d", "k_i", "feedforward", "coulomb_smoothing")
-OUTPUTS = ("e1", "e2", "xp", "yp", "tau1", "tau2")
+from generated.table import (  # noqa: F401 (the contract's names, read from here)
+    DESCRIPTIONS,
+    N_PARAMETERS,
+    OUTPUTS,
+    PAPER,
+    PARAMETERS,
+    REFERENCE,
+    SETTINGS,
+    STATE,
+    TABLE_I,
+    UNITS,
+)
 
 
 def solve2(a, b):

@@ -1,8 +1,35 @@
 """The command line ``fivebar``: ``simulate``, ``analyze`` and ``study``.
 
+``main`` is the console script's entry point.  It imports the commands itself,
+so that a Ctrl-C at any moment, while the modules load too, is one line on
+stderr and exit code 130; each command imports its numeric machinery only when
+it runs, so that ``--version``, ``--help`` and a refused input answer at once.
+
 May import every other layer of ``uncertainty``; nothing imports it.
 """
 
-from uncertainty.cli.parser import main
+import sys
 
-__all__ = ["main"]
+#: Exit code of a run stopped by Ctrl-C (128 + SIGINT).
+INTERRUPTED = 130
+
+
+def main(argv=None):
+    """Entry point of the ``fivebar`` console script; returns the exit code.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+    """
+    try:
+        from uncertainty.cli import parser
+
+        return parser.main(argv)
+    except KeyboardInterrupt:
+        print("fivebar: interrupted", file=sys.stderr)
+        return INTERRUPTED

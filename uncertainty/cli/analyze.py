@@ -1,24 +1,41 @@
-"""``fivebar analyze``: the fuzzy analysis of a preset or scenario file, with Figs. 6-9."""
+"""``fivebar analyze``: the fuzzy analysis of a preset or scenario file, with Figs. 6-10.
+
+The analysis and the figures are imported when the command runs, so that
+``--help`` and a refused input answer at once.
+"""
+
+import argparse
 
 from uncertainty.cli.arguments import add_run_arguments, non_negative_int, select_scenario
-from uncertainty.progress import Progress
-from uncertainty.report import plots
-from uncertainty.report.output import StagedOutput, write_result
-from uncertainty.search.analysis import analyze
+from uncertainty.model.settings import POLISH_BUDGET
+from uncertainty.report.magnification import DEFAULT_MAGNIFICATION, check_magnification
+
+#: What ``fivebar analyze`` writes into its output directory, as its ``--help`` lists it.
+FILES = """writes into DIR:
+  envelope.csv              output,alpha,t,lower,upper: every bound of every output, alpha-level and instant
+  envelope.nc               the same bounds and the nominal run as a netCDF dataset (xarray)
+  meta.json                 wall time, simulations, the scenario's settings, versions, seed, stage times, counts
+  arrays.npz                the bounds, the parameter vectors attaining them, the alpha-cut boxes, the reference
+  fig6_workspace.png        the reference path in the plane, the robot drawn at t = 0
+  fig7_joint_reference.png  the joint references from the inverse kinematics
+  fig8_joint_error.png      e1, e2 with their envelopes at every alpha-level (with outputs e1 and e2)
+  fig8b_error_sum.png       e_sum = |e1| + |e2| (Eq. 24) with its envelopes (with output e_sum)
+  fig9_end_effector.png     the end effector's envelope in the plane and in time (with outputs xp and yp)
+  fig10_contributions.png   each fuzzy parameter's share of the alpha = 0 envelope width over time"""
 
 
 def add_parser(commands):
     """Register the ``analyze`` sub-command."""
     parser = commands.add_parser(
-        "analyze", help="fuzzy dynamic analysis: envelope.csv, meta.json and Figs. 6-9",
+        "analyze", help="fuzzy dynamic analysis: envelope.csv, envelope.nc, meta.json and Figs. 6-10",
         description="Fuzzy dynamic analysis (alpha-level optimisation): the bounds of every output at every "
-                    "alpha-level and instant; writes envelope.csv, meta.json, arrays.npz and Figs. 6-9.")
+                    "alpha-level and instant.", epilog=FILES, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_run_arguments(parser)
-    parser.add_argument("--polish-budget", type=non_negative_int, default=20, metavar="N",
-                        help="at most this many uncertified bounds polished by IPOPT (default 20)")
-    parser.add_argument("--magnification", type=float, default=plots.DEFAULT_MAGNIFICATION,
+    parser.add_argument("--polish-budget", type=non_negative_int, default=POLISH_BUDGET, metavar="N",
+                        help=f"at most this many uncertified bounds polished by IPOPT (default {POLISH_BUDGET})")
+    parser.add_argument("--magnification", type=float, default=DEFAULT_MAGNIFICATION,
                         help="how many times Fig. 9's plane view magnifies the deviation from the reference "
-                             f"(default {plots.DEFAULT_MAGNIFICATION:g}, fixed so that runs compare by eye)")
+                             f"(default {DEFAULT_MAGNIFICATION:g}, fixed so that runs compare by eye)")
     parser.add_argument("--no-progress", action="store_true",
                         help="no progress line on stderr, even on a terminal")
     parser.set_defaults(run=run)
@@ -39,10 +56,14 @@ def summary_table(result):
 
 def run(args):
     """Run the analysis; the output directory gets the whole result or nothing."""
+    from uncertainty.progress import Progress
+    from uncertainty.report.output import StagedOutput, write_result
+
     scenario = select_scenario(args.scenario, args.preset)
     scenario.require_uncertain()
-    plots.check_magnification(args.magnification)
+    check_magnification(args.magnification)
     output = StagedOutput(args.out, args.overwrite, inputs=[args.scenario])
+    from uncertainty.search.analysis import analyze  # after every refusal: it loads CasADi, SciPy, matplotlib
     with Progress(False if args.quiet or args.no_progress else None) as progress, output as staging:
         result = analyze(scenario, progress=progress, polish_budget=args.polish_budget)
         with output.writing():

@@ -18,10 +18,8 @@ from uncertainty.cli import analyze as analysis_cli
 from uncertainty.cli import study as study_cli
 from uncertainty.cli.arguments import add_run_arguments, select_scenario
 from uncertainty.model.parameters import parse_assignments, with_values
-from uncertainty.report import plots
-from uncertainty.report.output import OutputError, StagedOutput, save_figure
-from uncertainty.report.result import versions
-from uncertainty.simulation.simulate import Simulator
+from uncertainty.report.output import OutputError
+from uncertainty.report.versions import versions
 
 DESCRIPTION = """Fuzzy dynamic analysis of a five-bar (2-DOF planar parallel) robot: one
 closed-loop simulation, or the bounds of the tracking error and of the end-effector
@@ -39,10 +37,13 @@ Exit codes: 0 done, 1 a case of a study failed, 2 bad input, 130 interrupted (Ct
 
 def simulate(args):
     """Run one closed-loop simulation and write its table, summary and figures."""
+    from uncertainty.report.output import StagedOutput
+
     scenario = select_scenario(args.scenario, args.preset)
     overrides = parse_assignments(args.plant or "")
     plant = with_values(scenario.robot, overrides, "plant parameter")
     output = StagedOutput(args.out, args.overwrite, inputs=[args.scenario])
+    from uncertainty.simulation.simulate import Simulator  # after every refusal: it loads CasADi
     with output as staging:
         result = Simulator.from_scenario(scenario).run(plant)
         summary = {"max_abs_e1": float(abs(result.e[:, 0]).max()), "max_abs_e2": float(abs(result.e[:, 1]).max()),
@@ -57,6 +58,9 @@ def simulate(args):
 
 def write_simulation(result, summary, scenario, directory):
     """The files of ``fivebar simulate``: simulation.csv, simulation.json, Figs. 6-7."""
+    from uncertainty.report import plots
+    from uncertainty.report.output import save_figure
+
     result.to_csv(directory / "simulation.csv")
     path = scenario.trajectory.describe()
     via = path.get("kind") == "via_points"

@@ -6,6 +6,7 @@ number of usable CPUs by default), a local Dask cluster (``--dask-local N``)
 or a running Dask scheduler (``--scheduler ADDRESS``), keeping each finished
 case in ``DIR/cases/<id>/``; rerunning the command computes only the missing
 cases.  At the end it writes ``DIR/study.nc`` and ``DIR/study_summary.png``.
+The studies' machinery is imported when the command runs.
 """
 
 import argparse
@@ -15,12 +16,8 @@ import sys
 import time
 
 from uncertainty.cli.arguments import non_negative_int
-from uncertainty.report import plots
-from uncertainty.simulation.simulate import default_threads
-from uncertainty.studies import description as descriptions
-from uncertainty.studies.cases import CaseStore
-from uncertainty.studies.progress import StudyProgress
-from uncertainty.studies.run import DEFAULT_POLISH_BUDGET, CaseFailed, study
+from uncertainty.model.settings import POLISH_BUDGET
+from uncertainty.report.magnification import DEFAULT_MAGNIFICATION, check_magnification
 
 
 def positive_int(text):
@@ -55,13 +52,12 @@ def add_parser(commands):
     parser.add_argument("--threads-per-case", type=positive_int, metavar="N",
                         help="simulation threads of each case (default: the usable CPUs divided among the local "
                              "workers; 1 per case on a --scheduler's workers); the numbers do not depend on it")
-    parser.add_argument("--polish-budget", type=non_negative_int, default=DEFAULT_POLISH_BUDGET, metavar="N",
-                        help=f"as for fivebar analyze (default {DEFAULT_POLISH_BUDGET}); part of each case's id")
+    parser.add_argument("--polish-budget", type=non_negative_int, default=POLISH_BUDGET, metavar="N",
+                        help=f"as for fivebar analyze (default {POLISH_BUDGET}); part of each case's id")
     parser.add_argument("--no-case-figures", action="store_true",
                         help="write each case directory without Figs. 6-9 (they cost more than a short case)")
-    parser.add_argument("--magnification", type=float, default=plots.DEFAULT_MAGNIFICATION,
-                        help=f"of Fig. 9's plane view in the case directories (default "
-                             f"{plots.DEFAULT_MAGNIFICATION:g})")
+    parser.add_argument("--magnification", type=float, default=DEFAULT_MAGNIFICATION,
+                        help=f"of Fig. 9's plane view in the case directories (default {DEFAULT_MAGNIFICATION:g})")
     parser.add_argument("--quiet", action="store_true",
                         help="print nothing on stdout and no progress (errors still go to stderr)")
     parser.add_argument("--no-progress", action="store_true",
@@ -117,6 +113,8 @@ def _stop_pool(pool):
 @contextlib.contextmanager
 def executor_of(args):
     """The executor the arguments ask for, and the simulation threads per case: (executor or None, threads)."""
+    from uncertainty.simulation.simulate import default_threads
+
     cores = default_threads()
     if args.scheduler or args.dask_local:
         from distributed import Client
@@ -181,10 +179,15 @@ class _Counting:
 
 def run(args):
     """Validate the study and the directory, run the missing cases, write study.nc and the summary figure."""
+    from uncertainty.studies import description as descriptions
+    from uncertainty.studies.cases import CaseStore
+    from uncertainty.studies.progress import StudyProgress
+
     start = time.perf_counter()
     description = descriptions.load(args.study_file)
-    plots.check_magnification(args.magnification)
+    check_magnification(args.magnification)
     CaseStore(args.out)  # checked before any worker starts; nothing is written yet
+    from uncertainty.studies.run import CaseFailed, study  # after every refusal: it loads the analysis
     counting = _Counting(None if args.quiet or args.no_progress else StudyProgress())
     with executor_of(args) as (executor, threads):
         try:

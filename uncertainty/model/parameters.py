@@ -1,18 +1,18 @@
-"""Parameter vectors of the five-bar by name (order of ``generated.fivebar.PARAMETERS``)."""
+"""Parameter vectors of the five-bar by name (order of ``generated.fivebar.PARAMETERS``, Table I)."""
 
 from collections.abc import Mapping
 
 import numpy as np
 
-from generated import fivebar
+from generated import table
 
-PARAMETERS = fivebar.PARAMETERS
+PARAMETERS = table.PARAMETERS
 INDEX = {name: i for i, name in enumerate(PARAMETERS)}
 
 
 def paper_vector():
     """The paper preset's parameter vector (Table I as read in PRESET.md)."""
-    return np.array([fivebar.PAPER[name] for name in PARAMETERS], dtype=float)
+    return np.array([table.PAPER[name] for name in PARAMETERS], dtype=float)
 
 
 def parameter_index(name, what="parameter"):

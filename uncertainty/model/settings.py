@@ -5,6 +5,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+#: Uncertified bounds polished by IPOPT at most, unless told otherwise (``fivebar analyze --polish-budget``).
+POLISH_BUDGET = 20
 #: The outputs an analysis can bound: the joint errors, their sum (Eq. 24) and the end effector's position.
 OUTPUTS = ("e1", "e2", "e_sum", "xp", "yp")
 

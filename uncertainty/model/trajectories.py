@@ -18,6 +18,9 @@ Kinds: `Line` (rest to rest, quintic or trapezoidal profile), `ViaPoints`
 (C2 through given points at given times, at rest at both ends) and `Samples`
 (a C2 cubic spline through measured samples; `read_samples` loads them from a
 CSV file).  The circle is `uncertainty.model.trajectory.Circle`.
+
+CasADi and SciPy are imported inside the functions that use them, so that reading a scenario
+(and refusing a bad one) does not load them.
 """
 
 import csv
@@ -25,9 +28,7 @@ import math
 import pathlib
 from dataclasses import dataclass, field
 
-import casadi as ca
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from uncertainty.model.trajectory import Trajectory
 
@@ -92,6 +93,7 @@ def _horner(coefficients, u):
 
 def _select(t, knots, rows):
     """``rows[k]`` (constant vectors) for t in [knots[k], knots[k + 1]); the first row before, the last after."""
+    import casadi as ca
     value = ca.DM(rows[-1])
     for k in range(len(rows) - 2, -1, -1):
         value = ca.if_else(t < knots[k + 1], ca.DM(rows[k]), value)
@@ -129,6 +131,7 @@ def hermite_path(t, knots, positions, velocities, accelerations=None):
     datum: a zero velocity or acceleration at a knot comes out exactly zero,
     and P at a knot is the knot's position to the last bit.
     """
+    import casadi as ca
     knots = np.asarray(knots, dtype=float)
     positions = np.asarray(positions, dtype=float)
     velocities = np.asarray(velocities, dtype=float)
@@ -231,6 +234,7 @@ class Line(Trajectory):
         object.__setattr__(self, "blend_time", blend_time)
 
     def position(self, t):
+        import casadi as ca
         T = self.motion_time
         if self.profile == "quintic":
             # The two-point quintic Hermite interpolant with zero end velocities and accelerations is
@@ -256,6 +260,7 @@ class Line(Trajectory):
 
 def clamped_spline(times, points):
     """The C2 cubic spline through ``points`` at ``times`` with zero velocity at both ends."""
+    from scipy.interpolate import CubicSpline
     return CubicSpline(np.asarray(times, dtype=float), np.asarray(points, dtype=float), bc_type="clamped")
 
 

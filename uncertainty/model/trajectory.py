@@ -8,16 +8,17 @@ second derivatives by CasADi's automatic differentiation.  The paper's
 `Circle` lives here; the other kinds (line, via points, samples) in
 ``uncertainty.model.trajectories``, their scenario parsers in
 ``uncertainty.model.trajectory_settings``.
+
+CasADi and SciPy are imported inside the functions that use them, so that reading a scenario
+(and refusing a bad one) does not load them.
 """
 
 import abc
 import math
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 
-from generated import fivebar
 from uncertainty.model import workspace
 
 
@@ -74,6 +75,7 @@ class Circle(Trajectory):
             raise ValueError(f"start_angle must be finite, got {self.start_angle!r}")
 
     def position(self, t):
+        import casadi as ca
         angle = self.start_angle + self.direction * 2 * math.pi * t / self.period
         return ca.vertcat(self.centre[0] + self.radius * ca.cos(angle),
                           self.centre[1] + self.radius * ca.sin(angle))
@@ -85,6 +87,9 @@ class Circle(Trajectory):
 
 def reference_function(trajectory, model_parameters):
     """CasADi function t -> (r(t), P(t)) with r = (qd, dqd, ddqd) by automatic differentiation."""
+    import casadi as ca
+
+    from generated import fivebar
     t = ca.SX.sym("t")
     xy = trajectory.position(t)
     qd = fivebar.inverse_kinematics(xy, ca.DM(model_parameters))
@@ -111,6 +116,9 @@ def check_reachable(times, xy, model_parameters, singularity_margin):
     TrajectoryError
         With the time, the point and what went wrong.
     """
+    import casadi as ca
+
+    from generated import fivebar
     p = ca.DM(model_parameters)
     n = len(times)
     cosines = np.asarray(fivebar.inverse_kinematics_cosines.map(n)(xy.T, p)).T

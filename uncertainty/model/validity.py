@@ -68,6 +68,9 @@ to the parameters that make it fail: one that fails alone (the others
 nominal), or else those left after resetting each to nominal in turn as long
 as the plant still fails (until none can be reset), so that the refusal names
 the parameter(s), the end of the interval and the first instant at fault.
+
+CasADi and SciPy are imported inside the functions that use them, so that reading a scenario
+(and refusing a bad one) does not load them.
 """
 
 import math
@@ -77,7 +80,6 @@ from types import MappingProxyType
 
 import numpy as np
 
-from generated import fivebar
 from uncertainty.model.parameters import INDEX, PARAMETERS
 from uncertainty.model.workspace import MEASURES
 
@@ -185,6 +187,7 @@ class BoxProof:
 # Messages
 
 def _value(name, value):
+    from generated import fivebar
     unit = fivebar.UNITS.get(name, "")
     return f"{name} = {value:.6g}" + (f" {unit}" if unit else "")
 

@@ -2,11 +2,13 @@
 
 The generated functions return NaN outside the workspace and say nothing near
 singularities; these wrappers refuse such input with a ``WorkspaceError``.
+
+CasADi and SciPy are imported inside the functions that use them, so that reading a scenario
+(and refusing a bad one) does not load them.
 """
 
 import numpy as np
 
-from generated import fivebar
 from uncertainty.model.parameters import INDEX
 
 #: Names of the entries of ``generated.fivebar.singularity_measures``.
@@ -38,6 +40,7 @@ def check_configuration(qa, p, margin=DEFAULT_MARGIN, where=""):
     numpy.ndarray (3,)
         The singularity measures.
     """
+    from generated import fivebar
     qa = np.asarray(qa, dtype=float).ravel()
     where = where or f"at qa = ({qa[0]:.6g}, {qa[1]:.6g}) rad"
     qp, xy = (np.asarray(a).ravel() for a in fivebar.forward_kinematics(qa, p))
@@ -72,6 +75,7 @@ def inverse_kinematics(xy, p, margin=DEFAULT_MARGIN, where=""):
     -------
     numpy.ndarray (2,)
     """
+    from generated import fivebar
     xy = np.asarray(xy, dtype=float).ravel()
     where = (where + ", " if where else "at ") + f"P = ({xy[0]:.6g}, {xy[1]:.6g}) m"
     cosines = np.asarray(fivebar.inverse_kinematics_cosines(xy, p)).ravel()
@@ -99,6 +103,7 @@ def inverse_kinematics(xy, p, margin=DEFAULT_MARGIN, where=""):
 
 def forward_kinematics(qa, p, margin=DEFAULT_MARGIN):
     """Passive angles and P of a checked configuration; see ``check_configuration``."""
+    from generated import fivebar
     check_configuration(qa, p, margin)
     qp, xy = fivebar.forward_kinematics(qa, p)
     return np.asarray(qp).ravel(), np.asarray(xy).ravel()

@@ -1,4 +1,4 @@
-"""What the sub-commands of ``fivebar`` share: the scenario they run and where they write.
+"""Where the sub-commands of ``fivebar`` and the studies write: output directories written whole, and their files.
 
 An output directory is written whole or not at all (``StagedOutput``): it is
 checked before any work, the result is written into a staging directory beside
@@ -13,7 +13,6 @@ import shutil
 import signal
 import threading
 
-from uncertainty.report import plots, xarray_io
 from uncertainty.report.files import staging_name
 
 #: Files by which a directory is recognised as the result of an earlier run
@@ -28,8 +27,10 @@ class OutputError(Exception):
 
 def save_figure(figure, path):
     """Write a figure as PNG (130 dpi) and close it."""
+    import matplotlib.pyplot as plt
+
     figure.savefig(path, dpi=130)
-    plots.plt.close(figure)
+    plt.close(figure)
 
 
 @contextlib.contextmanager
@@ -221,6 +222,8 @@ def write_result(result, directory, magnification=None, figures=True):
 
     ``figures=False`` writes the files without the figures (a study's cases, on request).
     """
+    from uncertainty.report import xarray_io
+
     result.save(directory)
     xarray_io.write_netcdf(result.to_xarray(), directory / "envelope.nc")
     if not figures:

@@ -7,28 +7,16 @@ Files (no pickles): ``envelope.csv`` (the contract: ``output,alpha,t,lower,upper
 
 import json
 import pathlib
-import platform
 from dataclasses import dataclass, field
-from importlib import metadata
 
 import numpy as np
 
 from uncertainty.report import contribution_plots, contribution_table, plots
+from uncertainty.report.versions import versions
 
 ARRAYS = ("t", "bounds", "arguments", "boxes", "nominal", "xy_reference", "qd", "robot")
 #: Arrays saved when present (results of older versions lack them).
 OPTIONAL_ARRAYS = ("width_contributions",)
-
-
-def versions():
-    """Versions of the packages the numbers depend on."""
-    out = {"python": platform.python_version()}
-    for package in ("fivebar-fuzzy", "casadi", "sympy", "numpy", "scipy"):
-        try:
-            out[package] = metadata.version(package)
-        except metadata.PackageNotFoundError:
-            out[package] = None
-    return out
 
 
 @dataclass(frozen=True)
