@@ -4,7 +4,7 @@ The robot in a vertical plane on a via-point path, its four link masses +-5 %
 and friction crisp.  Its minima of e_sum are mostly constrained ones, above 0:
 the nominal error (friction's) is more than 5 % of mass can cancel, so the
 zero-error search leaves most instants to the later stages
-(``refine.chord_settled``, ``refine._zero_in_reach``).  At 16 instants the
+(``zero_error.chord_settled``, ``zero_error._zero_in_reach``).  At 16 instants the
 extremes of every output over the alpha = 0 box are searched by
 ``independent_search`` (a 7^4 grid, then Nelder-Mead from its three best
 points per problem), which shares nothing with the analysis but the

@@ -20,7 +20,7 @@ from uncertainty.search.faces import (
     held_faces,
     search_faces,
 )
-from uncertainty.search.refine import free_coordinates
+from uncertainty.search.refine_steps import free_coordinates
 
 BOX = np.array([[0.0, 1.0], [10.0, 20.0], [-1.0, 1.0], [5.0, 5.0]])
 

@@ -7,7 +7,7 @@ from scipy.optimize import linprog
 from uncertainty.search import lines
 from uncertainty.search.envelope import Envelope
 from uncertainty.search.lines import box_edges, refine_segments, segment_lattice
-from uncertainty.search.refine import least_absolute_steps
+from uncertainty.search.refine_steps import least_absolute_steps
 
 #: Where the synthetic response jumps along x0, in the unit box.
 SWITCH = 0.3141592653589793

@@ -29,7 +29,7 @@ from uncertainty.search import edge_ranking
 from uncertainty.search.certify import BoundCertifier
 from uncertainty.search.edge_ranking import VertexRanking, search_corners_and_edges
 from uncertainty.search.envelope import Envelope, output_values
-from uncertainty.search.refine import least_absolute_steps
+from uncertainty.search.refine_steps import least_absolute_steps
 from uncertainty.simulation import lanes
 from uncertainty.simulation.sensitivity import DIRECTIONS_PER_PASS, output_sensitivities, pass_width, pass_widths
 from uncertainty.simulation.simulate import Simulator

@@ -7,22 +7,27 @@ import warnings
 import numpy as np
 
 from uncertainty.search import refine as refine_module
+from uncertainty.search import refine_steps
 from uncertainty.search.certify import first_order_gains
 from uncertainty.search.envelope import Envelope
 from uncertainty.search.refine import (
     INITIAL_RADIUS,
+    refine,
+    trust_region_gains,
+)
+from uncertainty.search.refine_steps import (
     PARALLEL_TANGENTS,
-    ZERO_REACH,
-    _zero_in_reach,
     bfgs_update,
     compass_steps,
     gradient_step,
     gradient_steps,
     parallel_tangent_steps,
     quasi_newton_steps,
-    refine,
     secant_pairs,
-    trust_region_gains,
+)
+from uncertainty.search.zero_error import (
+    ZERO_REACH,
+    _zero_in_reach,
 )
 
 BOX = np.array([[0.0, 2.0], [10.0, 20.0], [-1.0, 1.0]])
@@ -201,7 +206,7 @@ def test_the_refinement_climbs_a_ridge_along_the_coordinate_that_rises():
 
 def test_parallel_tangents_extend_the_last_two_moves_inside_the_box(monkeypatch):
     assert PARALLEL_TANGENTS == (1.0,)  # the quasi-Newton step measures how far to go along the line
-    monkeypatch.setattr(refine_module, "PARALLEL_TANGENTS", (1.0, 2.0, 4.0))
+    monkeypatch.setattr(refine_steps, "PARALLEL_TANGENTS", (1.0, 2.0, 4.0))
     points = np.array([[1.0, 15.0, 0.0], [1.0, 15.0, 0.0], [1.5, 12.0, 0.5]])
     earlier = np.array([[0.8, 14.0, 0.0], [np.nan, np.nan, np.nan], [1.5, 12.0, 0.5]])  # none, and no move
     steps = parallel_tangent_steps(points, earlier, np.broadcast_to(BOX, (3, 3, 2))).reshape(3, 3, 3)

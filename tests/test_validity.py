@@ -14,7 +14,7 @@ import pytest
 import uncertainty
 from generated import fivebar
 from uncertainty.cli import parser as cli
-from uncertainty.model import validity
+from uncertainty.model import loop_geometry, validity
 from uncertainty.model.parameters import INDEX, PARAMETERS, paper_vector, with_values
 from uncertainty.model.scenario import ScenarioError
 from uncertainty.model.scenario_file import from_dict
@@ -74,7 +74,7 @@ def test_configuration_measures_equal_the_generated_kinematics():
     for _ in range(20):
         plant = paper_vector()
         plant[GEOMETRY] *= rng.uniform(0.7, 1.3, 6)
-        closes, measures, _ = validity.configuration_measures(plant[GEOMETRY], *validity._trig(qa))
+        closes, measures, _ = loop_geometry.configuration_measures(plant[GEOMETRY], *loop_geometry.trig(qa))
         qp, _ = (np.asarray(a) for a in fivebar.forward_kinematics.map(500)(qa, plant))
         np.testing.assert_array_equal(closes, np.all(np.isfinite(qp), axis=0))
         reference = np.asarray(fivebar.singularity_measures.map(500)(qa, plant))
@@ -115,7 +115,8 @@ def test_plants_with_the_model_geometry_skip_the_geometric_test(simulator, monke
         raise AssertionError("geometry evaluated")
 
     monkeypatch.setattr(validity, "configuration_measures", fail)
-    monkeypatch.setattr(validity, "_enclosures_prove", fail)
+    monkeypatch.setattr(loop_geometry, "configuration_measures", fail)
+    monkeypatch.setattr(loop_geometry, "_enclosures_prove", fail)
     plants = np.tile(paper_vector(), (300, 1))
     plants[:, INDEX["v1"]] *= np.linspace(0.5, 2, 300)
     plants[:, INDEX["m2_1"]] *= np.linspace(0.5, 2, 300)
@@ -153,7 +154,7 @@ def test_least_sine_is_a_lower_bound_and_tight():
     rng = np.random.default_rng(3)
     lo = rng.uniform(-10, 10, 2000)
     hi = lo + rng.exponential(1.0, 2000)
-    bound = validity._least_sine(lo, hi)
+    bound = loop_geometry._least_sine(lo, hi)
     dense = np.min(np.sin(lo[:, None] + (hi - lo)[:, None] * np.linspace(0, 1, 2001)), axis=1)
     assert np.all(bound <= dense)
     assert np.all(dense - bound < 1e-5)  # the grid's resolution
@@ -166,7 +167,7 @@ def test_enclosures_prove_only_what_holds_at_every_point(simulator):
     k = rng.integers(0, len(times), n)
     centre = paper_vector()[GEOMETRY] * rng.uniform(0.85, 1.15, (n, 6))
     half = np.abs(paper_vector()[GEOMETRY]) * rng.uniform(0, 0.02, (n, 6))
-    proven = validity._enclosures_prove(centre - half, centre + half, tuple(c[k] for c in validity._trig(qa)),
+    proven = loop_geometry._enclosures_prove(centre - half, centre + half, tuple(c[k] for c in loop_geometry.trig(qa)),
                                         qa[:, k], MARGIN)
     assert 0.2 < proven.mean() < 0.95  # both verdicts occur
     rows = np.flatnonzero(proven)[:300]
@@ -178,7 +179,7 @@ def test_enclosures_prove_only_what_holds_at_every_point(simulator):
     assert not generated_failures_at(points, qa[:, k[owner]]).any()
     # Tight: a tiny box around an admissible point is proven.
     admissible = ~generated_failures_at(centre, qa[:, k])
-    tiny = validity._enclosures_prove(centre - 1e-9, centre + 1e-9, tuple(c[k] for c in validity._trig(qa)),
+    tiny = loop_geometry._enclosures_prove(centre - 1e-9, centre + 1e-9, tuple(c[k] for c in loop_geometry.trig(qa)),
                                       qa[:, k], MARGIN)
     assert admissible.sum() > 1000
     np.testing.assert_array_equal(tiny[admissible], True)

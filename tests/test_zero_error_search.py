@@ -1,4 +1,4 @@
-"""The zero-error search (``refine.refine_zero_errors``) on maps of two parameters to (e1, e2) whose zeros and
+"""The zero-error search (``zero_error.refine_zero_errors``) on maps of two parameters to (e1, e2) whose zeros and
 constrained minima are known: which instants it searches, and where its Newton steps are spent."""
 
 import itertools
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from uncertainty.search.envelope import Envelope, output_values
-from uncertainty.search.refine import ZERO_ERROR, chord_settled, refine_zero_errors
+from uncertainty.search.zero_error import ZERO_ERROR, chord_settled, refine_zero_errors
 
 BOX = np.array([[-1.0, 1.0], [-1.0, 1.0]])
 N_T = 4

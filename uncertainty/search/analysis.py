@@ -10,7 +10,7 @@ the alpha-cut box of the uncertain parameters:
    switches at joint-velocity reversals (``uncertainty.search.lines``);
 3. zero-error search: the minima of e_sum = |e1| + |e2|, mostly zero inside
    the box, by a chord-Newton iteration per instant, then Newton where that
-   stalls (``uncertainty.search.refine``);
+   stalls (``uncertainty.search.zero_error``);
 4. global search: per alpha-level, Differential Evolution (DE/rand/1/bin, the
    paper's settings by default, stopped once it stalls) whose objective is how
    far a trajectory pushes past the envelope found so far, summed over
@@ -53,7 +53,8 @@ from uncertainty.search.kernel_warmup import warm, warm_kernels
 from uncertainty.search.lines import box_edges, refine_segments, segment_lattice
 from uncertainty.search.pipeline import ahead
 from uncertainty.search.polish import BoundPolisher
-from uncertainty.search.refine import refine, refine_zero_errors
+from uncertainty.search.refine import refine
+from uncertainty.search.zero_error import refine_zero_errors
 from uncertainty.simulation import adjoint
 from uncertainty.simulation.adjoint import gradients_from_runs, instant_gradients
 from uncertainty.simulation.sensitivity import output_sensitivities, points_per_batch

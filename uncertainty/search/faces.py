@@ -28,7 +28,7 @@ import itertools
 
 import numpy as np
 
-from uncertainty.search.refine import free_coordinates
+from uncertainty.search.refine_steps import free_coordinates
 
 #: A face is searched when at least this many uncertified bounds of its level, whose incumbents have
 #: exactly two free coordinates, would climb on it...
