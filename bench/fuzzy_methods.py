@@ -56,7 +56,7 @@ from uncertainty.simulation.simulate import Simulator
 
 SEED = 20261213
 #: Instants (s) at which the paper's protocol (a) is run for e_sum: the early peak
-#: and the first velocity reversals of joints 2 and 1 (PRESET.md).
+#: and the first velocity reversals of joints 2 and 1 (docs/model.md).
 PAPER_INSTANTS_S = (0.025, 0.160, 0.840)
 PAPER_OUTPUT = "e_sum"
 #: scipy's DE (b) is timed on this many evaluations, at this instant, alpha = 0, maximum of e_sum.

@@ -124,11 +124,11 @@ def blocks():
     gravity, gravity_t = dyn.coupled_gravity(), dyn.reduced_gravity()
     in_trig = [("cq", cq), ("sq", sq)]
     return [
-        ("forward_kinematics", "Absolute passive angles and P from the active angles (assembly mode of PRESET.md).",
+        ("forward_kinematics", "Absolute passive angles and P from the active angles (assembly mode of docs/model.md).",
          [("qa", qa), ("p", params)], [qp_fk, xy_fk]),
         ("forward_kinematics_trig", "cos and sin of the passive angles, and P, from cos and sin of the active ones.",
          [("cqa", cq[:2]), ("sqa", sq[:2]), ("p", params)], [cos_p, sin_p, xy_trig]),
-        ("inverse_kinematics", "Active angles of P (working mode of PRESET.md), cosines c_i of their arc-cosines.",
+        ("inverse_kinematics", "Active angles of P (working mode of docs/model.md), cosines c_i of their arc-cosines.",
          [("xy", xy), ("p", params)], [qa_ik, cos_ik]),
         ("loop_closure", "Loop-closure residual h(theta) of Eq. 10.",
          [("q", q), ("p", params)], [kin.loop_closure()]),

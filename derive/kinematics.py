@@ -3,7 +3,7 @@ kinematics, the passive-joint Jacobian J, Psi = [I; J] and singularity measures.
 
 Joint coordinates are theta = (theta_a1, theta_a2, theta_p1, theta_p2); the
 passive angles are absolute (measured from the x axis).  The assembly mode is
-the one of PRESET.md: P lies below the line B1 B2.  The working mode: B1 lies
+the one of docs/model.md: P lies below the line B1 B2.  The working mode: B1 lies
 to the left of the line A1 -> P, B2 to the right of the line A2 -> P.
 """
 
@@ -69,7 +69,7 @@ def end_effector_of_chain(chain):
 
 
 def forward_kinematics():
-    """Closed-form forward kinematics in the assembly mode of PRESET.md.
+    """Closed-form forward kinematics in the assembly mode of docs/model.md.
 
     Returns
     -------
@@ -92,7 +92,7 @@ def forward_kinematics():
 
 
 def inverse_kinematics():
-    """Closed-form inverse kinematics P -> (theta_a1, theta_a2), working mode of PRESET.md.
+    """Closed-form inverse kinematics P -> (theta_a1, theta_a2), working mode of docs/model.md.
 
     Returns
     -------

@@ -1,4 +1,4 @@
-"""Table I of the paper, as read in PRESET.md, and the symbols of every parameter.
+"""Table I of the paper, as read in docs/model.md, and the symbols of every parameter.
 
 This module is the single source of truth for the physical parameters: their
 names, their order in the parameter vector of every generated function, their

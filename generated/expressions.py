@@ -11,7 +11,7 @@ def _coulomb_sign(velocity, eps):
 
 
 def forward_kinematics(qa, p):
-    """Absolute passive angles and P from the active angles (assembly mode of PRESET.md)."""
+    """Absolute passive angles and P from the active angles (assembly mode of docs/model.md)."""
     qa1 = qa[0]
     qa2 = qa[1]
     l1_1 = p[0]
@@ -69,7 +69,7 @@ def forward_kinematics_trig(cqa, sqa, p):
 
 
 def inverse_kinematics(xy, p):
-    """Active angles of P (working mode of PRESET.md), cosines c_i of their arc-cosines."""
+    """Active angles of P (working mode of docs/model.md), cosines c_i of their arc-cosines."""
     xp = xy[0]
     yp = xy[1]
     l1_1 = p[0]

@@ -4,7 +4,7 @@ The independent search shares nothing with the analysis but the simulator: a
 dense 9^4 grid of the alpha = 0 box, 65 evenly spaced points on every edge of it,
 and bounded Nelder-Mead (scipy) from the three best of those points for every
 bound checked.  Its instants are 14 fixed ones, among them the joint-velocity
-reversals (about 0.16, 0.84, 1.22 and 1.78 s, PRESET.md) and the early peak; the 6
+reversals (about 0.16, 0.84, 1.22 and 1.78 s, docs/model.md) and the early peak; the 6
 where the search's own two lattices disagree most (the largest gap between its
 grid estimate and its edge estimate of any bound); and the 6 where its lattices'
 minimum of e_sum is largest, all chosen before the analysis is looked at.  Checked

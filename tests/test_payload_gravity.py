@@ -212,7 +212,7 @@ def test_nominal_error_without_feedforward_does_not_depend_on_gravity():
     _, upright = lane_run(vertical, vertical.model_parameters[None], "general")
     _, upright_friction_only = vertical.outputs(vertical.model_parameters[None])
     peak = np.abs(flat[0, :, 0:2]).max()
-    assert 5e-5 < peak < 1.6e-4  # the preset's nominal error (PRESET.md)
+    assert 5e-5 < peak < 1.6e-4  # the preset's nominal error (docs/model.md)
     assert np.abs(upright[0, :, 0:2] - flat[0, :, 0:2]).max() <= 1e-12
     assert np.abs(upright_friction_only[0, :, 0:2] - flat[0, :, 0:2]).max() <= 1e-12
 

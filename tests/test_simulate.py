@@ -30,10 +30,10 @@ def test_feedforward_with_exact_model_tracks_exactly(paper):
 
 def test_nominal_and_perturbed_errors_have_the_preset_magnitudes(simulator, paper):
     nominal = np.abs(simulator.run().e).max(axis=0)
-    # PRESET.md (independent computation): nominal error below about 1.5e-4 rad, of order 1e-4.
+    # docs/model.md (independent computation): nominal error below about 1.5e-4 rad, of order 1e-4.
     assert 5e-5 < nominal.max() < 1.6e-4
     perturbed = np.abs(simulator.run(friction_scaled(paper, [1.05] * 4)).e).max(axis=0)
-    # PRESET.md: max |e1| about 3.0e-3 rad, max |e2| about 2.9e-3 rad.
+    # docs/model.md: max |e1| about 3.0e-3 rad, max |e2| about 2.9e-3 rad.
     assert perturbed[0] == pytest.approx(3.0e-3, rel=0.03)
     assert perturbed[1] == pytest.approx(2.9e-3, rel=0.03)
 

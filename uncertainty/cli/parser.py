@@ -28,7 +28,7 @@ EPILOG = """examples:
   fivebar analyze --preset paper --out results/paper
   fivebar analyze my_robot.toml --out results/mine --overwrite
   fivebar simulate --preset paper --out run --plant v1=105,d2=47.5
-  fivebar study examples/study_omega_friction.toml --out results/study
+  fivebar study examples/study_omega_friction.toml --out results/study_omega_friction
 
 An output directory is written whole or not at all: a failed or interrupted run
 leaves it as it was (a study's keeps every case finished, each written whole).

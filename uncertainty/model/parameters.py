@@ -11,7 +11,7 @@ INDEX = {name: i for i, name in enumerate(PARAMETERS)}
 
 
 def paper_vector():
-    """The paper preset's parameter vector (Table I as read in PRESET.md)."""
+    """The paper preset's parameter vector (Table I as read in docs/model.md)."""
     return np.array([table.PAPER[name] for name in PARAMETERS], dtype=float)
 
 

@@ -2,7 +2,7 @@
 
 The stages in the order ``analysis`` runs them: seeds and segment search
 along the box's edges (``seeds``, ``lines``, ``edge_ranking``), the zero-error
-search and refinement (``refine``), Differential Evolution (``de``),
+search (``zero_error``) and refinement (``refine``, ``refine_steps``), Differential Evolution (``de``),
 first-order certification (``certify``), face grids (``faces``) and the IPOPT
 polish (``polish``), all updating one ``envelope.Envelope``; ``analysis.analyze``
 returns a ``uncertainty.report.result.FuzzyResult``.
