@@ -43,6 +43,10 @@ search waits too, then all of them are simulated in one call of the lane roll-ou
 depends only on its start, which is fixed when its pass starts, so the build is
 deterministic.
 
+What the build shares with ``bench.reference_many`` (the boxes and their simulation,
+the kink search's linear program, segments and their bisection, the cache file) is in
+``bench.reference_common``.
+
 The cache is keyed on the scenario (`problem_key`) and on a numerical fingerprint
 of the simulator (`fingerprint`: the outputs of a few fixed plants): `stale_reasons`
 reports it stale when either differs (the fingerprint by more than
@@ -62,15 +66,34 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
-from scipy.optimize import linprog, minimize
+from scipy.optimize import minimize
 from scipy.stats import qmc
 
+from bench.reference_common import (
+    CHUNK,
+    FD_STEP,
+    JUMP_BISECTIONS,
+    KINK_INITIAL_RADIUS,
+    KINK_MIN_RADIUS,
+    KINK_THRESHOLD,
+    BoxSearch,
+    fingerprint_offset,
+    forward_steps,
+    from_unit,
+    jump_is_left,
+    kink_step,
+    read_npz,
+    relative_errors,
+    segment_points,
+    spread,
+    stage_printer,
+    unit,
+    versions,
+)
 from generated.fivebar import PAPER
-from uncertainty.model.fuzzy import FuzzyNumber, alpha_cut_box
+from uncertainty.model.fuzzy import FuzzyNumber
 from uncertainty.model.parameters import INDEX, PARAMETERS
 from uncertainty.model.scenario import describe_fuzzy_number, preset
-from uncertainty.report.result import versions
-from uncertainty.search.analysis import fuzzy_parameters
 from uncertainty.simulation.simulate import Simulator
 
 PATH = pathlib.Path(__file__).with_name("reference_envelope.npz")
@@ -83,8 +106,6 @@ EDGE_POINTS = 257
 #: Neighbours on an edge whose outputs differ by more than this fraction of the
 #: peak width, and by 4 times more than either neighbouring pair, hold a jump.
 JUMP = 0.02
-#: Bisections of each jump: 2^-44 of the edge, a few ulps of the parameters.
-JUMP_BISECTIONS = 44
 #: Pass 1 refines every bound at every STRIDE-th instant (and the last), and the
 #: N_DISPUTED bounds per output and level where the sources disagree most.
 STRIDE = 8
@@ -97,19 +118,13 @@ XATOL = 1e-9
 FATOL_RELATIVE = 1e-10
 MAX_EVALUATIONS = 400
 INITIAL_STEP = 0.1
-#: The kink search for minima of e_sum: evaluations (finite differences included), trust region
-#: (unit box) and forward-difference step.
+#: The kink search for minima of e_sum: evaluations (finite differences included); its trust
+#: region, step and threshold are those of ``bench.reference_common``.
 MAX_KINK_EVALUATIONS = 120
-KINK_INITIAL_RADIUS = 0.05
-KINK_MIN_RADIUS = 1e-10
-FD_STEP = 1e-6
-KINK_THRESHOLD = 1e-9
 #: The minima of e_sum still above KINK_THRESHOLD at the end are searched again from the points of
 #: the minima at the NEIGHBOURS instants on either side, at most NEIGHBOUR_ROUNDS times.
 NEIGHBOURS = 2
 NEIGHBOUR_ROUNDS = 3
-#: Simulations per call of the roll-out (about 50 MB of outputs).
-CHUNK = 512
 #: Local searches run at a time; their simulations are batched (`Batcher`).
 N_WORKERS = 64
 #: The fingerprint: outputs at every FINGERPRINT_STRIDE-th instant of `fingerprint_plants`;
@@ -156,7 +171,7 @@ class Union:
                 self.arguments[:, a, :, side][better] = points[mine][best[better]]
 
 
-class Search:
+class Search(BoxSearch):
     """The union envelope of everything simulated, with the simulator, the boxes and the count.
 
     Parameters
@@ -166,16 +181,8 @@ class Search:
     """
 
     def __init__(self, scenario):
-        self.scenario = scenario
-        self.simulator = Simulator.from_scenario(scenario)
-        self.alpha_levels = np.asarray(scenario.alpha_levels, dtype=float)
-        numbers = fuzzy_parameters(scenario)
-        self.boxes = np.array([alpha_cut_box(numbers, level) for level in self.alpha_levels])
-        self.nominal = np.array([number.nominal for number in numbers])
-        self.indices = [INDEX[name] for name in scenario.uncertain]
-        self.n_instants = scenario.simulation.n_steps + 1
+        super().__init__(scenario)
         self.envelope = self.new_union()
-        self.n_simulations = 0
 
     def new_union(self):
         """An empty union over this study's boxes."""
@@ -192,16 +199,12 @@ class Search:
         """
         points = np.atleast_2d(points)
         kept = []
-        for start in range(0, len(points), CHUNK):
-            chunk = points[start:start + CHUNK]
-            plants = np.tile(self.scenario.robot, (len(chunk), 1))
-            plants[:, self.indices] = chunk
-            values = output_values(self.simulator.outputs(plants)[1])
+        for part, raw in self.runs(points):
+            values = output_values(raw)
             for union in (self.envelope, *unions):
-                union.update(chunk, values)
+                union.update(points[part], values)
             if keep:
                 kept.append(values)
-        self.n_simulations += len(points)
         return np.concatenate(kept) if keep else None
 
 
@@ -319,9 +322,7 @@ def bisect_jump(batcher, source, jump, peaks):
     for _ in range(JUMP_BISECTIONS):
         middle = 0.5 * (a_point + b_point)
         values = batcher.values(middle[None], source)[0]
-        left = np.max(np.abs(values - a_values) / peaks[:, None])
-        right = np.max(np.abs(b_values - values) / peaks[:, None])
-        if left >= right:
+        if jump_is_left(values, a_values, b_values, peaks):
             b_point, b_values = middle, values
         else:
             a_point, a_values = middle, values
@@ -330,11 +331,10 @@ def bisect_jump(batcher, source, jump, peaks):
 
 def search_edges(search, batcher, levels, source, peaks):
     """`EDGE_POINTS` points on every edge of the boxes, then `bisect_jump` on their jumps; returns jumps found."""
-    fractions = np.linspace(0.0, 1.0, EDGE_POINTS)
     jumps = []
     for a in levels:
         for start, end in edges(search.boxes[a]):
-            points = start + fractions[:, None] * (end - start)
+            points = segment_points(start[None], end[None], EDGE_POINTS)[0]
             values = search.simulate(points, source)
             step = np.max(np.abs(np.diff(values, axis=0)) / peaks[None, :, None], axis=(1, 2))
             neighbours = np.maximum(np.r_[0.0, step[:-1]], np.r_[step[1:], 0.0])
@@ -350,10 +350,9 @@ def disagreement(sources, levels):
     Only the levels in ``levels`` are filled; elsewhere the spread is 0.
     """
     stacked = np.stack([source.bounds for source in sources])
-    spread = np.zeros(stacked.shape[1:])
-    finite = np.where(np.isfinite(stacked), stacked, np.nan)
-    spread[:, levels] = (np.nanmax(finite, axis=0) - np.nanmin(finite, axis=0))[:, levels]
-    return np.nan_to_num(spread)
+    result = np.zeros(stacked.shape[1:])
+    result[:, levels] = spread(stacked)[:, levels]
+    return result
 
 
 def kink_search(batcher, box, k, start, peak):
@@ -362,38 +361,32 @@ def kink_search(batcher, box, k, start, peak):
     Each iteration linearises (e1, e2) by forward differences (in the unit box,
     the n differences simulated as one batch) and solves min |e1 + J1 du| + |e2 + J2 du|
     over a trust region inside the box as a linear program (``scipy.optimize.linprog``),
-    which handles the kinks of |.| exactly; a step is taken when the simulated e_sum
-    falls, and the region grows or shrinks accordingly.  At most `MAX_KINK_EVALUATIONS`.
+    which handles the kinks of |.| exactly (``bench.reference_common.kink_step``); a step
+    is taken when the simulated e_sum falls, and the region grows or shrinks accordingly.
+    At most `MAX_KINK_EVALUATIONS`.
 
     Returns
     -------
     (numpy.ndarray, int, float)
         The best point, the number of evaluations and e_sum there.
     """
-    width = box[:, 1] - box[:, 0]
-    n = len(width)
+    n = box.shape[0]
     rows = [OUTPUTS.index("e1"), OUTPUTS.index("e2")]
     count = [0]
 
     def errors(us):
         count[0] += len(us)
-        points = box[:, 0] + np.clip(us, 0.0, 1.0) * width
-        return batcher.values(points)[:, rows, k] / peak
+        return batcher.values(from_unit(box, us))[:, rows, k] / peak
 
-    u = np.clip((start - box[:, 0]) / width, 0.0, 1.0)
+    u = np.clip(unit(box, start), 0.0, 1.0)
     e = errors(u[None])[0]
     radius = KINK_INITIAL_RADIUS
-    cost = np.r_[np.zeros(n), np.ones(2)]
     while count[0] + n + 1 <= MAX_KINK_EVALUATIONS and radius > KINK_MIN_RADIUS and np.abs(e).sum() > KINK_THRESHOLD:
-        steps = np.where(u + FD_STEP <= 1.0, FD_STEP, -FD_STEP)
+        steps = forward_steps(u)
         jacobian = ((errors(u + np.diag(steps)) - e) / steps[:, None]).T
-        lower, upper = np.maximum(-radius, -u), np.minimum(radius, 1.0 - u)
-        inequalities = np.block([[jacobian, -np.eye(2)], [-jacobian, -np.eye(2)]])
-        found = linprog(cost, A_ub=inequalities, b_ub=np.concatenate([-e, e]),
-                        bounds=[*zip(lower, upper), (0, None), (0, None)], method="highs")
-        if not found.success:
+        du = kink_step(jacobian, e, u, radius)
+        if du is None:
             break
-        du = found.x[:n]
         trial = errors((u + du)[None])[0]
         if np.abs(trial).sum() < np.abs(e).sum():
             u, e = np.clip(u + du, 0.0, 1.0), trial
@@ -401,7 +394,7 @@ def kink_search(batcher, box, k, start, peak):
                 radius *= 2.0
         else:
             radius /= 4.0
-    return box[:, 0] + u * width, count[0], float(np.abs(e).sum() * peak)
+    return from_unit(box, u), count[0], float(np.abs(e).sum() * peak)
 
 
 def refine_bound(batcher, task):
@@ -423,7 +416,6 @@ def refine_bound(batcher, task):
     """
     o, a, k, side, peak, start, start_value = task
     box = batcher.search.boxes[a]
-    width = box[:, 1] - box[:, 0]
     sign = 1.0 if side == 1 else -1.0
     kink_evaluations = 0
     best = sign * start_value
@@ -433,15 +425,14 @@ def refine_bound(batcher, task):
             # Nothing is below 0; the neighbours' minima get the final kink search anyway.
             return 0, kink_evaluations, 0.0
         best = max(best, -value)
-    u0 = np.clip((start - box[:, 0]) / width, 0.0, 1.0)
+    u0 = np.clip(unit(box, start), 0.0, 1.0)
     simplex = np.tile(u0, (len(u0) + 1, 1))
     for i in range(len(u0)):
         simplex[i + 1, i] += INITIAL_STEP if u0[i] + INITIAL_STEP <= 1.0 else -INITIAL_STEP
     seen = [best]
 
     def objective(u):
-        point = box[:, 0] + np.clip(u, 0.0, 1.0) * width
-        value = sign * batcher.values(point[None])[0, o, k]
+        value = sign * batcher.values(from_unit(box, u)[None])[0, o, k]
         seen.append(value)
         return -value
 
@@ -530,7 +521,7 @@ def stale_reasons(data, scenario):
         reasons.append(f"the simulator fingerprint has shape {current.shape}, the stored one {stored.shape}")
         return reasons
     scale = np.maximum(np.abs(stored).max(axis=1, keepdims=True), np.finfo(float).tiny)
-    difference = float(np.max(np.abs(current - stored) / scale))
+    difference = fingerprint_offset(current, stored, scale)
     if not difference <= FINGERPRINT_TOLERANCE:
         reasons.append(f"the simulator's outputs moved by {difference:.1e} of their peak since it was built "
                        f"(tolerance {FINGERPRINT_TOLERANCE:g})")
@@ -555,10 +546,7 @@ def build(path=PATH, verbose=True):
         ``fingerprint`` and ``settings``.
     """
     started = time.perf_counter()
-
-    def say(message):
-        if verbose:
-            print(f"[{time.perf_counter() - started:7.1f} s] {message}", flush=True)
+    say = stage_printer(verbose)
 
     scenario = preset("paper")
     if tuple(scenario.analysis.outputs) != OUTPUTS:
@@ -673,7 +661,7 @@ def build(path=PATH, verbose=True):
     for name, source_bounds in (("dense grid", grid_union.bounds), ("Sobol sample", sobol_union.bounds),
                                 ("edges and their jumps", edge_union.bounds),
                                 ("union before the local searches", before_refinement)):
-        error = np.abs(source_bounds[:, levels] - bounds[:, levels]) / peaks[:, levels, None, None]
+        error = relative_errors(source_bounds[:, levels], bounds[:, levels], peaks[:, levels])
         source_errors[name] = float(error.max())
         say(f"  {name}: worst bound error {error.max():.2e} of the peak width, "
             f"bounds off by more than 1e-4: {int(np.sum(error > 1e-4))}")
@@ -721,15 +709,7 @@ def load(path=PATH):
     FileNotFoundError
         With the command that rebuilds it.
     """
-    path = pathlib.Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path} is missing; rebuild it with `{COMMAND}`")
-    with np.load(path, allow_pickle=False) as stored:
-        data = {key: stored[key] for key in stored.files}
-    data["settings"] = json.loads(str(data["settings"]))
-    data["outputs"] = tuple(str(name) for name in data["outputs"])
-    data["uncertain"] = tuple(str(name) for name in data["uncertain"])
-    return data
+    return read_npz(path, f"{path} is missing; rebuild it with `{COMMAND}`")
 
 
 def load_or_build(path=PATH, verbose=True):

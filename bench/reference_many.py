@@ -43,6 +43,10 @@ and searched (2 and 4 at all of them, 5 with every bound as a start); there the
 reference is the best value that sampling and local search find, not an
 exhaustive one.
 
+What the build shares with ``bench.reference`` (the boxes and their simulation, the
+kink search's linear program, segments and their bisection, the cache file) is in
+``bench.reference_common``.
+
 The cache ``bench/reference_many_<name>.npz`` holds the bounds, the scenario's
 settings and a numerical fingerprint of the simulator (the outputs of three
 plants at a few instants); `load` says when either differs from the code's.
@@ -55,12 +59,31 @@ import sys
 import time
 
 import numpy as np
-from scipy.optimize import linprog
 
+from bench.reference_common import (
+    CHUNK,
+    FD_STEP,
+    JUMP_BISECTIONS,
+    KINK_INITIAL_RADIUS,
+    KINK_MIN_RADIUS,
+    KINK_THRESHOLD,
+    BoxSearch,
+    fingerprint_offset,
+    forward_steps,
+    from_unit,
+    jump_is_left,
+    kink_step,
+    read_npz,
+    relative_errors,
+    segment_points,
+    spread,
+    stage_printer,
+    unit,
+    versions,
+)
 from uncertainty.model.fuzzy import alpha_cut_box
 from uncertainty.model.parameters import INDEX, PARAMETERS
 from uncertainty.model.scenario_file import from_dict
-from uncertainty.report.result import versions
 from uncertainty.search.envelope import Envelope, output_values
 from uncertainty.simulation.simulate import Simulator
 
@@ -82,7 +105,6 @@ DEFAULT_EDGE_POINTS = 17
 #: Neighbours on an edge whose outputs differ by more than this fraction of the peak width (in one
 #: window of instants), at least as much as either neighbouring pair and twice as much as one, hold a jump.
 JUMP = 0.005
-JUMP_BISECTIONS = 44
 N_SAMPLES = 16384
 #: Corner climb: starts per bound, and at most this many moves.
 CLIMB_STARTS = 3
@@ -94,15 +116,11 @@ COMPASS_PATIENCE = 5
 COMPASS_MAX_ITERATIONS = 70
 N_LOCAL = 40
 LOCAL_EVERY = 50
-#: Kink search for minima of e_sum: iterations, trust region (unit box), forward-difference step.
+#: Kink search for minima of e_sum: iterations (its trust region, step and threshold are those of
+#: ``bench.reference_common``).
 KINK_ITERATIONS = 12
 #: The kink search stops at an e_sum below this fraction of the peak width.
 KINK_ZERO = 1e-8
-KINK_INITIAL_RADIUS = 0.05
-KINK_MIN_RADIUS = 1e-10
-FD_STEP = 1e-6
-KINK_THRESHOLD = 1e-9
-CHUNK = 512
 #: Instants and plants of the simulator's fingerprint.
 FINGERPRINT_INSTANTS_S = (0.1, 0.5, 0.9, 1.3, 1.7, 2.0)
 #: A fingerprint entry may differ from the stored one by this fraction of the output's peak width.
@@ -173,7 +191,7 @@ def reversal_windows(simulator):
     return [np.arange(a, b) for a, b in zip(edges[:-1], edges[1:]) if b > a]
 
 
-class Search:
+class Search(BoxSearch):
     """The union envelope of everything simulated, one envelope per source, and the simulator.
 
     Parameters
@@ -182,19 +200,10 @@ class Search:
     """
 
     def __init__(self, scenario_):
-        self.scenario = scenario_
-        self.simulator = Simulator.from_scenario(scenario_)
+        super().__init__(scenario_)
         self.outputs = tuple(scenario_.analysis.outputs)
-        self.alpha_levels = np.asarray(scenario_.alpha_levels, dtype=float)
-        numbers = list(scenario_.fuzzy_numbers().values())
-        self.boxes = np.array([alpha_cut_box(numbers, level) for level in self.alpha_levels])
-        self.levels = [a for a in range(len(self.boxes)) if np.any(self.boxes[a][:, 1] > self.boxes[a][:, 0])]
-        self.indices = [INDEX[name] for name in scenario_.uncertain]
-        self.nominal = np.asarray(scenario_.robot, dtype=float)[self.indices]
-        self.n_instants = scenario_.simulation.n_steps + 1
         self.envelope = self.new_envelope()
         self.sources = {}
-        self.n_simulations = 0
         self.windows = reversal_windows(self.simulator)
 
     def new_envelope(self):
@@ -230,19 +239,14 @@ class Search:
         else:
             values = np.empty((len(points), len(self.outputs)))
         envelope = self.source(source)
-        for start in range(0, len(points), CHUNK):
-            chunk = points[start:start + CHUNK]
-            plants = np.tile(self.scenario.robot, (len(chunk), 1))
-            plants[:, self.indices] = chunk
-            chunk_values = output_values(self.simulator.outputs(plants)[1], self.outputs)
+        for part, raw in self.runs(points):
+            chunk, chunk_values = points[part], output_values(raw, self.outputs)
             self.envelope.update(chunk, chunk_values)
             envelope.update(chunk, chunk_values)
-            part = slice(start, start + len(chunk))
             if isinstance(want, str):
                 values[part] = chunk_values
             elif want is not None:
                 values[part] = chunk_values[np.arange(len(chunk)), :, np.asarray(want)[part]]
-            self.n_simulations += len(chunk)
         return values
 
     def peaks(self):
@@ -323,15 +327,12 @@ def bisect_jumps(search, jumps, peaks, source):
     a_values = [jump[2] for jump in jumps]
     b_values = [jump[3] for jump in jumps]
     windows = [jump[4] for jump in jumps]
-    scale = (1.0 / peaks)[:, None]
     for _ in range(JUMP_BISECTIONS):
         middles = 0.5 * (a_points + b_points)
         values = search.evaluate(middles, source, want="all")
         for j in range(len(jumps)):
             middle_values = values[j][:, windows[j]]
-            left = np.max(np.abs(middle_values - a_values[j]) * scale)
-            right = np.max(np.abs(b_values[j] - middle_values) * scale)
-            if left >= right:
+            if jump_is_left(middle_values, a_values[j], b_values[j], peaks):
                 b_points[j], b_values[j] = middles[j], middle_values
             else:
                 a_points[j], a_values[j] = middles[j], middle_values
@@ -340,8 +341,7 @@ def bisect_jumps(search, jumps, peaks, source):
 
 def search_segments(search, starts, ends, n_points, peaks, source, pending):
     """Sample segments at ``n_points`` points; queue their jumps in ``pending`` (bisected by the caller)."""
-    fractions = np.linspace(0.0, 1.0, n_points)
-    points = starts[:, None, :] + fractions[None, :, None] * (ends - starts)[:, None, :]
+    points = segment_points(starts, ends, n_points)
     values = search.evaluate(points.reshape(-1, points.shape[2]), source, want="all")
     values = values.reshape(points.shape[:2] + values.shape[1:])
     pending.extend(find_jumps(search, points, values, peaks))
@@ -365,17 +365,6 @@ def search_all_edges(search, a, n_points, peaks, say):
     n_jumps += len(pending)
     bisect_jumps(search, pending, peaks, "edges")
     return n_edges, n_jumps
-
-
-def unit(box, points):
-    """Points in the unit box of ``box`` (degenerate sides map to 0)."""
-    width = np.where(box[:, 1] > box[:, 0], box[:, 1] - box[:, 0], 1.0)
-    return (points - box[:, 0]) / width
-
-
-def from_unit(box, u):
-    """Points of the box from unit coordinates (clipped to [0, 1])."""
-    return box[:, 0] + np.clip(u, 0.0, 1.0) * (box[:, 1] - box[:, 0])
 
 
 def objectives(search, box, u, tasks, source):
@@ -474,7 +463,7 @@ def kink_search(search, a, instants, source):
 
     Each iteration linearises (e1, e2) of every active instant by forward
     differences (in the unit box) and solves min |e1 + J1 du| + |e2 + J2 du|
-    over a trust region inside the box as a linear program (``scipy.optimize.linprog``),
+    over a trust region inside the box as a linear program (``bench.reference_common.kink_step``),
     which handles the kinks of |.| exactly; a step is taken where the simulated
     e_sum falls, and the region grows or shrinks accordingly.  Starts at the
     best point known for each instant.  Returns the simulations run.
@@ -489,12 +478,11 @@ def kink_search(search, a, instants, source):
     e = search.evaluate(from_unit(box, u), source, want=instants)[:, rows] / peak
     radius = np.full(len(instants), KINK_INITIAL_RADIUS)
     n_simulated = len(instants)
-    cost = np.r_[np.zeros(n), 1.0, 1.0]
     for _ in range(KINK_ITERATIONS):
         index = np.flatnonzero((radius > KINK_MIN_RADIUS) & (np.abs(e).sum(axis=1) > KINK_ZERO))
         if index.size == 0:
             break
-        steps = np.where(u[index] + FD_STEP <= 1.0, FD_STEP, -FD_STEP)  # (m, n)
+        steps = forward_steps(u[index])  # (m, n)
         stencil = np.repeat(u[index], n, axis=0)
         stencil[np.arange(len(stencil)), np.tile(np.arange(n), len(index))] += steps.ravel()
         values = search.evaluate(from_unit(box, stencil), source, want=np.repeat(instants[index], n))
@@ -504,12 +492,9 @@ def kink_search(search, a, instants, source):
         for j, i in enumerate(index):
             shifted = values[j][:, rows] / peak  # (n, 2)
             jacobian = ((shifted - e[i]) / steps[j][:, None]).T
-            lower, upper = np.maximum(-radius[i], -u[i]), np.minimum(radius[i], 1.0 - u[i])
-            inequalities = np.block([[jacobian, -np.eye(2)], [-jacobian, -np.eye(2)]])
-            found = linprog(cost, A_ub=inequalities, b_ub=np.concatenate([-e[i], e[i]]),
-                            bounds=[*zip(lower, upper), (0, None), (0, None)], method="highs")
-            if found.success:
-                trials[j] = np.clip(u[i] + found.x[:n], 0.0, 1.0)
+            du = kink_step(jacobian, e[i], u[i], radius[i])
+            if du is not None:
+                trials[j] = np.clip(u[i] + du, 0.0, 1.0)
         trial_e = search.evaluate(from_unit(box, trials), source, want=instants[index])[:, rows] / peak
         n_simulated += len(trials)
         better = np.abs(trial_e).sum(axis=1) < np.abs(e[index]).sum(axis=1)
@@ -536,11 +521,9 @@ def best_starts(search, a, o, side, instants, count, sources):
 
 def disputed_instants(search, a, o, side, kept):
     """The `N_LOCAL` instants of ``kept`` where the sources disagree most on one bound, and every `LOCAL_EVERY`-th."""
-    stacked = np.stack([source.bounds[o, a, kept, side] for name, source in search.sources.items()
-                        if name != "nominal"])
-    stacked = np.where(np.isfinite(stacked), stacked, np.nan)
-    spread = np.nan_to_num(np.nanmax(stacked, axis=0) - np.nanmin(stacked, axis=0))
-    chosen = set(np.asarray(kept)[np.argsort(-spread, kind="stable")[:N_LOCAL]].tolist())
+    disagreement = spread(np.stack([source.bounds[o, a, kept, side] for name, source in search.sources.items()
+                                    if name != "nominal"]))
+    chosen = set(np.asarray(kept)[np.argsort(-disagreement, kind="stable")[:N_LOCAL]].tolist())
     chosen |= set(np.asarray(kept)[::LOCAL_EVERY].tolist())
     return np.array(sorted(chosen))
 
@@ -563,10 +546,7 @@ def build(name, verbose=True, path=None):
         What was written (see `load`).
     """
     started = time.perf_counter()
-
-    def say(message):
-        if verbose:
-            print(f"[{time.perf_counter() - started:7.1f} s] {name}: {message}", flush=True)
+    say = stage_printer(verbose, prefix=f"{name}: ")
 
     scenario_ = scenario(name)
     search = Search(scenario_)
@@ -671,9 +651,8 @@ def build(name, verbose=True, path=None):
     for source_name, source in search.sources.items():
         if source_name == "nominal":
             continue
-        error = np.abs(source.bounds[:, search.levels][:, :, kept] - bounds[:, search.levels]) / \
-            peaks[:, search.levels, None, None]
-        error = np.where(np.isfinite(error), error, np.inf)
+        error = relative_errors(source.bounds[:, search.levels][:, :, kept], bounds[:, search.levels],
+                                peaks[:, search.levels])
         source_errors[source_name] = {"worst": float(error.max()), "above_1e-3": int(np.sum(error > 1e-3)),
                                       "above_1e-4": int(np.sum(error > 1e-4))}
         say(f"  {source_name}: worst bound error {error.max():.2e} of the peak, "
@@ -724,13 +703,7 @@ def load(name, path=None):
         With the command that builds it.
     """
     path = pathlib.Path(path) if path is not None else cache_path(name)
-    if not path.exists():
-        raise FileNotFoundError(f"{path} is missing; build it with `{COMMAND} {name}`")
-    with np.load(path, allow_pickle=False) as stored:
-        data = {key: stored[key] for key in stored.files}
-    data["settings"] = json.loads(str(data["settings"]))
-    data["outputs"] = tuple(str(output) for output in data["outputs"])
-    data["uncertain"] = tuple(str(parameter) for parameter in data["uncertain"])
+    data = read_npz(path, f"{path} is missing; build it with `{COMMAND} {name}`")
     current = scenario(name)
     stale = []
     if str(data["scenario_key"]) != scenario_key(current):
@@ -740,9 +713,9 @@ def load(name, path=None):
     else:
         peaks = np.max(data["bounds"][..., 1] - data["bounds"][..., 0], axis=(1, 2))
         rows = [data["outputs"].index(output) for output in ("e1", "e2", "xp", "yp")]
-        difference = np.abs(fingerprint(current) - data["fingerprint"]) / peaks[rows][None, :, None]
-        if difference.max() > FINGERPRINT_TOLERANCE:
-            stale.append(f"the simulator's numbers changed (fingerprint off by {difference.max():.1e} of the peak)")
+        difference = fingerprint_offset(fingerprint(current), data["fingerprint"], peaks[rows][None, :, None])
+        if difference > FINGERPRINT_TOLERANCE:
+            stale.append(f"the simulator's numbers changed (fingerprint off by {difference:.1e} of the peak)")
     data["stale"] = stale
     return data
 

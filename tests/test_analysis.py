@@ -44,6 +44,9 @@ def test_alpha_one_is_the_crisp_nominal_simulation(result, scenario):
     expected = output_values(raw, result.outputs)
     np.testing.assert_allclose(result.bounds[:, 2, :, 0], expected, rtol=0, atol=1e-12)
     np.testing.assert_allclose(result.bounds[:, 2, :, 1], expected, rtol=0, atol=1e-12)
+    # The alpha = 1 box is the nominal point: its bounds are the nominal run itself, bit for bit.
+    np.testing.assert_array_equal(result.bounds[:, 2, :, 0], result.nominal)
+    np.testing.assert_array_equal(result.bounds[:, 2, :, 1], result.nominal)
 
 
 def test_no_random_point_of_the_box_falls_outside(result, scenario):

@@ -215,8 +215,8 @@ def test_an_empty_directory_is_used_without_overwrite(tmp_path, short, capsys):
     out.mkdir()
     code, stdout, err = run(capsys, "simulate", short, "--out", out)
     assert code == 0, err
-    assert sorted(os.listdir(out)) == ["fig6_workspace.png", "fig7_joint_reference.png", "simulation.csv",
-                                       "simulation.json"]
+    assert sorted(os.listdir(out)) == ["fig6_workspace.png", "fig7_joint_reference.png", "fig8_joint_error.png",
+                                       "simulation.csv", "simulation.json"]
     assert f"wrote {out}" in stdout
     assert sorted(os.listdir(tmp_path)) == ["empty", "short.toml"]
 

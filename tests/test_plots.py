@@ -316,3 +316,21 @@ def test_the_cli_writes_the_error_sum_figure(tmp_path):
     for figure in ("fig6_workspace.png", "fig7_joint_reference.png", "fig8_joint_error.png", "fig8b_error_sum.png",
                    "fig9_end_effector.png"):
         assert (out / figure).stat().st_size > 10_000, figure
+
+
+def test_the_joint_errors_of_one_run_are_drawn_as_given_in_mrad():
+    t = np.linspace(0.0, DURATION, 601)
+    e = np.column_stack([1e-4 * np.sin(3 * t), -2e-4 * np.cos(5 * t)])
+    fig = plots.run_joint_error(t, e, motion_end=MOTION_END)
+    (ax,) = fig.axes
+    lines = {line.get_label(): line for line in ax.get_lines()}
+    for label, column in ((r"$e_1$", 0), (r"$e_2$", 1)):
+        np.testing.assert_array_equal(lines[label].get_xdata(), t)
+        np.testing.assert_allclose(lines[label].get_ydata() / 1e3, e[:, column], rtol=1e-15, atol=0)
+    assert ax.get_xlabel() == "t (s)" and ax.get_ylabel().endswith("(mrad)")
+    assert ax.get_xlim() == (0.0, DURATION)
+    assert f"motion ends (t = {MOTION_END:g} s)" in lines
+    _, given = plt.subplots()
+    assert plots.run_joint_error(t, e, ax=given) is given.figure
+    with pytest.raises(ValueError, match="e: expected shape"):
+        plots.run_joint_error(t, e.T)

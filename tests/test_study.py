@@ -292,6 +292,42 @@ def test_fivebar_analyze_writes_envelope_nc_and_a_case_directory_is_an_analysis(
     xr.testing.assert_identical(envelope, result.to_xarray())
 
 
+def synthetic_study(keys, n_cases=4):
+    """A study dataset of made-up bounds (no analysis): case i's widths are (i + 1) 1e-4 of each output's unit."""
+    outputs = ["e1", "e2", "e_sum", "xp", "yp"]
+    t = np.linspace(0.0, 0.1, 5)
+    bounds = np.zeros((n_cases, len(outputs), 2, len(t), 2))
+    for case in range(n_cases):
+        bounds[case, :, 0, :, 1] = (case + 1) * 1e-4 * np.sin(np.pi * t / 0.1)
+    coordinates = {"case": np.arange(n_cases), "output": outputs, "alpha": [0.0, 1.0], "t": t,
+                   "bound": ["lower", "upper"], "unit": ("output", [xarray_io.UNITS[o] for o in outputs])}
+    coordinates.update({key: ("case", values) for key, values in keys.items()})
+    return xr.Dataset({"bounds": (("case", "output", "alpha", "t", "bound"), bounds)}, coords=coordinates,
+                      attrs={"swept_keys": json.dumps([key for key in keys])})
+
+
+def test_the_summary_names_the_unit_of_every_axis():
+    from uncertainty.report import study_plots
+
+    dataset = synthetic_study({"controller.omega_r": [40.0, 40.0, 70.0, 70.0], "controller.xi": [0.8, 1.0] * 2,
+                               "robot.l1_1": [0.244] * 4, "trajectory.profile": ["quintic"] * 4})
+    dataset["robot.l1_1"].attrs["units"] = "m"  # read from the coordinate; the others from the table
+    figure = study_plots.summary(dataset)
+    axes = np.asarray(figure.axes).reshape(5, 4)
+    assert [ax.get_xlabel() for ax in axes[-1]] == ["controller.omega_r (rad/s)", "controller.xi (dimensionless)",
+                                                    "robot.l1_1 (m)", "trajectory.profile"]
+    assert [ax.get_ylabel() for ax in axes[:, 0]] == ["e1 peak width (mrad)", "e2 peak width (mrad)",
+                                                      "e_sum peak width (mrad)", "xp peak width (mm)",
+                                                      "yp peak width (mm)"]
+    drawn = axes[0, 0].get_lines()[0]  # xi = 0.8: cases 0 and 2, widths 1e-4 and 3e-4 rad
+    np.testing.assert_array_equal(drawn.get_xdata(), [40.0, 70.0])
+    np.testing.assert_allclose(drawn.get_ydata(), [0.1, 0.3], rtol=1e-12)
+    study_plots.plt.close(figure)
+    figure = study_plots.summary(synthetic_study({}))  # nothing swept: against the case index, which has no unit
+    assert figure.axes[-1].get_xlabel() == "case" and figure.axes[0].get_ylabel() == "e1 peak width (mrad)"
+    study_plots.plt.close(figure)
+
+
 # ----------------------------------------------------------------------------- checkpoints
 
 def test_a_changed_case_is_computed_again_and_an_unmatched_directory_is_not_trusted(tmp_path):

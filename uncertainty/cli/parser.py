@@ -1,7 +1,7 @@
 """Command line ``fivebar``: ``simulate`` (one closed-loop run), ``analyze`` (the fuzzy analysis), ``study``.
 
 ``fivebar simulate --preset paper --out DIR`` or ``fivebar simulate SCENARIO.toml --out DIR``
-writes ``DIR/simulation.csv``, ``DIR/simulation.json`` and Figs. 6-7; ``--plant v1=105,d2=47.5``
+writes ``DIR/simulation.csv``, ``DIR/simulation.json`` and Figs. 6-8; ``--plant v1=105,d2=47.5``
 sets plant values while the controller keeps the scenario's nominal model.  ``fivebar study
 STUDY.toml --out DIR`` runs many analyses (``uncertainty.cli.study``).
 
@@ -57,9 +57,10 @@ def simulate(args):
 
 
 def write_simulation(result, summary, scenario, directory):
-    """The files of ``fivebar simulate``: simulation.csv, simulation.json, Figs. 6-7."""
+    """The files of ``fivebar simulate``: simulation.csv, simulation.json, Figs. 6-8 (e1, e2 over time)."""
     from uncertainty.report import plots
     from uncertainty.report.output import save_figure
+    from uncertainty.report.result import motion_end
 
     result.to_csv(directory / "simulation.csv")
     path = scenario.trajectory.describe()
@@ -68,6 +69,8 @@ def write_simulation(result, summary, scenario, directory):
                                 via_points=path.get("points") if via else None,
                                 via_times=path.get("times") if via else None), directory / "fig6_workspace.png")
     save_figure(plots.joint_reference(result.t, result.qd), directory / "fig7_joint_reference.png")
+    save_figure(plots.run_joint_error(result.t, result.e, motion_end=motion_end(path)),
+                directory / "fig8_joint_error.png")
     (directory / "simulation.json").write_text(json.dumps({**summary, "settings": scenario.to_dict()}, indent=2)
                                                + "\n")
 
@@ -87,9 +90,10 @@ def build_parser():
                         help="print the version of fivebar, casadi and sympy and exit")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
                                      help="what to run (fivebar COMMAND --help tells more)")
-    sim = commands.add_parser("simulate", help="one closed-loop run: simulation.csv and Figs. 6-7",
+    sim = commands.add_parser("simulate", help="one closed-loop run: simulation.csv and Figs. 6-8",
                               description="One closed-loop run of the scenario's robot under computed torque "
-                                          "+ PID; writes simulation.csv, simulation.json and Figs. 6-7.")
+                                          "+ PID; writes simulation.csv, simulation.json, Figs. 6-7 (the "
+                                          "reference) and fig8_joint_error.png (e1, e2 over time).")
     add_run_arguments(sim)
     sim.add_argument("--plant", metavar="NAME=VALUE,...",
                      help="plant values by name, e.g. v1=105,d2=47.5 (the controller keeps the scenario's "

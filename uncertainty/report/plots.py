@@ -14,7 +14,6 @@ triangular number's peak), is the nominal line in black.  Legends sit outside
 the axes.
 """
 
-import math
 import textwrap
 
 import matplotlib
@@ -26,10 +25,8 @@ from matplotlib.collections import PolyCollection  # noqa: E402
 
 from generated import fivebar  # noqa: E402
 from uncertainty.model.parameters import INDEX  # noqa: E402
+from uncertainty.report.magnification import DEFAULT_MAGNIFICATION, check_magnification  # noqa: E402
 
-#: Magnification of the deviation in the plane view of Fig. 9 unless one is given:
-#: fixed, so that two runs compare by eye (1 mm drawn as 1 cm).
-DEFAULT_MAGNIFICATION = 10.0
 #: Colour map of the alpha-levels, and the part of it that alpha = 0 ... 1 spans
 #: (its darkest end is left out, too heavy for a wide band, and its palest, too pale on white).
 DEFAULT_COLORMAP = "viridis"
@@ -164,16 +161,6 @@ def level_colors(alpha_levels, cmap=DEFAULT_COLORMAP):
     colormap = matplotlib.colormaps[cmap] if isinstance(cmap, str) else cmap
     low, high = COLOR_RANGE
     return [tuple(float(c) for c in colormap(low + (high - low) * float(level))) for level in alpha_levels]
-
-
-def check_magnification(magnification):
-    """The magnification as a float; ``ValueError`` naming it unless positive and finite."""
-    if isinstance(magnification, bool) or not isinstance(magnification, (int, float, np.floating, np.integer)):
-        raise ValueError(f"magnification: expected a number, got {magnification!r}")
-    value = float(magnification)
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"magnification: must be a positive finite number, got {magnification!r}")
-    return value
 
 
 # ---------------------------------------------------------------- drawing helpers
@@ -374,6 +361,39 @@ def joint_reference(t, qd, ax=None, motion_end=None):
     ax.set_ylabel("joint reference (rad)")
     ax.set_title("Joint reference of the active joints")
     _time_axis(ax, t)
+    _legend_outside(ax)
+    return fig
+
+
+def run_joint_error(t, e, ax=None, motion_end=None, title="Joint tracking errors of one run"):
+    """The joint tracking errors e1(t), e2(t) of one closed-loop run (``fivebar simulate``), in mrad.
+
+    Parameters
+    ----------
+    t : ndarray (n,)
+        Time (s).
+    e : ndarray (n, 2)
+        e = qd - qa of the two active joints (rad), as ``SimulationResult.e``.
+    ax : matplotlib.axes.Axes, optional
+    motion_end : float, optional
+        Time the reference comes to rest (s), marked by a dotted line.
+    title : str
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    t, e = np.asarray(t, dtype=float), np.asarray(e, dtype=float)
+    if e.shape != (len(t), 2):
+        raise ValueError(f"e: expected shape ({len(t)}, 2), got {e.shape}")
+    fig, ax = _axes(ax, figsize=(8.4, 4.2))
+    ax.plot(t, e[:, 0] * 1e3, lw=1.2, label=r"$e_1$")
+    ax.plot(t, e[:, 1] * 1e3, lw=1.2, label=r"$e_2$")
+    _mark_motion_end(ax, motion_end, t)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("joint error e = q_d - q_a (mrad)")
+    _time_axis(ax, t)
+    ax.set_title(title)
     _legend_outside(ax)
     return fig
 

@@ -19,6 +19,25 @@ ARRAYS = ("t", "bounds", "arguments", "boxes", "nominal", "xy_reference", "qd", 
 OPTIONAL_ARRAYS = ("width_contributions",)
 
 
+def motion_end(trajectory):
+    """Time the reference comes to rest (s), when a trajectory's settings say so, else None.
+
+    Parameters
+    ----------
+    trajectory : dict
+        The trajectory's settings (``Trajectory.describe()``, or those saved in meta.json).
+
+    Returns
+    -------
+    float or None
+    """
+    if isinstance(trajectory.get("motion_time"), (int, float)):
+        return float(trajectory["motion_time"])
+    if trajectory.get("kind") == "via_points" and trajectory.get("times"):
+        return float(max(trajectory["times"]))
+    return None
+
+
 @dataclass(frozen=True)
 class FuzzyResult:
     """Result of ``uncertainty.analyze``.
@@ -185,12 +204,7 @@ class FuzzyResult:
 
     def _motion_end(self):
         """Time the reference comes to rest (s), when the trajectory's settings say so."""
-        trajectory = self._trajectory_settings()
-        if isinstance(trajectory.get("motion_time"), (int, float)):
-            return float(trajectory["motion_time"])
-        if trajectory.get("kind") == "via_points" and trajectory.get("times"):
-            return float(max(trajectory["times"]))
-        return None
+        return motion_end(self._trajectory_settings())
 
     def _fuzzy_context(self):
         """Keyword arguments that let a figure say what was fuzzy and when the motion ends."""

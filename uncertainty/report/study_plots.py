@@ -6,6 +6,11 @@ and swept key (columns): the peak over time of upper - lower at the lowest
 alpha-level (alpha = 0, the support), one line per combination of the other
 keys' values (against the case index when no key is swept).  It computes
 nothing but what it draws and returns the figure.
+
+Every axis names its unit: a width in mrad or mm (``uncertainty.report.units.DISPLAY``),
+a swept key in its own unit (the coordinate's ``units``, else
+``uncertainty.report.units.setting_unit``), "dimensionless" for a key such as
+``controller.xi``; a key that is not a quantity (a kind, a seed) and the case index carry none.
 """
 
 import json
@@ -13,9 +18,10 @@ import json
 import numpy as np
 
 from uncertainty.report.plots import plt
+from uncertainty.report.units import DISPLAY, OUTPUT_UNITS, axis_unit, setting_unit
 
 #: Display scale and unit of each output unit.
-SCALES = {"rad": (1e3, "mrad"), "m": (1e3, "mm")}
+SCALES = DISPLAY
 
 
 def peak_widths(dataset, alpha_level=None):
@@ -47,9 +53,25 @@ def _ordered(values):
     return distinct
 
 
+def key_unit(dataset, key):
+    """The unit of a swept key's values: its coordinate's ``units``, else ``setting_unit`` (None: none)."""
+    if key == "case":
+        return None
+    return dataset[key].attrs.get("units") or setting_unit(key)
+
+
+def output_unit(dataset, output):
+    """The unit of an output: its entry of the coordinate ``unit``, else ``OUTPUT_UNITS`` ("" if unknown)."""
+    if "unit" in dataset.coords:
+        return str(dataset.unit.sel(output=output).values)
+    return OUTPUT_UNITS.get(output, "")
+
+
 def _key_label(dataset, key):
-    also = dataset[key].attrs.get("also_sets")
-    return f"{key}\n(also sets {also})" if also else key
+    unit = key_unit(dataset, key)
+    label = f"{key} ({axis_unit(unit)})" if unit else key
+    also = dataset[key].attrs.get("also_sets") if key in dataset.variables else None
+    return f"{label}\n(also sets {also})" if also else label
 
 
 def summary(dataset, axes=None, alpha_level=None):
@@ -88,7 +110,7 @@ def summary(dataset, axes=None, alpha_level=None):
         colors = plt.get_cmap("viridis")(np.linspace(0.0, 0.85, max(len(groups), 1)))
         for row, output in enumerate(outputs):
             ax = axes[row, column]
-            unit = str(dataset.unit.sel(output=output).values) if "unit" in dataset.coords else ""
+            unit = output_unit(dataset, output)
             scale, shown_unit = SCALES.get(unit, (1.0, unit))
             for group, color in zip(groups, colors):
                 members = [i for i in range(dataset.sizes["case"])
@@ -101,7 +123,7 @@ def summary(dataset, axes=None, alpha_level=None):
                 ax.plot(x, y, marker="o", color=color, label=label)
             if not numeric:
                 ax.set_xticks(range(len(x_values)), [str(v) for v in x_values])
-            ax.set_ylabel(f"{output} ({shown_unit})" if shown_unit else output)
+            ax.set_ylabel(f"{output} peak width ({axis_unit(shown_unit)})" if shown_unit else output)
             ax.grid(True, alpha=0.3)
             ax.set_ylim(bottom=0)
             if row == len(outputs) - 1:

@@ -17,9 +17,14 @@ from importlib import metadata
 import numpy as np
 
 from uncertainty.report.files import write_file_whole
+from uncertainty.report.units import DIMENSIONLESS, OUTPUT_UNITS, setting_unit
 
 #: Units of each output.
-UNITS = {"e1": "rad", "e2": "rad", "e_sum": "rad", "xp": "m", "yp": "m"}
+UNITS = OUTPUT_UNITS
+#: The CF ``units`` of the variables and coordinates of one unit; ``bounds`` and ``nominal`` hold
+#: outputs of different units, named per output by the coordinate ``unit`` (``PER_OUTPUT``).
+VARIABLE_UNITS = {"t": "s", "alpha": DIMENSIONLESS, "wall_s": "s", "n_simulations": DIMENSIONLESS}
+PER_OUTPUT = ("bounds", "nominal")
 ENGINE = "netcdf4"
 #: Packages named in a study's provenance.
 PROVENANCE_PACKAGES = ("fivebar-fuzzy", "casadi", "sympy", "numpy", "scipy", "xarray", "netCDF4", "dask",
@@ -28,6 +33,30 @@ PROVENANCE_PACKAGES = ("fivebar-fuzzy", "casadi", "sympy", "numpy", "scipy", "xa
 
 def _json(value):
     return json.dumps(value, sort_keys=True, default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v))
+
+
+def with_units(dataset):
+    """Set the CF ``units`` of every variable and coordinate of one unit, and say where the outputs' are.
+
+    ``VARIABLE_UNITS`` for time, alpha-level, wall time and counts; for a swept key
+    (a coordinate along ``case``) its unit where known (``uncertainty.report.units.setting_unit``).
+    ``bounds`` and ``nominal`` get no ``units`` (an output's unit is its entry of the
+    coordinate ``unit``) but a ``comment`` saying so.  In place; returns the dataset.
+    """
+    for name, unit in VARIABLE_UNITS.items():
+        if name in dataset.variables:
+            dataset[name].attrs["units"] = unit
+    for name in PER_OUTPUT:
+        if name in dataset.variables:
+            dataset[name].attrs.pop("units", None)
+            dataset[name].attrs["comment"] = "no single unit: the unit of each output is unit(output)"
+    if "unit" in dataset.coords:
+        dataset["unit"].attrs["long_name"] = "unit of each output (UDUNITS)"
+    for name in dataset.coords:
+        unit = setting_unit(str(name)) if "." in str(name) else None
+        if unit is not None:
+            dataset[name].attrs["units"] = unit
+    return dataset
 
 
 def result_dataset(result):
@@ -42,13 +71,14 @@ def result_dataset(result):
     xarray.Dataset
         ``bounds`` (output, alpha, t, bound), ``nominal`` (output, t),
         ``n_simulations`` and ``wall_s`` (scalars); coordinates ``output``,
-        ``alpha``, ``t`` (s), ``bound`` and ``unit`` (per output); attributes
+        ``alpha``, ``t`` (s), ``bound`` and ``unit`` (per output); CF ``units``
+        where a variable has one (``with_units``); attributes
         ``seed``, ``uncertain`` and the JSON of ``settings``, ``counts`` and ``versions``.
     """
     import xarray as xr
 
     outputs = list(result.outputs)
-    return xr.Dataset(
+    return with_units(xr.Dataset(
         data_vars={
             "bounds": (("output", "alpha", "t", "bound"), np.asarray(result.bounds, dtype=float),
                        {"long_name": "lower and upper bound of each output over the alpha-cut box"}),
@@ -68,7 +98,7 @@ def result_dataset(result):
                "seed": int(result.seed), "uncertain": " ".join(result.uncertain),
                "settings": _json(result.settings), "counts": _json(result.counts),
                "versions": _json(result.versions)},
-    )
+    ))
 
 
 def coordinate_values(values):
@@ -154,7 +184,7 @@ def study_dataset(study, case_datasets, case_ids, provenance):
         attributes[name] = value if isinstance(value, (str, int, float)) and not isinstance(value, bool) \
             else _json(value)
     stacked.attrs.update(attributes)
-    return stacked
+    return with_units(stacked)  # also for cases read from envelope.nc files written without units
 
 
 def write_netcdf(dataset, path):

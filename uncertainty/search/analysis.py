@@ -111,6 +111,9 @@ class Study:
         self.adjoint = adjoint.preferred(self.indices)
         #: Whole runs kept for adjoint sweeps from their states (``hold_runs``): point bytes -> (states, raw).
         self._kept = {}
+        #: Points (bytes) run whole by a simulation whose roll-out variant is cheaper than their sensitivity
+        #: runs' (``_register_differentiated``): the nominal point, say.
+        self._cheaper_runs = set()
 
     def plants(self, points):
         plants = np.tile(self.scenario.robot, (len(points), 1))
@@ -131,6 +134,36 @@ class Study:
         self.n_simulations += len(points)
         values = output_values(raw, self.outputs)
         self.envelope.update(points, values)
+        whole = ~np.isnan(values).any(axis=(1, 2))
+        for point in points[self._cheaper_variant(points) & whole]:
+            self._cheaper_runs.add(np.asarray(point, dtype=float).tobytes())
+        return values
+
+    def _cheaper_variant(self, points):
+        """Per point (n, n_vars): does a simulation run it by a cheaper roll-out variant than a sensitivity run?"""
+        plants = self.plants(np.atleast_2d(points))
+        return self.simulator.variant_rows(plants) != self.simulator.variant_rows(plants, self.indices)
+
+    def _register_differentiated(self, points, raw):
+        """``_register`` for sensitivity runs (forward or adjoint), whose variant holds every uncertain parameter.
+
+        A point that a simulation runs by a cheaper roll-out variant (``Simulator.variant_rows``: the nominal
+        point, which equals the model) has outputs from a sensitivity run that agree with its simulation's only
+        to rounding.  The envelope takes the simulation's values, those of every other stage and of
+        ``FuzzyResult.nominal``: from the simulation registered before, or from one run here.  Registering both
+        would part the bounds of the alpha = 1 box, that point alone, by rounding.
+        """
+        points = np.atleast_2d(points)
+        cheaper = self._cheaper_variant(points)
+        if not cheaper.any():
+            return self._register(points, raw)
+        self.n_simulations += len(points)
+        values = output_values(raw, self.outputs)
+        self.envelope.update(points[~cheaper], values[~cheaper])
+        unseen = [i for i in np.flatnonzero(cheaper)
+                  if np.asarray(points[i], dtype=float).tobytes() not in self._cheaper_runs]
+        if unseen:
+            self.simulate(points[unseen])
         return values
 
     def simulate(self, points):
@@ -184,8 +217,8 @@ class Study:
     def sensitivity_batches(self, batches, horizons=None):
         """Like ``simulate_batches``, for forward-sensitivity runs: yields (points, y, dy).
 
-        The runs' outputs update the envelope like simulations (they are the same
-        numbers) and count as such.  ``horizons``, an iterable beside ``batches``,
+        The runs' outputs update the envelope like simulations (``_register_differentiated``)
+        and count as such.  ``horizons``, an iterable beside ``batches``,
         gives per batch the last instant each point is needed at (its run may
         stop there: ``uncertainty.simulation.sensitivity.output_sensitivities``).
         """
@@ -196,15 +229,15 @@ class Study:
 
         batches = ((points, None) for points in batches) if horizons is None else zip(batches, horizons)
         for (points, _), (y, dy) in ahead(run, batches):
-            self._register(points, y)
+            self._register_differentiated(points, y)
             self.n_sensitivity_runs += len(y)
             yield points, y, dy
 
     def error_sensitivities(self, points, instants):
         """e1, e2 of point i at instant ``instants[i]`` and their Jacobian, from exact sensitivities.
 
-        The runs' outputs update the envelope like simulations (they are the
-        same numbers) and count as such.
+        The runs' outputs update the envelope like simulations
+        (``_register_differentiated``) and count as such.
 
         Returns
         -------
@@ -273,7 +306,7 @@ class Study:
         parts = (slice(s, s + CHUNK) for s in range(0, len(fresh), CHUNK))
         for part, (raw, y_at, gradient) in ahead(run, parts):
             rows = fresh[part]
-            self._register(points[rows], raw)
+            self._register_differentiated(points[rows], raw)
             self.n_sensitivity_runs += len(raw)
             y[rows], gradients[rows] = y_at, gradient
         return y, gradients

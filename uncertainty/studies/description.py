@@ -252,13 +252,13 @@ def effective_value(scenario, key):
         described = scenario.trajectory.describe()
         if rest in described:
             return described[rest]
-    if section == "controller" and rest in scenario_module.CONTROLLER_KEYS:
+    if section == "controller" and rest in scenario_file.CONTROLLER_KEYS:
         return getattr(scenario.controller, rest)
     if key == "fuzzy.alpha_levels":
         return list(scenario.alpha_levels)
     if key.startswith("fuzzy.dispersion.") and key.count(".") == 2:
         return scenario.dispersion.get(key.rsplit(".", 1)[1], 0.0)
-    if section == "analysis" and rest in scenario_module.ANALYSIS_KEYS:
+    if section == "analysis" and rest in scenario_file.ANALYSIS_KEYS:
         value = getattr(scenario.analysis, rest)
         return list(value) if isinstance(value, tuple) else value
     if key == "preset":

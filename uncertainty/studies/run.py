@@ -23,12 +23,13 @@ import tempfile
 import time
 from concurrent.futures import BrokenExecutor, as_completed
 
+from uncertainty.model.settings import POLISH_BUDGET
 from uncertainty.simulation.simulate import THREADS_VARIABLE
 from uncertainty.studies import cases as study_cases
 from uncertainty.studies import description as descriptions
 from uncertainty.studies.progress import CaseEvent, StudyProgress
 
-DEFAULT_POLISH_BUDGET = 20
+DEFAULT_POLISH_BUDGET = POLISH_BUDGET
 #: Simulation threads of each case's analysis on an executor: its workers already occupy the cores.
 EXECUTOR_THREADS = 1
 
@@ -333,11 +334,12 @@ def _assemble(study, store, identifiers, outcomes, polish_budget, executor):
 
 def _write_study_files(dataset, store):
     from uncertainty.report import study_plots, xarray_io
+    from uncertainty.report.files import write_file_whole
     from uncertainty.report.output import interrupts_deferred
 
     figure = study_plots.summary(dataset)
     with interrupts_deferred():
         xarray_io.write_netcdf(dataset, store.directory / "study.nc")
-        study_cases.write_file_whole(store.directory / "study_summary.png",
-                                     lambda partial: figure.savefig(partial, dpi=130, format="png"))
+        write_file_whole(store.directory / "study_summary.png",
+                         lambda partial: figure.savefig(partial, dpi=130, format="png"))
     study_plots.plt.close(figure)
