@@ -8,8 +8,8 @@ from uncertainty.model.parameters import INDEX, PARAMETERS
 from uncertainty.model.scenario_file import from_dict
 from uncertainty.model.validity import NonFiniteError
 from uncertainty.search import certify
-from uncertainty.search.analysis import Study
 from uncertainty.search.envelope import Envelope, output_gradients
+from uncertainty.search.state import AnalysisState
 from uncertainty.simulation import adjoint
 from uncertainty.simulation.sensitivity import output_sensitivities
 from uncertainty.simulation.simulate import Simulator
@@ -121,7 +121,7 @@ def test_payload_variant_gradients_equal_the_general_ones(scenario, simulator):
 
 
 def test_study_gradients_by_adjoint_equal_forward_runs(scenario, monkeypatch):
-    """``Study.error_sensitivities`` and the certifier's sensitivities, adjoint against forward runs."""
+    """``AnalysisState.error_sensitivities`` and the certifier's sensitivities, adjoint against forward runs."""
     names = NAMES[:6]
     indices = [INDEX[name] for name in names]
     assert adjoint.preferred(indices)
@@ -131,7 +131,7 @@ def test_study_gradients_by_adjoint_equal_forward_runs(scenario, monkeypatch):
     outputs = ("e1", "e2", "e_sum", "xp", "yp")
 
     def study():
-        s = Study(scenario, simulator, Envelope(box[None], len(outputs), n_instants), indices)
+        s = AnalysisState(scenario, simulator, Envelope(box[None], len(outputs), n_instants), indices)
         s.outputs = outputs
         return s
 
@@ -207,7 +207,7 @@ def test_sweeps_from_kept_runs_equal_those_that_run_again(scenario):
     n_instants = simulator.settings.n_steps + 1
     results = []
     for keep in (False, True):
-        study = Study(scenario, simulator, Envelope(box[None], 5, n_instants), indices)
+        study = AnalysisState(scenario, simulator, Envelope(box[None], 5, n_instants), indices)
         points = plants[:, indices]
         [(_, _, raw, states)] = study.simulate_batches_with_states([points])
         if keep:
@@ -227,7 +227,7 @@ def test_swept_points_are_those_needing_few_sweeps(scenario):
     indices = [INDEX[name] for name in NAMES[:6]]  # two passes: points of up to 4 sweeps swept
     simulator = Simulator.from_scenario(scenario)
     box = np.column_stack([scenario.robot[indices] * 0.97, scenario.robot[indices] * 1.03])
-    study = Study(scenario, simulator, Envelope(box[None], 5, simulator.settings.n_steps + 1), indices)
+    study = AnalysisState(scenario, simulator, Envelope(box[None], 5, simulator.settings.n_steps + 1), indices)
     points = np.array([box[:, 0], box[:, 1], np.mean(box, axis=1)])
     ids = np.array([0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 2, 2, 2])
     k = np.array([10, 20, 30, 40, 50, 10, 10, 20, 20, 20, 30, 30, 40])

@@ -15,8 +15,8 @@ import uncertainty
 from uncertainty.model.fuzzy import alpha_cut_box
 from uncertainty.model.parameters import INDEX
 from uncertainty.model.scenario_file import from_dict
-from uncertainty.search.analysis import Study
 from uncertainty.search.envelope import Envelope, output_values
+from uncertainty.search.state import AnalysisState
 from uncertainty.simulation.simulate import Simulator
 
 #: 0.4 s at 1 ms: the two variants' e_2, x_P, y_P first part at 0.175 s, and at 94 of the 401 instants.
@@ -54,7 +54,8 @@ def test_a_sensitivity_run_of_a_point_not_simulated_before_registers_its_simulat
     indices = [INDEX[name] for name in scenario.uncertain]
     boxes = np.array([alpha_cut_box(list(scenario.fuzzy_numbers().values()), level)
                       for level in scenario.alpha_levels])
-    study = Study(scenario, simulator, Envelope(boxes, len(scenario.analysis.outputs), len(simulator.times)), indices)
+    envelope = Envelope(boxes, len(scenario.analysis.outputs), len(simulator.times))
+    study = AnalysisState(scenario, simulator, envelope, indices)
     nominal = np.asarray(scenario.robot, dtype=float)[indices]
     [(y, _)] = [(y[0], dy) for _, y, dy in study.sensitivity_batches([nominal[None]])]
     plain = output_values(simulator.outputs(study.plants(nominal[None]))[1][0], study.outputs)

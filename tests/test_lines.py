@@ -32,7 +32,7 @@ def response(points):
 
 
 class FunctionStudy:
-    """The part of ``uncertainty.search.analysis.Study`` the segment search uses, on ``function``."""
+    """The part of ``uncertainty.search.state.AnalysisState`` the segment search uses, on ``function``."""
 
     def __init__(self, box, function=response):
         self.envelope = Envelope(box[None], 2, 3)

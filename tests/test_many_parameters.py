@@ -256,7 +256,7 @@ def synthetic_raw(points, coefficients):
 
 
 class SyntheticStudy:
-    """What ``search_corners_and_edges`` uses of ``uncertainty.search.analysis.Study``, on ``synthetic_raw``."""
+    """What ``search_corners_and_edges`` uses of ``uncertainty.search.state.AnalysisState``, on ``synthetic_raw``."""
 
     outputs = ("e1", "e2")
     adjoint = False  # every gradient from forward-sensitivity runs (``sensitivity_batches``)

@@ -51,13 +51,10 @@ from uncertainty.search.envelope import Envelope, output_values
 from uncertainty.search.faces import search_faces
 from uncertainty.search.kernel_warmup import warm, warm_kernels
 from uncertainty.search.lines import box_edges, refine_segments, segment_lattice
-from uncertainty.search.pipeline import ahead
 from uncertainty.search.polish import BoundPolisher
 from uncertainty.search.refine import refine
+from uncertainty.search.state import CHUNK, AnalysisState
 from uncertainty.search.zero_error import refine_zero_errors
-from uncertainty.simulation import adjoint
-from uncertainty.simulation.adjoint import gradients_from_runs, instant_gradients
-from uncertainty.simulation.sensitivity import output_sensitivities, points_per_batch
 from uncertainty.simulation.simulate import Simulator
 
 #: The polish stops after this many polished bounds in a row that it did not improve:
@@ -78,8 +75,6 @@ STALL_TOLERANCE = 1e-4
 MAX_EDGE_VARIABLES = 6
 #: Points of the first lattice on every edge, ends included.
 POINTS_PER_EDGE = 9
-#: Simulations per batch in the stages that run thousands (memory: about 0.3 MB each).
-CHUNK = 256
 #: The stages after the seeds, in their order; ``analyze(stages=...)`` runs a subset (ablation studies).
 #: "segments" is the edge search: every edge's segment bisection, or corners and ranked edges.
 STAGES = ("segments", "zero_error", "differential_evolution", "certification")
@@ -92,247 +87,6 @@ def fuzzy_parameters(scenario):
     dispersions, the numbers of ``scenario.fuzzy_parameters`` as given.
     """
     return list(scenario.fuzzy_numbers().values())
-
-
-class Study:
-    """The simulations of one analysis, with their count and the envelope they build."""
-
-    def __init__(self, scenario, simulator, envelope, indices):
-        self.scenario = scenario
-        self.simulator = simulator
-        self.envelope = envelope
-        self.indices = list(indices)
-        self.outputs = scenario.analysis.outputs
-        self.n_simulations = 0
-        #: Runs with sensitivities (forward, or an adjoint sweep); all of them simulations too, but the
-        #: sweeps from kept runs (``hold_runs``), which reuse a simulation's states.
-        self.n_sensitivity_runs = 0
-        #: Gradients at one instant per run by the adjoint sweep (``uncertainty.simulation.adjoint``), where cheaper.
-        self.adjoint = adjoint.preferred(self.indices)
-        #: Whole runs kept for adjoint sweeps from their states (``hold_runs``): point bytes -> (states, raw).
-        self._kept = {}
-        #: Points (bytes) run whole by a simulation whose roll-out variant is cheaper than their sensitivity
-        #: runs' (``_register_differentiated``): the nominal point, say.
-        self._cheaper_runs = set()
-
-    def plants(self, points):
-        plants = np.tile(self.scenario.robot, (len(points), 1))
-        plants[:, self.indices] = points
-        return plants
-
-    def _run(self, points):
-        """Raw outputs (n, n_t, 6) of points (n, n_vars); touches nothing shared (runs one batch ahead)."""
-        return self.simulator.outputs(self.plants(np.atleast_2d(points)))[1]
-
-    def _run_with_states(self, points):
-        """States and raw outputs, each (n, n_t, 6), of points (n, n_vars); like ``_run``."""
-        return self.simulator.outputs(self.plants(np.atleast_2d(points)))
-
-    def _register(self, points, raw):
-        """Count simulated points and update the envelope; returns their outputs (n, n_outputs, n_t)."""
-        points = np.atleast_2d(points)
-        self.n_simulations += len(points)
-        values = output_values(raw, self.outputs)
-        self.envelope.update(points, values)
-        whole = ~np.isnan(values).any(axis=(1, 2))
-        for point in points[self._cheaper_variant(points) & whole]:
-            self._cheaper_runs.add(np.asarray(point, dtype=float).tobytes())
-        return values
-
-    def _cheaper_variant(self, points):
-        """Per point (n, n_vars): does a simulation run it by a cheaper roll-out variant than a sensitivity run?"""
-        plants = self.plants(np.atleast_2d(points))
-        return self.simulator.variant_rows(plants) != self.simulator.variant_rows(plants, self.indices)
-
-    def _register_differentiated(self, points, raw):
-        """``_register`` for sensitivity runs (forward or adjoint), whose variant holds every uncertain parameter.
-
-        A point that a simulation runs by a cheaper roll-out variant (``Simulator.variant_rows``: the nominal
-        point, which equals the model) has outputs from a sensitivity run that agree with its simulation's only
-        to rounding.  The envelope takes the simulation's values, those of every other stage and of
-        ``FuzzyResult.nominal``: from the simulation registered before, or from one run here.  Registering both
-        would part the bounds of the alpha = 1 box, that point alone, by rounding.
-        """
-        points = np.atleast_2d(points)
-        cheaper = self._cheaper_variant(points)
-        if not cheaper.any():
-            return self._register(points, raw)
-        self.n_simulations += len(points)
-        values = output_values(raw, self.outputs)
-        self.envelope.update(points[~cheaper], values[~cheaper])
-        unseen = [i for i in np.flatnonzero(cheaper)
-                  if np.asarray(points[i], dtype=float).tobytes() not in self._cheaper_runs]
-        if unseen:
-            self.simulate(points[unseen])
-        return values
-
-    def simulate(self, points):
-        """Simulate points (n, n_vars) and update the envelope.
-
-        Returns their outputs (n, n_outputs, n_t) and raw roll-out outputs (n, n_t, 6).
-        """
-        raw = self._run(points)
-        return self._register(points, raw), raw
-
-    def simulate_batches(self, batches):
-        """Simulate batches of points in order, each while the caller works on the one before.
-
-        Yields
-        ------
-        (points, values, raw) per batch, as ``simulate`` returns them; the
-        envelope is updated batch by batch, in order.
-        """
-        for points, raw in ahead(self._run, batches):
-            yield points, self._register(points, raw), raw
-
-    def simulate_batches_with_states(self, batches):
-        """``simulate_batches`` that also yields each batch's states (n, n_t, 6): (points, values, raw, states)."""
-        for points, (states, raw) in ahead(self._run_with_states, batches):
-            yield points, self._register(points, raw), raw, states
-
-    def hold_runs(self, incumbents, points, states, raw):
-        """Keep the runs of ``incumbents`` (m, n_vars) for adjoint sweeps: those among a batch's, and no others.
-
-        Of the batch's points (n, n_vars), with their states and raw outputs
-        (n, n_t, 6), the runs of those among ``incumbents`` are kept, and the
-        runs kept before of points no longer among them are dropped.  Sweeps at
-        a kept point (``instant_sensitivities``) start from its states instead
-        of running it again, where its roll-out variant is the one its sweep
-        differentiates (``uncertainty.simulation.adjoint.gradients_from_runs``).  Held
-        until ``forget_runs``: about 0.15 MB per point of a 1.5 s run.  A study
-        whose gradients come from forward runs (``adjoint`` False) keeps none.
-        """
-        if not self.adjoint:
-            return
-        held = {np.asarray(point, dtype=float).tobytes() for point in np.atleast_2d(incumbents)}
-        self._kept = {key: run for key, run in self._kept.items() if key in held}
-        for point, state, output in zip(np.atleast_2d(np.asarray(points, dtype=float)), states, raw):
-            if point.tobytes() in held:
-                self._kept[point.tobytes()] = (state.copy(), output.copy())
-
-    def forget_runs(self):
-        """Drop every kept run (``hold_runs``)."""
-        self._kept = {}
-
-    def sensitivity_batches(self, batches, horizons=None):
-        """Like ``simulate_batches``, for forward-sensitivity runs: yields (points, y, dy).
-
-        The runs' outputs update the envelope like simulations (``_register_differentiated``)
-        and count as such.  ``horizons``, an iterable beside ``batches``,
-        gives per batch the last instant each point is needed at (its run may
-        stop there: ``uncertainty.simulation.sensitivity.output_sensitivities``).
-        """
-        def run(batch):
-            points, horizon = batch
-            return output_sensitivities(self.simulator, self.plants(np.atleast_2d(points)), self.indices,
-                                        horizons=horizon)
-
-        batches = ((points, None) for points in batches) if horizons is None else zip(batches, horizons)
-        for (points, _), (y, dy) in ahead(run, batches):
-            self._register_differentiated(points, y)
-            self.n_sensitivity_runs += len(y)
-            yield points, y, dy
-
-    def error_sensitivities(self, points, instants):
-        """e1, e2 of point i at instant ``instants[i]`` and their Jacobian, from exact sensitivities.
-
-        The runs' outputs update the envelope like simulations
-        (``_register_differentiated``) and count as such.
-
-        Returns
-        -------
-        (numpy.ndarray, numpy.ndarray)
-            Errors (n, 2) and Jacobians (n, 2, n_vars).
-        """
-        points = np.atleast_2d(points)
-        if self.adjoint:
-            y, gradients = self.instant_sensitivities(points, instants)
-            return y[:, 0:2], gradients
-        errors = np.empty((len(points), 2))
-        jacobians = np.empty((len(points), 2, len(self.indices)))
-        chunk = points_per_batch(len(self.indices), self.envelope.bounds.shape[2])
-        starts = range(0, len(points), chunk)
-        batches = self.sensitivity_batches((points[s:s + chunk] for s in starts),
-                                           horizons=(instants[s:s + chunk] for s in starts))
-        for start, (_, y, dy) in zip(starts, batches):
-            part = slice(start, start + len(y))
-            rows = np.arange(len(y))
-            errors[part], jacobians[part] = y[rows, instants[part], 0:2], dy[rows, instants[part], 0:2, :]
-        return errors, jacobians
-
-    def instant_sensitivities(self, points, instants, rows=None):
-        """Raw outputs of point i at instant ``instants[i]``; gradients of e1, e2 there, or of raw row ``rows[i]``.
-
-        By the adjoint sweep (``uncertainty.simulation.adjoint.instant_gradients``), in
-        chunks, each run while the caller's thread registers the one before:
-        of two seeds (e1, e2), or with ``rows`` of one (a sweep of one seed
-        costs about four fifths of one of two).  The runs update the envelope
-        (as far as they ran) and count as simulations and sensitivity runs.
-        A point whose whole run is kept (``hold_runs``) is swept from its
-        states, about half the cost: a sensitivity run, not a simulation.
-
-        Returns
-        -------
-        (numpy.ndarray, numpy.ndarray)
-            Raw outputs (n, 6) and gradients (n, 2, n_vars) of e1, e2, or with
-            ``rows`` (n, 1, n_vars) of raw output ``rows[i]``.
-        """
-        points = np.atleast_2d(points)
-        instants = np.asarray(instants, dtype=np.int64)
-        seeds = np.zeros((len(points), 2 if rows is None else 1, 6))
-        if rows is None:
-            seeds[:, 0, 0] = seeds[:, 1, 1] = 1.0
-        else:
-            seeds[np.arange(len(points)), 0, np.asarray(rows, dtype=np.int64)] = 1.0
-        y = np.empty((len(points), 6))
-        gradients = np.empty((len(points), seeds.shape[1], len(self.indices)))
-        plants = self.plants(points)
-        kept = np.zeros(len(points), dtype=bool)
-        if self._kept:
-            kept = np.array([point.tobytes() in self._kept for point in np.asarray(points, dtype=float)], dtype=bool)
-            kept &= self.simulator.variant_rows(plants) == self.simulator.variant_rows(plants, self.indices)
-        if np.any(kept):
-            runs = [self._kept[point.tobytes()] for point in np.asarray(points, dtype=float)[kept]]
-            y[kept], gradients[kept] = gradients_from_runs(
-                self.simulator, plants[kept], np.stack([state for state, _ in runs]),
-                np.stack([output for _, output in runs]), instants[kept], seeds[kept], self.indices)
-            self.n_sensitivity_runs += int(kept.sum())
-        fresh = np.flatnonzero(~kept)
-
-        def run(part):
-            rows = fresh[part]
-            return instant_gradients(self.simulator, plants[rows], instants[rows], seeds[rows], self.indices)
-
-        parts = (slice(s, s + CHUNK) for s in range(0, len(fresh), CHUNK))
-        for part, (raw, y_at, gradient) in ahead(run, parts):
-            rows = fresh[part]
-            self._register_differentiated(points[rows], raw)
-            self.n_sensitivity_runs += len(raw)
-            y[rows], gradients[rows] = y_at, gradient
-        return y, gradients
-
-    def raw_at(self, points, instants):
-        """Simulate point i (of points (n, n_vars)) as far as instant ``instants[i]``, in chunks, updating the envelope.
-
-        The runs stop at the last instant of their block of lanes
-        (``Simulator.outputs`` with horizons): a candidate for one instant
-        costs the part of the run it needs.  They update the envelope as far
-        as they ran and count as simulations.
-
-        Returns the raw outputs (n, 6) of point i at instant ``instants[i]``.
-        """
-        points = np.atleast_2d(points)
-        instants = np.asarray(instants, dtype=np.int64)
-        result = np.empty((len(points), 6))
-
-        def run(part):
-            return self.simulator.outputs(self.plants(points[part]), horizons=instants[part])[1]
-
-        parts = (slice(s, s + CHUNK) for s in range(0, len(points), CHUNK))
-        for part, raw in ahead(run, parts):
-            self._register(points[part], raw)
-            result[part] = raw[np.arange(len(raw)), instants[part]]
-        return result
 
 
 class StageTimer:
@@ -350,7 +104,7 @@ class StageTimer:
             self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - start
 
 
-def _edge_lattice(study, boxes, base):
+def _edge_lattice(analysis, boxes, base):
     """Simulate ``POINTS_PER_EDGE`` points on every edge of every box.
 
     Returns the lattice (n_edges, POINTS_PER_EDGE, n_vars) and its outputs as
@@ -360,7 +114,7 @@ def _edge_lattice(study, boxes, base):
     themselves: single precision of an output far from 0 (x_P about 0.05 m)
     would not resolve an envelope of micrometres.
     """
-    if len(study.indices) > MAX_EDGE_VARIABLES:
+    if len(analysis.indices) > MAX_EDGE_VARIABLES:
         return None, None
     segments = [box_edges(box) for box in boxes if np.any(box[:, 1] > box[:, 0])]
     if not segments:
@@ -369,14 +123,14 @@ def _edge_lattice(study, boxes, base):
     ends = np.vstack([end for _, end in segments])
     lattice = segment_lattice(starts, ends, POINTS_PER_EDGE)
     unique, inverse = np.unique(lattice.reshape(-1, lattice.shape[2]), axis=0, return_inverse=True)
-    values = np.empty((len(unique), len(study.outputs), study.envelope.bounds.shape[2]), dtype=np.float32)
+    values = np.empty((len(unique), len(analysis.outputs), analysis.envelope.bounds.shape[2]), dtype=np.float32)
     starts = range(0, len(unique), CHUNK)
-    for start, (_, chunk_values, _) in zip(starts, study.simulate_batches(unique[s:s + CHUNK] for s in starts)):
+    for start, (_, chunk_values, _) in zip(starts, analysis.simulate_batches(unique[s:s + CHUNK] for s in starts)):
         values[start:start + len(chunk_values)] = chunk_values - base
     return lattice, values[inverse.ravel()].reshape(lattice.shape[:2] + values.shape[1:])
 
 
-def _global_search(study, boxes, alpha_levels, settings, rng, progress):
+def _global_search(analysis, boxes, alpha_levels, settings, rng, progress):
     """One DE per non-degenerate alpha-level; returns the number of DE runs and of generations.
 
     A level's DE stops early once ``settings.stall_generations`` generations in
@@ -384,7 +138,7 @@ def _global_search(study, boxes, alpha_levels, settings, rng, progress):
     its output's peak width (never, when that setting is 0).
     """
     n_runs = n_generations = 0
-    envelope = study.envelope
+    envelope = analysis.envelope
     for a in np.argsort(alpha_levels):
         box = boxes[a]
         if np.all(box[:, 1] == box[:, 0]):
@@ -396,7 +150,7 @@ def _global_search(study, boxes, alpha_levels, settings, rng, progress):
         stall = {"last": envelope.bounds[:, a].copy(), "quiet": 0, "generations": 0}
 
         def objective(points, reference=reference, scale=scale):
-            values, _ = study.simulate(points)
+            values, _ = analysis.simulate(points)
             return -envelope.improvement(values, reference, scale)
 
         def callback(generation, best_x, best_f, a=a, total=total, stall=stall, scale=scale):
@@ -416,7 +170,7 @@ def _global_search(study, boxes, alpha_levels, settings, rng, progress):
     return n_runs, n_generations
 
 
-def _polish(study, certifier, boxes, budget, progress):
+def _polish(analysis, certifier, boxes, budget, progress):
     """IPOPT on the uncertified bounds of largest gain, greedily; returns (polished, improved).
 
     At most ``budget`` polishes, stopping after ``MAX_FAILED_POLISHES`` in a row
@@ -424,7 +178,7 @@ def _polish(study, certifier, boxes, budget, progress):
     ``MAX_POLISH_GAIN``) are left out.  Each polished point is simulated, and the
     bounds it betters are certified again at their new incumbent.
     """
-    envelope = study.envelope
+    envelope = analysis.envelope
     tried = np.zeros(certifier.gains.shape, dtype=bool)
     polisher = None
     n_polished = n_improved = failures_in_a_row = 0
@@ -434,16 +188,16 @@ def _polish(study, certifier, boxes, budget, progress):
         if not open_gains[o, a, side, k] > CERTIFY_TOLERANCE:
             break
         if polisher is None:
-            polisher = warm(lambda: BoundPolisher(study.simulator, study.scenario.robot, study.indices),
+            polisher = warm(lambda: BoundPolisher(analysis.simulator, analysis.scenario.robot, analysis.indices),
                             "the IPOPT polish", progress)
         tried[o, a, side, k] = True
         start = envelope.arguments[o, a, k, side].copy()
         errors_at_start = certifier.errors[o, a, side, k].copy()
         before_bounds = envelope.bounds.copy()
         before = before_bounds[o, a, k, side]
-        x, _status = polisher.polish(study.outputs[o], 1 if side == 1 else -1, k, boxes[a], start, errors_at_start,
+        x, _status = polisher.polish(analysis.outputs[o], 1 if side == 1 else -1, k, boxes[a], start, errors_at_start,
                                      certifier.scale[o])
-        study.simulate(x[None])
+        analysis.simulate(x[None])
         n_polished += 1
         after = envelope.bounds[o, a, k, side]
         if (side == 1 and after > before) or (side == 0 and after < before):
@@ -457,7 +211,7 @@ def _polish(study, certifier, boxes, budget, progress):
     return n_polished, n_improved
 
 
-def _certify_and_polish(study, boxes, levels, budget, progress, timer, known=None, edge_search=None):
+def _certify_and_polish(analysis, boxes, levels, budget, progress, timer, known=None, edge_search=None):
     """Certify every bound's incumbent, grid the faces they point along, refine them, polish the worst.
 
     ``known``: sensitivities at incumbents computed before
@@ -467,26 +221,27 @@ def _certify_and_polish(study, boxes, levels, budget, progress, timer, known=Non
     gradient at its incumbent) and the counts of ``meta.json``; each stage's
     time goes to ``timer``.
     """
-    envelope = study.envelope
-    certifier = BoundCertifier(study, boxes, levels)
+    envelope = analysis.envelope
+    certifier = BoundCertifier(analysis, boxes, levels)
     with timer("certification"):
         certifier.refresh(known=known)
     progress("certification", 1, 1)
-    n_bounds = len(study.outputs) * len(levels) * 2 * envelope.bounds.shape[2]
+    n_bounds = len(analysis.outputs) * len(levels) * 2 * envelope.bounds.shape[2]
     uncertified_at_start = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
     hops = {}
     if edge_search is not None:
         with timer("edge_hops"):
             base, lower_outputs, searched = edge_search
-            hops = edge_hops(study, certifier, boxes, levels, base, lower_outputs, CERTIFY_TOLERANCE, searched=searched,
-                             progress=progress)
+            hops = edge_hops(analysis, certifier, boxes, levels, base, lower_outputs, CERTIFY_TOLERANCE,
+                             searched=searched, progress=progress)
     with timer("faces"):
-        faces = search_faces(study, certifier, boxes, levels, CERTIFY_TOLERANCE, progress=progress)
+        faces = search_faces(analysis, certifier, boxes, levels, CERTIFY_TOLERANCE, progress=progress)
     with timer("refinement"):
-        refinement = refine(study, certifier, boxes, CERTIFY_TOLERANCE, progress=progress, smooth_gain=MAX_POLISH_GAIN)
+        refinement = refine(analysis, certifier, boxes, CERTIFY_TOLERANCE, progress=progress,
+                            smooth_gain=MAX_POLISH_GAIN)
     uncertified_after_refinement = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
     with timer("polish"):
-        n_polished, n_improved = _polish(study, certifier, boxes, budget, progress)
+        n_polished, n_improved = _polish(analysis, certifier, boxes, budget, progress)
     remaining = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
     at_switching_surfaces = int(np.sum(certifier.gains[:, levels] > MAX_POLISH_GAIN))
     return certifier, {"bounds": n_bounds, "certified": n_bounds - remaining,
@@ -548,7 +303,7 @@ def analyze(scenario, progress=None, polish_budget=20, stages=STAGES):
         raise ScenarioError(str(error)) from None
     indices = [INDEX[name] for name in uncertain]
     envelope = Envelope(boxes, len(scenario.analysis.outputs), scenario.simulation.n_steps + 1)
-    study = Study(scenario, simulator, envelope, indices)
+    analysis = AnalysisState(scenario, simulator, envelope, indices)
     rng = de.make_rng(scenario.analysis.seed)
 
     unknown_stages = sorted(set(stages) - set(STAGES))
@@ -562,8 +317,8 @@ def analyze(scenario, progress=None, polish_budget=20, stages=STAGES):
     nominal = np.asarray(scenario.robot, dtype=float)[indices]
     lower_outputs = np.array([name != "e_sum" for name in scenario.analysis.outputs])
     with timer("seeds"):
-        nominal_values, _ = study.simulate(nominal[None])
-        lattice, values = _edge_lattice(study, boxes, nominal_values[0])
+        nominal_values, _ = analysis.simulate(nominal[None])
+        lattice, values = _edge_lattice(analysis, boxes, nominal_values[0])
     report("seeds (nominal, box edges)", 1, 1)
     segments = {"simulations": 0, "at_floor": 0}
     ranked = {}
@@ -572,11 +327,11 @@ def analyze(scenario, progress=None, polish_budget=20, stages=STAGES):
         # Too many parameters for every edge: corners and the edges the gradients rank.
         with timer("ranked_edges"):
             ranked, starts, start_values, ranking = search_corners_and_edges(
-                study, boxes, levels, nominal_values[0], lower_outputs, progress=report)
+                analysis, boxes, levels, nominal_values[0], lower_outputs, progress=report)
     elif lattice is not None:
         if "segments" in stages:
             with timer("segments"):
-                segments = refine_segments(study, lattice, values, nominal_values[0], lower_outputs=lower_outputs,
+                segments = refine_segments(analysis, lattice, values, nominal_values[0], lower_outputs=lower_outputs,
                                            progress=report)
         # The lattice and its e_sum at every instant: starting points of the zero-error search.
         starts, first = np.unique(lattice.reshape(-1, lattice.shape[2]), axis=0, return_index=True)
@@ -588,38 +343,38 @@ def analyze(scenario, progress=None, polish_budget=20, stages=STAGES):
     zero_errors, n_de_runs, n_de_generations = {"simulations": 0}, 0, 0
     if "zero_error" in stages:
         with timer("zero_error"):
-            zero_errors = refine_zero_errors(study, boxes, levels, starts=starts, start_values=start_values,
+            zero_errors = refine_zero_errors(analysis, boxes, levels, starts=starts, start_values=start_values,
                                              alpha_levels=alpha_levels, progress=report)
     if "differential_evolution" in stages:
         with timer("differential_evolution"):
-            n_de_runs, n_de_generations = _global_search(study, boxes, alpha_levels, scenario.analysis, rng, report)
+            n_de_runs, n_de_generations = _global_search(analysis, boxes, alpha_levels, scenario.analysis, rng, report)
     counts = {"bounds": 0, "certified": 0, "polished": 0, "improved_by_polish": 0, "uncertified_left": None}
     gradients = None
     if scenario.analysis.polish and "certification" in stages:
         known = ranking.sensitivities_at if ranking is not None else None
         edge_search = (nominal_values[0], lower_outputs, ranking.searched_edges) if ranking is not None else None
-        certifier, counts = _certify_and_polish(study, boxes, levels, polish_budget, report, timer, known,
+        certifier, counts = _certify_and_polish(analysis, boxes, levels, polish_budget, report, timer, known,
                                                 edge_search)
         gradients = certifier.gradients.transpose(0, 1, 3, 2, 4)
     with timer("contributions"):
         if gradients is None:
-            gradients = incumbent_gradients(study, levels)
+            gradients = incumbent_gradients(analysis, levels)
         width_contributions = first_order_contributions(envelope.bounds, envelope.arguments, gradients, boxes,
                                                         scenario.analysis.outputs)
     counts["zero_error_simulations"] = zero_errors["simulations"]
-    counts["sensitivity_runs"] = study.n_sensitivity_runs
+    counts["sensitivity_runs"] = analysis.n_sensitivity_runs
     counts["de_runs"] = n_de_runs
     counts["de_generations"] = n_de_generations
     counts["segment_simulations"] = segments["simulations"]
     counts["segment_intervals_at_floor"] = segments["at_floor"]
     counts.update(ranked)
     counts["stage_seconds"] = {name: round(value, 3) for name, value in timer.seconds.items()}
-    nominal_raw = simulator.outputs(study.plants(nominal[None]))[1][0]
+    nominal_raw = simulator.outputs(analysis.plants(nominal[None]))[1][0]
     return FuzzyResult(
         t=simulator.times, outputs=tuple(scenario.analysis.outputs), alpha_levels=tuple(alpha_levels.tolist()),
         bounds=envelope.bounds.copy(), arguments=envelope.arguments.copy(), uncertain=scenario.uncertain,
         boxes=boxes, nominal=output_values(nominal_raw, scenario.analysis.outputs),
         xy_reference=simulator.xy_reference_stages[:, ::2].T, qd=simulator.reference[0:2, ::2].T,
-        robot=np.asarray(scenario.robot), n_simulations=study.n_simulations, counts=counts,
+        robot=np.asarray(scenario.robot), n_simulations=analysis.n_simulations, counts=counts,
         settings=scenario.to_dict(), seed=scenario.analysis.seed,
         wall_s=time.perf_counter() - start_time, width_contributions=width_contributions)

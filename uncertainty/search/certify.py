@@ -25,20 +25,20 @@ BOTH_ERRORS = -1
 CHUNK = 128
 
 
-def incumbent_sensitivities(study, o, a, side, k, chunk=CHUNK):
+def incumbent_sensitivities(analysis, o, a, side, k, chunk=CHUNK):
     """Errors, their Jacobian and the objective's gradient at the incumbents of many bounds.
 
     Each distinct incumbent is run once, with forward sensitivities, up to the
     last instant of the bounds it holds; runs of similar horizons share a batch
     of at most ``chunk`` points (so memory does not grow with their number).
-    Where the study takes gradients by the adjoint (``Study.adjoint``), an
+    Where the analysis takes gradients by the adjoint (``AnalysisState.adjoint``), an
     incumbent that holds bounds at no more instants than a forward run would
     take passes (``uncertainty.simulation.sensitivity.pass_widths``) has adjoint sweeps
     instead (``swept_sensitivities``): a sweep costs about one pass.
 
     Parameters
     ----------
-    study : uncertainty.search.analysis.Study
+    analysis : uncertainty.search.state.AnalysisState
     o, a, side, k : ndarray (m,) of int
         The bounds: output, level, lower (0) or upper (1), instant.
     chunk : int
@@ -51,23 +51,23 @@ def incumbent_sensitivities(study, o, a, side, k, chunk=CHUNK):
         the bound's output (n, n_vars) at the incumbent.  d(e1, e2)/dx is NaN
         for the swept bounds of outputs other than e_sum (``swept_sensitivities``).
     """
-    if not study.adjoint:
-        yield from _forward_sensitivities(study, o, a, side, k, chunk)
+    if not analysis.adjoint:
+        yield from _forward_sensitivities(analysis, o, a, side, k, chunk)
         return
-    unique, inverse = np.unique(study.envelope.arguments[o, a, k, side], axis=0, return_inverse=True)
-    swept, e, de, gradient = swept_sensitivities(study, inverse.ravel(), unique, k, np.asarray(study.outputs)[o])
+    unique, inverse = np.unique(analysis.envelope.arguments[o, a, k, side], axis=0, return_inverse=True)
+    swept, e, de, gradient = swept_sensitivities(analysis, inverse.ravel(), unique, k, np.asarray(analysis.outputs)[o])
     if np.any(swept):
         yield swept, e, de, gradient
     forward = np.flatnonzero(~swept)
     if forward.size:
-        for served, e, de, gradient in _forward_sensitivities(study, o[forward], a[forward], side[forward],
+        for served, e, de, gradient in _forward_sensitivities(analysis, o[forward], a[forward], side[forward],
                                                              k[forward], chunk):
             mask = np.zeros(len(o), dtype=bool)
             mask[forward[served]] = True
             yield mask, e, de, gradient
 
 
-def swept_sensitivities(study, ids, points, k, names):
+def swept_sensitivities(analysis, ids, points, k, names):
     """Errors, their Jacobian and the objective's gradient by adjoint sweeps, where a point holds few instants.
 
     An entry (a bound, or a corner's ranking entry) is swept when its point
@@ -78,11 +78,11 @@ def swept_sensitivities(study, ids, points, k, names):
     towards e = 0 of its minima take the Jacobian of both); an entry of e1,
     e2, x_P or y_P takes a sweep of its own output's seed alone, unless the
     two-seed sweep of an e_sum entry at the same point and instant holds it.
-    One sweep per distinct (point, instant, seeds), by ``Study.instant_sensitivities``.
+    One sweep per distinct (point, instant, seeds), by ``AnalysisState.instant_sensitivities``.
 
     Parameters
     ----------
-    study : uncertainty.search.analysis.Study
+    analysis : uncertainty.search.state.AnalysisState
     ids : ndarray (m,) of int
         The point of each entry, a row of ``points``.
     points : ndarray (n_points, n_vars)
@@ -101,7 +101,7 @@ def swept_sensitivities(study, ids, points, k, names):
     """
     ids, k = np.asarray(ids, dtype=np.int64), np.asarray(k, dtype=np.int64)
     names = np.asarray(names)
-    n_vars = len(study.indices)
+    n_vars = len(analysis.indices)
     if len(ids) == 0:
         return np.zeros(0, dtype=bool), np.empty((0, 2)), np.empty((0, 2, n_vars)), np.empty((0, n_vars))
     # The seeds of each entry's sweep: BOTH_ERRORS (e1 and e2), or the raw output row of its output.
@@ -124,9 +124,9 @@ def swept_sensitivities(study, ids, points, k, names):
     both = sweeps[needed, 2] == BOTH_ERRORS
     runs = np.asarray(points)[sweeps[needed, 0]]
     if np.any(both):
-        y[both], jacobians[both] = study.instant_sensitivities(runs[both], sweeps[needed[both], 1])
+        y[both], jacobians[both] = analysis.instant_sensitivities(runs[both], sweeps[needed[both], 1])
     if np.any(~both):
-        y[~both], gradient = study.instant_sensitivities(runs[~both], sweeps[needed[~both], 1],
+        y[~both], gradient = analysis.instant_sensitivities(runs[~both], sweeps[needed[~both], 1],
                                                          rows=sweeps[needed[~both], 2])
         single[~both] = gradient[:, 0]
     at = np.searchsorted(needed, sweep[swept])
@@ -144,21 +144,21 @@ def _rows_in(rows, table):
     return np.isin(rows[:, 0] * span + rows[:, 1], table[:, 0] * span + table[:, 1])
 
 
-def _forward_sensitivities(study, o, a, side, k, chunk):
+def _forward_sensitivities(analysis, o, a, side, k, chunk):
     """``incumbent_sensitivities`` by forward-sensitivity runs of every distinct incumbent."""
-    envelope = study.envelope
+    envelope = analysis.envelope
     unique, inverse = np.unique(envelope.arguments[o, a, k, side], axis=0, return_inverse=True)
     inverse = inverse.ravel()
-    names = np.asarray(study.outputs)[o]
+    names = np.asarray(analysis.outputs)[o]
     horizon = np.zeros(len(unique), dtype=np.int64)
     np.maximum.at(horizon, inverse, k)
     order = np.argsort(horizon, kind="stable")  # batches of similar horizons
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
     unique, horizon, inverse = unique[order], horizon[order], rank[inverse]
-    size = min(chunk, points_per_batch(len(study.indices), envelope.bounds.shape[2]))
+    size = min(chunk, points_per_batch(len(analysis.indices), envelope.bounds.shape[2]))
     starts = range(0, len(unique), size)
-    runs = study.sensitivity_batches((unique[s:s + size] for s in starts),
+    runs = analysis.sensitivity_batches((unique[s:s + size] for s in starts),
                                      horizons=(horizon[s:s + size] for s in starts))
     for start, (_, y, dy) in zip(starts, runs):
         served = (inverse >= start) & (inverse < start + size)
@@ -212,14 +212,14 @@ class BoundCertifier:
     gradients came from one-seed adjoint sweeps hold NaN there.
     """
 
-    def __init__(self, study, boxes, levels):
-        self.study = study
+    def __init__(self, analysis, boxes, levels):
+        self.analysis = analysis
         self.boxes = boxes
         self.levels = levels
-        envelope = study.envelope
+        envelope = analysis.envelope
         self.scale = envelope.peak_widths()
         n_out, _, n_t, _ = envelope.bounds.shape
-        n_vars = len(study.indices)
+        n_vars = len(analysis.indices)
         self.gains = np.zeros((n_out, len(boxes), 2, n_t))
         self.errors = np.zeros(self.gains.shape + (2,))
         self.error_jacobians = np.zeros(self.gains.shape + (2, n_vars))
@@ -240,11 +240,11 @@ class BoundCertifier:
             ``uncertainty.search.edge_ranking.VertexRanking.sensitivities_at`` does;
             only the other bounds' incumbents are run.
         """
-        envelope = self.study.envelope
+        envelope = self.analysis.envelope
         if mask is None:
             mask = np.zeros(self.gains.shape, dtype=bool)
             mask[:, self.levels] = True
-        names = self.study.outputs
+        names = self.analysis.outputs
         if "e_sum" in names:
             # A minimum of |e1| + |e2| at most the tolerance is certified by its value alone.
             o = names.index("e_sum")
@@ -262,7 +262,7 @@ class BoundCertifier:
             covered, e, de, gradient = known(o, a, side, k, points)
             self._take(o[covered], a[covered], side[covered], k[covered], points[covered], e, de, gradient)
             o, a, side, k, points = o[~covered], a[~covered], side[~covered], k[~covered], points[~covered]
-        for chunk, e, de, gradient in incumbent_sensitivities(self.study, o, a, side, k):
+        for chunk, e, de, gradient in incumbent_sensitivities(self.analysis, o, a, side, k):
             self._take(o[chunk], a[chunk], side[chunk], k[chunk], points[chunk], e, de, gradient)
 
     def _take(self, o, a, side, k, points, e, de, gradient):
@@ -271,7 +271,7 @@ class BoundCertifier:
         self.errors[where], self.error_jacobians[where], self.gradients[where] = e, de, gradient
         direction = np.where(side == 1, 1.0, -1.0)
         gains = first_order_gains(points, gradient, self.boxes[a], direction) / self.scale[o]
-        minimum_of_sum = (np.asarray(self.study.outputs)[o] == "e_sum") & (direction < 0)
+        minimum_of_sum = (np.asarray(self.analysis.outputs)[o] == "e_sum") & (direction < 0)
         # |e1| + |e2| >= 0: a minimum cannot fall by more than its value.
         value = np.abs(e).sum(axis=1) / self.scale[o]
         gains = np.where(minimum_of_sum, np.minimum(gains, value), gains)

@@ -41,12 +41,12 @@ ACTIVE_TOLERANCE = 1e-9
 KINK_TOLERANCE = 1e-4
 
 
-def incumbent_gradients(study, levels):
+def incumbent_gradients(analysis, levels):
     """Gradients of every bound's output at its incumbent, from exact sensitivities.
 
     Parameters
     ----------
-    study : uncertainty.search.analysis.Study
+    analysis : uncertainty.search.state.AnalysisState
     levels : sequence of int
         The non-degenerate levels (the others have no width to share).
 
@@ -56,14 +56,14 @@ def incumbent_gradients(study, levels):
         Zero at the levels not in ``levels`` (minima of e_sum at a kink are
         left out later, by ``first_order_contributions``).
     """
-    n_out, n_alpha, n_t, _ = study.envelope.bounds.shape
-    gradients = np.zeros((n_out, n_alpha, n_t, 2, len(study.indices)))
+    n_out, n_alpha, n_t, _ = analysis.envelope.bounds.shape
+    gradients = np.zeros((n_out, n_alpha, n_t, 2, len(analysis.indices)))
     if not levels:
         return gradients
     mask = np.zeros((n_out, n_alpha, n_t, 2), dtype=bool)
     mask[:, levels] = True
     o, a, k, side = np.argwhere(mask).T
-    for served, _, _, gradient in incumbent_sensitivities(study, o, a, side, k):
+    for served, _, _, gradient in incumbent_sensitivities(analysis, o, a, side, k):
         gradients[o[served], a[served], k[served], side[served]] = gradient
     return gradients
 

@@ -216,42 +216,42 @@ class VertexRanking:
                 self._stored[:, a, :, side] = np.take_along_axis(padded, order[..., None], axis=-2)
 
 
-def _add_corners(study, ranking, a, points):
+def _add_corners(analysis, ranking, a, points):
     """Simulate the corners of level a in ``points`` not known yet and rank them; returns how many."""
     points = np.unique(np.asarray(points, dtype=float), axis=0)
     fresh = np.array([point for point in points if not ranking.known(a, point)])
     if len(fresh) == 0:
         return 0
     starts = range(0, len(fresh), CHUNK)
-    for batch, values, _ in study.simulate_batches(fresh[s:s + CHUNK] for s in starts):
+    for batch, values, _ in analysis.simulate_batches(fresh[s:s + CHUNK] for s in starts):
         ranking.add(a, batch, values)
     return len(fresh)
 
 
-def _objective_gradients(study, y, dy, rows_of_bounds, instants):
+def _objective_gradients(analysis, y, dy, rows_of_bounds, instants):
     """Gradients (m, n_vars) of the bounds' outputs at their instants from one batch's sensitivities.
 
     ``rows_of_bounds`` are (point row in the batch, output index) pairs.
     """
     point, output = rows_of_bounds
-    return output_gradients(np.asarray(study.outputs)[output], y[point, instants, 0:2], dy[point, instants])
+    return output_gradients(np.asarray(analysis.outputs)[output], y[point, instants, 0:2], dy[point, instants])
 
 
-def _store_entries(study, ranking, entries, vertex, chunk, y, dy):
+def _store_entries(analysis, ranking, entries, vertex, chunk, y, dy):
     """Store, for the entries (m, 5) held by corners ``vertex`` of a batch ``chunk``, their sensitivities there.
 
     Returns the gradients (m, n_vars) of the entries' outputs.
     """
     point, k = np.searchsorted(chunk, vertex), entries[:, 2]
-    gradient = _objective_gradients(study, y, dy, (point, entries[:, 0]), k)
+    gradient = _objective_gradients(analysis, y, dy, (point, entries[:, 0]), k)
     ranking.store_gradients(entries, gradient, y[point, k, 0:2], dy[point, k, 0:2])
     return gradient
 
 
-def _entry_gradients(study, ranking, entries, vertex):
+def _entry_gradients(analysis, ranking, entries, vertex):
     """Compute and store the sensitivities of ranking entries (m, 5) at their corners ``vertex`` (m,).
 
-    By adjoint sweeps where the study takes them and a corner holds few
+    By adjoint sweeps where the analysis takes them and a corner holds few
     instants (``uncertainty.search.certify.swept_sensitivities``), the others by
     forward-sensitivity runs of each corner, each only as far as the last
     instant of its entries (``_chunks_by_horizon``).
@@ -261,24 +261,24 @@ def _entry_gradients(study, ranking, entries, vertex):
     (numpy.ndarray, int)
         The gradients (m, n_vars) of the entries' outputs, and the sensitivity runs made.
     """
-    n_vars, n_instants = len(study.indices), study.envelope.bounds.shape[2]
+    n_vars, n_instants = len(analysis.indices), analysis.envelope.bounds.shape[2]
     gradient = np.empty((len(entries), n_vars))
     forward = np.ones(len(entries), dtype=bool)
     n_runs = 0
-    if study.adjoint and len(entries):
-        before = study.n_sensitivity_runs
-        swept, e, de, swept_gradient = swept_sensitivities(study, vertex, np.asarray(ranking.points), entries[:, 2],
-                                                           np.asarray(study.outputs)[entries[:, 0]])
+    if analysis.adjoint and len(entries):
+        before = analysis.n_sensitivity_runs
+        swept, e, de, swept_gradient = swept_sensitivities(analysis, vertex, np.asarray(ranking.points), entries[:, 2],
+                                                           np.asarray(analysis.outputs)[entries[:, 0]])
         ranking.store_gradients(entries[swept], swept_gradient, e, de)
         gradient[swept], forward = swept_gradient, ~swept
-        n_runs += study.n_sensitivity_runs - before
+        n_runs += analysis.n_sensitivity_runs - before
     chunks, horizons = _chunks_by_horizon(vertex[forward], entries[forward, 2], points_per_batch(n_vars, n_instants))
-    runs = study.sensitivity_batches((np.array([ranking.points[v] for v in chunk]) for chunk in chunks),
+    runs = analysis.sensitivity_batches((np.array([ranking.points[v] for v in chunk]) for chunk in chunks),
                                      horizons=horizons)
     for chunk, (_, y, dy) in zip(chunks, runs):
         n_runs += len(chunk)
         mine = forward & np.isin(vertex, chunk)
-        gradient[mine] = _store_entries(study, ranking, entries[mine], vertex[mine], chunk, y, dy)
+        gradient[mine] = _store_entries(analysis, ranking, entries[mine], vertex[mine], chunk, y, dy)
     return gradient, n_runs
 
 
@@ -315,16 +315,16 @@ def _chunks_by_horizon(ids, instants, size):
     return chunks, horizons
 
 
-def _corner_ascent(study, ranking, boxes, levels, lower_outputs, progress):
+def _corner_ascent(analysis, ranking, boxes, levels, lower_outputs, progress):
     """Sign corners of the nominal gradient, then of each bound's best corner, until none changes.
 
     Returns the simulations and sensitivity runs of the ascent.
     """
-    n_vars = len(study.indices)
-    nominal = np.asarray(study.scenario.robot, dtype=float)[study.indices]
-    [(y0, dy0)] = [(y, dy) for _, y, dy in study.sensitivity_batches([nominal[None]])]
+    n_vars = len(analysis.indices)
+    nominal = np.asarray(analysis.scenario.robot, dtype=float)[analysis.indices]
+    [(y0, dy0)] = [(y, dy) for _, y, dy in analysis.sensitivity_batches([nominal[None]])]
     n_instants = y0.shape[1]
-    n_outputs = len(study.outputs)
+    n_outputs = len(analysis.outputs)
     simulated, sensitivity_runs = 0, 1
     instants = np.arange(n_instants)
     for a in levels:
@@ -332,12 +332,12 @@ def _corner_ascent(study, ranking, boxes, levels, lower_outputs, progress):
         proposals = []
         for o in range(n_outputs):
             rows = (np.zeros(n_instants, dtype=int), np.full(n_instants, o))
-            gradient = _objective_gradients(study, y0, dy0, rows, instants)  # (n_t, n_vars)
+            gradient = _objective_gradients(analysis, y0, dy0, rows, instants)  # (n_t, n_vars)
             for side, sign in ((0, -1.0), (1, 1.0)):
                 if side == 0 and not lower_outputs[o]:
                     continue
                 proposals.append(np.where(sign * gradient > 0, box[:, 1], box[:, 0]))
-        simulated += _add_corners(study, ranking, a, np.vstack(proposals))
+        simulated += _add_corners(analysis, ranking, a, np.vstack(proposals))
     ascended = set()
     for round_ in range(1, ASCENT_ROUNDS + 1):
         best = np.unique(ranking.ids[..., 0][ranking.ids[..., 0] >= 0])
@@ -350,7 +350,7 @@ def _corner_ascent(study, ranking, boxes, levels, lower_outputs, progress):
         entries, vertex = _bounds_at(ranking, ranking.ids.shape[-1], best)
         keep = (entries[:, 3] == 1) | lower_outputs[entries[:, 0]]
         entries, vertex = entries[keep], vertex[keep]
-        gradient, runs = _entry_gradients(study, ranking, entries, vertex)
+        gradient, runs = _entry_gradients(analysis, ranking, entries, vertex)
         sensitivity_runs += runs
         best_slot = entries[:, 4] == 0
         entries, vertex, gradient = entries[best_slot], vertex[best_slot], gradient[best_slot]
@@ -362,7 +362,7 @@ def _corner_ascent(study, ranking, boxes, levels, lower_outputs, progress):
             current = np.array([ranking.points[v] for v in vertex[mine]]).reshape(-1, n_vars)
             g = sign[mine] * gradient[mine]
             proposals[a].append(np.where(g > 0, box[:, 1], np.where(g < 0, box[:, 0], current)))
-        added = sum(_add_corners(study, ranking, a, np.vstack(proposals[a])) for a in levels if proposals[a])
+        added = sum(_add_corners(analysis, ranking, a, np.vstack(proposals[a])) for a in levels if proposals[a])
         simulated += added
         if progress is not None:
             progress("corner ascent", round_, ASCENT_ROUNDS)
@@ -373,7 +373,7 @@ def _corner_ascent(study, ranking, boxes, levels, lower_outputs, progress):
     return simulated, sensitivity_runs
 
 
-def _ranked_edges(study, ranking, boxes, levels, lower_outputs):
+def _ranked_edges(analysis, ranking, boxes, levels, lower_outputs):
     """The edges worth searching (``REACH`` and ``EDGE_GAIN_TOLERANCE``) at every bound's best corners.
 
     Returns
@@ -381,13 +381,13 @@ def _ranked_edges(study, ranking, boxes, levels, lower_outputs):
     (dict, int)
         {level: (starts, ends)} of distinct edges, and the sensitivity runs made.
     """
-    envelope = study.envelope
+    envelope = analysis.envelope
     scale = envelope.peak_widths()
-    n_vars = len(study.indices)
+    n_vars = len(analysis.indices)
     served = ranking.ids >= 0
     served[~lower_outputs, :, :, 0] = False  # lower bounds not searched here
     missing = served & ~ranking.has_gradient
-    _, n_runs = _entry_gradients(study, ranking, np.argwhere(missing), ranking.ids[missing])
+    _, n_runs = _entry_gradients(analysis, ranking, np.argwhere(missing), ranking.ids[missing])
     edges = {a: [] for a in levels}
     entries = np.argwhere(served)
     if len(entries):
@@ -422,7 +422,7 @@ def _ranked_edges(study, ranking, boxes, levels, lower_outputs):
     return distinct, n_runs
 
 
-def _search_edges(study, edges, base, lower_outputs, progress, keep_output=None):
+def _search_edges(analysis, edges, base, lower_outputs, progress, keep_output=None):
     """Lattice of ``EDGE_POINTS`` on every edge, then the segment bisection, in chunks of ``EDGE_CHUNK`` edges.
 
     The bisection works on deviations from ``base`` (n_outputs, n_t), the
@@ -434,19 +434,19 @@ def _search_edges(study, edges, base, lower_outputs, progress, keep_output=None)
     kept_points, kept_values = [], []
     pieces = [(starts[s:s + EDGE_CHUNK], ends[s:s + EDGE_CHUNK])
               for starts, ends in edges.values() for s in range(0, len(starts), EDGE_CHUNK)]
-    n_outputs, n_instants = study.envelope.bounds.shape[0], study.envelope.bounds.shape[2]
+    n_outputs, n_instants = analysis.envelope.bounds.shape[0], analysis.envelope.bounds.shape[2]
     for number, (starts, ends) in enumerate(pieces, start=1):
         lattice = segment_lattice(starts, ends, EDGE_POINTS)
         flat = lattice.reshape(-1, lattice.shape[2])
         values = np.empty((len(flat), n_outputs, n_instants), dtype=np.float32)
         batches = range(0, len(flat), CHUNK)
-        for s, (_, batch_values, _) in zip(batches, study.simulate_batches(flat[s:s + CHUNK] for s in batches)):
+        for s, (_, batch_values, _) in zip(batches, analysis.simulate_batches(flat[s:s + CHUNK] for s in batches)):
             values[s:s + len(batch_values)] = batch_values - base
         simulations += len(flat)
         if keep_output is not None:
             kept_points.append(flat)
             kept_values.append(values[:, keep_output] + base[keep_output])
-        found = refine_segments(study, lattice, values.reshape(lattice.shape[:2] + values.shape[1:]), base,
+        found = refine_segments(analysis, lattice, values.reshape(lattice.shape[:2] + values.shape[1:]), base,
                                 tolerance=LINEARITY_TOLERANCE, lower_outputs=lower_outputs,
                                 follow_below=FOLLOW_BELOW, reach=SEGMENT_REACH, max_reach=SEGMENT_MAX_REACH)
         simulations += found["simulations"]
@@ -458,7 +458,7 @@ def _search_edges(study, edges, base, lower_outputs, progress, keep_output=None)
     return simulations, at_floor, np.vstack(kept_points), np.vstack(kept_values)
 
 
-def edge_hops(study, certifier, boxes, levels, base, lower_outputs, tolerance, searched=None, progress=None):
+def edge_hops(analysis, certifier, boxes, levels, base, lower_outputs, tolerance, searched=None, progress=None):
     """Search, for every uncertified bound whose incumbent lies on an edge, the parallel edge the gradient points to.
 
     An incumbent on an edge (one coordinate inside its interval, every other at
@@ -477,7 +477,7 @@ def edge_hops(study, certifier, boxes, levels, base, lower_outputs, tolerance, s
     dict
         ``edge_hops`` (edges searched) and ``edge_hop_simulations``.
     """
-    envelope = study.envelope
+    envelope = analysis.envelope
     open_bounds = certifier.gains > tolerance
     open_bounds[:, [a for a in range(len(boxes)) if a not in levels]] = False
     open_bounds[~np.asarray(lower_outputs), :, 0] = False
@@ -520,18 +520,18 @@ def edge_hops(study, certifier, boxes, levels, base, lower_outputs, tolerance, s
             known = searched.get(level, (np.empty((0, starts.shape[1])),) * 2)
             searched[level] = (np.vstack([known[0], starts]), np.vstack([known[1], ends]))
     before = envelope.bounds.copy()
-    simulations, _, _, _ = _search_edges(study, edges, base, lower_outputs, progress)
+    simulations, _, _, _ = _search_edges(analysis, edges, base, lower_outputs, progress)
     changed = (envelope.bounds != before).transpose(0, 1, 3, 2)
     certifier.refresh(changed)
     return {"edge_hops": int(sum(len(starts) for starts, _ in edges.values())), "edge_hop_simulations": simulations}
 
 
-def search_corners_and_edges(study, boxes, levels, base, lower_outputs, progress=None):
+def search_corners_and_edges(analysis, boxes, levels, base, lower_outputs, progress=None):
     """Corners (all, or by the corner ascent) and the ranked edges of every non-degenerate box.
 
     Parameters
     ----------
-    study : uncertainty.search.analysis.Study
+    analysis : uncertainty.search.state.AnalysisState
     boxes : ndarray (n_alpha, n_vars, 2)
     levels : sequence of int
         The non-degenerate levels.
@@ -554,26 +554,26 @@ def search_corners_and_edges(study, boxes, levels, base, lower_outputs, progress
         ``sensitivities_at`` spares the certification a run at every incumbent
         that is a corner whose sensitivities were computed here.
     """
-    envelope = study.envelope
-    n_vars = len(study.indices)
-    o_sum = study.outputs.index("e_sum") if "e_sum" in study.outputs else None
+    envelope = analysis.envelope
+    n_vars = len(analysis.indices)
+    o_sum = analysis.outputs.index("e_sum") if "e_sum" in analysis.outputs else None
     ranking = VertexRanking(envelope.bounds.shape[0], len(boxes), envelope.bounds.shape[2], top=TOP_VERTICES,
                             keep_output=o_sum)
     counts = {"corner_simulations": 0, "ascent_sensitivity_runs": 0}
     if n_vars <= MAX_ENUMERATED_VARIABLES:
         for a in levels:
-            counts["corner_simulations"] += _add_corners(study, ranking, a, corners(boxes[a]))
+            counts["corner_simulations"] += _add_corners(analysis, ranking, a, corners(boxes[a]))
         if progress is not None:
             progress("corners", 1, 1)
     else:
         counts["corner_simulations"], counts["ascent_sensitivity_runs"] = _corner_ascent(
-            study, ranking, boxes, levels, lower_outputs, progress)
+            analysis, ranking, boxes, levels, lower_outputs, progress)
     counts["corners"] = len(ranking.points)
-    edges, counts["edge_sensitivity_runs"] = _ranked_edges(study, ranking, boxes, levels, lower_outputs)
+    edges, counts["edge_sensitivity_runs"] = _ranked_edges(analysis, ranking, boxes, levels, lower_outputs)
     ranking.searched_edges = edges
     counts["ranked_edges"] = int(sum(len(starts) for starts, _ in edges.values()))
     counts["edge_simulations"], counts["edge_intervals_at_floor"], points, values = _search_edges(
-        study, edges, base, lower_outputs, progress, keep_output=o_sum)
+        analysis, edges, base, lower_outputs, progress, keep_output=o_sum)
     if o_sum is None:
         return counts, None, None, ranking
     # Starting points of the zero-error search: the best corners for a minimum of e_sum and the edges' lattice.

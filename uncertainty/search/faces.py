@@ -118,12 +118,12 @@ def face_grid(box, key, side=GRID_SIDE):
     return lower + points * (upper - lower)
 
 
-def search_faces(study, certifier, boxes, levels, tolerance, progress=None):
+def search_faces(analysis, certifier, boxes, levels, tolerance, progress=None):
     """Simulate the grid of every face ``held_faces`` picks; certify the bounds bettered again.
 
     Parameters
     ----------
-    study : uncertainty.search.analysis.Study
+    analysis : uncertainty.search.state.AnalysisState
     certifier : uncertainty.search.certify.BoundCertifier
     boxes : ndarray (n_alpha, n_vars, 2)
     levels : sequence of int
@@ -135,13 +135,13 @@ def search_faces(study, certifier, boxes, levels, tolerance, progress=None):
     dict
         ``face_grids`` (faces searched) and ``face_simulations``.
     """
-    faces = held_faces(study.envelope, certifier, boxes, levels, tolerance)
+    faces = held_faces(analysis.envelope, certifier, boxes, levels, tolerance)
     if not faces:
         return {"face_grids": 0, "face_simulations": 0}
     points = np.unique(np.vstack([face_grid(boxes[a], key, grid_side(votes)) for a, key, votes in faces]), axis=0)
-    before = study.envelope.bounds.copy()
-    for done, _ in enumerate(study.simulate_batches(points[s:s + CHUNK] for s in range(0, len(points), CHUNK)), 1):
+    before = analysis.envelope.bounds.copy()
+    for done, _ in enumerate(analysis.simulate_batches(points[s:s + CHUNK] for s in range(0, len(points), CHUNK)), 1):
         if progress is not None:
             progress("face grids", done, -(-len(points) // CHUNK))
-    certifier.refresh((study.envelope.bounds != before).transpose(0, 1, 3, 2))
+    certifier.refresh((analysis.envelope.bounds != before).transpose(0, 1, 3, 2))
     return {"face_grids": len(faces), "face_simulations": len(points)}

@@ -164,14 +164,14 @@ def midpoint_offsets(y_left, y_middle, y_right):
     return offset
 
 
-def refine_segments(study, lattice, values, base, tolerance=LINEARITY_TOLERANCE, min_length=MIN_LENGTH,
+def refine_segments(analysis, lattice, values, base, tolerance=LINEARITY_TOLERANCE, min_length=MIN_LENGTH,
                     max_rounds=60, lower_outputs=None, progress=None, follow_below=None, reach=REACH,
                     max_reach=MAX_REACH, smooth_ratio=SMOOTH_RATIO, smooth_below=SMOOTH_BELOW):
     """Bisect the intervals of sampled segments where the outputs are not linear.
 
     Parameters
     ----------
-    study : uncertainty.search.analysis.Study
+    analysis : uncertainty.search.state.AnalysisState
         Simulates points and updates the envelope.
     lattice : ndarray (n_segments, m, n_vars)
         Points along each segment (``segment_lattice``), all inside the box of
@@ -215,7 +215,7 @@ def refine_segments(study, lattice, values, base, tolerance=LINEARITY_TOLERANCE,
         ``min_length`` (jumps bisected to the end, and next to a jump its
         other half where rounding noise still looks non-linear).
     """
-    envelope = study.envelope
+    envelope = analysis.envelope
     m = lattice.shape[1]
     lower_outputs = np.ones(values.shape[2], dtype=bool) if lower_outputs is None else np.asarray(lower_outputs)
     left = lattice[:, :-1].reshape(-1, lattice.shape[2])
@@ -231,7 +231,7 @@ def refine_segments(study, lattice, values, base, tolerance=LINEARITY_TOLERANCE,
         children = []
         starts = range(0, len(left), CHUNK)
         middles = (0.5 * (left[s:s + CHUNK] + right[s:s + CHUNK]) for s in starts)
-        for chunk, (middle, y_middle, _) in zip(starts, study.simulate_batches(middles)):
+        for chunk, (middle, y_middle, _) in zip(starts, analysis.simulate_batches(middles)):
             part = slice(chunk, chunk + CHUNK)
             y_middle = (y_middle - base).astype(np.float32)
             n_simulated += len(middle)

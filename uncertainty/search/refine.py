@@ -27,7 +27,7 @@ every bound it betters at every instant, and a smooth optimum that drifts with
 time is often found for the next instants by the run of the last one.  The
 incumbents' sensitivities of the bounds that stepped and improved are then
 refreshed, by adjoint sweeps from the states of the round's own runs where the
-study sweeps (``Study.hold_runs``), so none is rolled out again (those bettered
+analysis sweeps (``AnalysisState.hold_runs``), so none is rolled out again (those bettered
 in passing by another bound's proposal are refreshed when they are next
 chosen, or at the end), and trust regions of bounds that did not improve
 shrink.  Bounds are chosen by what their linear model promises inside their
@@ -99,12 +99,12 @@ def trust_region_gains(envelope, certifier, boxes, bounds, radius):
     return first_order_gains(points, certifier.gradients[o, a, side, k], trust, direction) / certifier.scale[o]
 
 
-def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None, smooth_gain=None):
+def refine(analysis, certifier, boxes, tolerance, max_rounds=10, progress=None, smooth_gain=None):
     """Refine every uncertified bound until certified, stuck, or ``max_rounds``.
 
     Parameters
     ----------
-    study : uncertainty.search.analysis.Study
+    analysis : uncertainty.search.state.AnalysisState
     certifier : uncertainty.search.certify.BoundCertifier
         Holds the gains (first-order test) and each bound's gradient.
     boxes : ndarray (n_alpha, n_vars, 2)
@@ -122,7 +122,7 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None, smo
     dict
         ``rounds``, ``simulations`` (proposals simulated) and ``improved`` (bound updates).
     """
-    envelope = study.envelope
+    envelope = analysis.envelope
     radius = np.full(certifier.gains.shape, INITIAL_RADIUS)
     # Each bound's incumbents one and two moves ago (NaN: none yet), for the parallel tangents.
     n_vars = envelope.arguments.shape[-1]
@@ -131,7 +131,7 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None, smo
     stale = np.zeros(certifier.gains.shape, dtype=bool)
     # Per bound (flat index into the gains) whose incumbent has moved, its BFGS model's Hessian.
     hessians = {}
-    names = study.outputs
+    names = analysis.outputs
     n_simulated = n_improved = 0
     rounds = lean = 0
     for rounds in range(1, max_rounds + 1):
@@ -184,9 +184,9 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None, smo
         # In batches: thousands of whole runs at once would hold their outputs all together.  The runs
         # of the chosen bounds' new incumbents are kept: their gradients are swept from their states.
         o, a, side, k = active.T
-        for batch, _, raw, states in study.simulate_batches_with_states(
+        for batch, _, raw, states in analysis.simulate_batches_with_states(
                 points[s:s + CHUNK] for s in range(0, len(points), CHUNK)):
-            study.hold_runs(envelope.arguments[o, a, k, side], batch, states, raw)
+            analysis.hold_runs(envelope.arguments[o, a, k, side], batch, states, raw)
         n_simulated += len(points)
         changed = (envelope.bounds != before).transpose(0, 1, 3, 2)
         n_improved += int(changed.sum())
@@ -202,7 +202,7 @@ def refine(study, certifier, boxes, tolerance, max_rounds=10, progress=None, smo
         moved = np.argwhere(changed & chosen)
         gradients_before = certifier.gradients[tuple(moved.T)]
         certifier.refresh(changed & chosen)
-        study.forget_runs()
+        analysis.forget_runs()
         _update_models(hessians, moved, certifier, incumbents, gradients_before, envelope, boxes)
         stale |= changed & ~chosen
         if progress is not None:

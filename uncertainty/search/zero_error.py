@@ -25,7 +25,7 @@ NEIGHBOUR_SWEEPS = 3
 CHUNK = 256
 
 
-def _newton(study, box, instants, points, iterations):
+def _newton(analysis, box, instants, points, iterations):
     """Newton steps towards e = 0 at ``instants`` from ``points`` (exact Jacobians); returns runs made.
 
     Every iterate's run updates the envelope (the last one by a plain simulation).
@@ -34,9 +34,9 @@ def _newton(study, box, instants, points, iterations):
         return 0
     width = np.where(box[:, 1] > box[:, 0], box[:, 1] - box[:, 0], 1.0)
     for _ in range(iterations):
-        errors, jacobians = study.error_sensitivities(points, instants)
+        errors, jacobians = analysis.error_sensitivities(points, instants)
         points = steps_towards_zero(points, errors, jacobians * width[None, None, :], box)
-    study.raw_at(points, instants)
+    analysis.raw_at(points, instants)
     return (iterations + 1) * len(instants)
 
 
@@ -45,7 +45,7 @@ def _newton(study, box, instants, points, iterations):
 ZERO_REACH = 0.05
 
 
-def _zero_in_reach(study, a, instants):
+def _zero_in_reach(analysis, a, instants):
     """(n,) False where e1 = e2 = 0 cannot hold in level ``a``'s box: e1's or e2's envelope is clear of 0.
 
     A zero of both errors needs each of them to take the value 0 in the box,
@@ -53,12 +53,12 @@ def _zero_in_reach(study, a, instants):
     inner ones, hence the margin of ``ZERO_REACH`` of their peak widths.  True
     everywhere when e1 or e2 is not an output of the analysis.
     """
-    if not {"e1", "e2"} <= set(study.outputs):
+    if not {"e1", "e2"} <= set(analysis.outputs):
         return np.ones(len(instants), dtype=bool)
-    envelope = study.envelope
+    envelope = analysis.envelope
     reach = np.ones(len(instants), dtype=bool)
     for name in ("e1", "e2"):
-        o = study.outputs.index(name)
+        o = analysis.outputs.index(name)
         margin = ZERO_REACH * envelope.peak_widths()[o]
         bounds = envelope.bounds[o, a, instants]
         reach &= (bounds[:, 0] - margin <= 0.0) & (bounds[:, 1] + margin >= 0.0)
@@ -100,12 +100,12 @@ def chord_settled(errors, predicted, moved, stopped, bounds, tolerance):
     return np.asarray(moved) & np.asarray(stopped) & model_holds & incumbent_agrees
 
 
-def _continue_from_neighbours(study, box, o, a, instants, iterations):
+def _continue_from_neighbours(analysis, box, o, a, instants, iterations):
     """Newton from the near-zero minima of neighbouring instants for the minima above ``MULTISTART_ABOVE``.
 
     Returns the runs made.
     """
-    envelope = study.envelope
+    envelope = analysis.envelope
     threshold = MULTISTART_ABOVE * envelope.peak_widths()[o]
     n_runs = 0
     for _ in range(NEIGHBOUR_SWEEPS):
@@ -120,14 +120,14 @@ def _continue_from_neighbours(study, box, o, a, instants, iterations):
         if targets.size == 0:
             break
         before = envelope.bounds[o, a, targets, 0].copy()
-        n_runs += _newton(study, box, targets, np.vstack(origins), iterations)
+        n_runs += _newton(analysis, box, targets, np.vstack(origins), iterations)
         if not np.any(envelope.bounds[o, a, targets, 0] <= threshold) or \
                 np.all(envelope.bounds[o, a, targets, 0] == before):
             break
     return n_runs
 
 
-def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=2, starts=None, start_values=None,
+def refine_zero_errors(analysis, boxes, levels, iterations=4, newton_iterations=2, starts=None, start_values=None,
                        alpha_levels=None, progress=None):
     """Drive the minimum of e_sum = |e1| + |e2| towards zero, for every instant at once.
 
@@ -150,7 +150,7 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=2, 
 
     Parameters
     ----------
-    study : uncertainty.search.analysis.Study
+    analysis : uncertainty.search.state.AnalysisState
     boxes : ndarray (n_alpha, n_vars, 2)
     levels : sequence of int
         The non-degenerate levels.
@@ -172,13 +172,13 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=2, 
     dict
         ``simulations`` run.
     """
-    if "e_sum" not in study.outputs or not levels:
+    if "e_sum" not in analysis.outputs or not levels:
         return {"simulations": 0}
-    o = study.outputs.index("e_sum")
-    envelope = study.envelope
+    o = analysis.outputs.index("e_sum")
+    envelope = analysis.envelope
     target = ZERO_ERROR * envelope.peak_widths()[o]
     centre = np.mean(boxes[levels[0]], axis=1)
-    [(y_centre, dy_centre)] = [(y[0], dy[0]) for _, y, dy in study.sensitivity_batches([centre[None]])]
+    [(y_centre, dy_centre)] = [(y[0], dy[0]) for _, y, dy in analysis.sensitivity_batches([centre[None]])]
     n_simulated = 0
     for a in sorted(levels, key=lambda level: np.sum(boxes[level][:, 1] - boxes[level][:, 0])):
         box = boxes[a]
@@ -186,7 +186,7 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=2, 
         width = np.where(box[:, 1] > box[:, 0], box[:, 1] - box[:, 0], 1.0)
         instants = np.flatnonzero(envelope.bounds[o, a, :, 0] > target)
         # The inner envelopes only widen, so an instant in reach now stays in reach.
-        instants = instants[_zero_in_reach(study, a, instants)]
+        instants = instants[_zero_in_reach(analysis, a, instants)]
         if instants.size == 0:
             continue
         jacobians = dy_centre[instants, 0:2, :] * width[None, None, :]
@@ -198,7 +198,7 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=2, 
             if index.size == 0:
                 break
             candidates = steps_towards_zero(points[index], errors[index], jacobians[index], box)
-            new_errors = study.raw_at(candidates, instants[index])[:, 0:2]
+            new_errors = analysis.raw_at(candidates, instants[index])[:, 0:2]
             n_simulated += len(candidates)
             better = np.abs(new_errors).sum(axis=1) < np.abs(errors[index]).sum(axis=1)
             points[index[better]] = candidates[better]
@@ -215,7 +215,7 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=2, 
                                 envelope.bounds[o, a, instants, 0], MULTISTART_ABOVE * envelope.peak_widths()[o])
         instants = instants[~settled]
         stuck = instants[envelope.bounds[o, a, instants, 0] > target]
-        n_simulated += _newton(study, box, stuck, envelope.arguments[o, a, stuck, 0].copy(), newton_iterations)
+        n_simulated += _newton(analysis, box, stuck, envelope.arguments[o, a, stuck, 0].copy(), newton_iterations)
         # Where that converged to a local minimum above the certification tolerance (next
         # to a reversal the zero-error points can lie in a narrow strip beyond a switching
         # surface, on a face of the box), Newton starts again from the best of ``starts``
@@ -224,16 +224,16 @@ def refine_zero_errors(study, boxes, levels, iterations=4, newton_iterations=2, 
         if stuck.size and starts is not None:
             inside = np.flatnonzero(np.all((starts >= box[:, 0]) & (starts <= box[:, 1]), axis=1))
             if start_values is None:
-                raw = np.concatenate([batch_raw for _, _, batch_raw in study.simulate_batches(
+                raw = np.concatenate([batch_raw for _, _, batch_raw in analysis.simulate_batches(
                     starts[inside[s:s + CHUNK]] for s in range(0, len(inside), CHUNK))])
                 n_simulated += len(inside)
                 e_sum = np.abs(raw[:, stuck, 0]) + np.abs(raw[:, stuck, 1])  # (n_starts, n_stuck)
             else:
                 e_sum = start_values[inside][:, stuck]
             best = np.argsort(e_sum, axis=0, kind="stable")[:MULTISTARTS]  # (MULTISTARTS, n_stuck)
-            n_simulated += _newton(study, box, np.tile(stuck, len(best)), starts[inside[best.ravel()]],
+            n_simulated += _newton(analysis, box, np.tile(stuck, len(best)), starts[inside[best.ravel()]],
                                    newton_iterations)
-        n_simulated += _continue_from_neighbours(study, box, o, a, instants, newton_iterations + 1)
+        n_simulated += _continue_from_neighbours(analysis, box, o, a, instants, newton_iterations + 1)
         if progress is not None:
             progress(f"zero-error Newton, {label}", 1, 1)
     return {"simulations": n_simulated}
