@@ -82,11 +82,22 @@ def version_text():
             f"sympy {found['sympy'] or 'not installed'})")
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: the versions are looked up only when asked for (the lookup costs a tenth of a second)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(version_text())
+        parser.exit()
+
+
 def build_parser():
     """The ``fivebar`` argument parser with its sub-commands."""
     parser = argparse.ArgumentParser(prog="fivebar", description=DESCRIPTION, epilog=EPILOG,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--version", action="version", version=version_text(),
+    parser.add_argument("--version", action=_VersionAction,
                         help="print the version of fivebar, casadi and sympy and exit")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
                                      help="what to run (fivebar COMMAND --help tells more)")
