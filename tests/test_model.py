@@ -1,8 +1,10 @@
 """The symbolic model and its generated code against Eq. 6 and independent formulations.
 
-The independent formulations here (Eq. 7 typed from the paper, the loop
-closure's Jacobians by hand, and the multiplier formulation) carry the payload
-and gravity as well; ``tests/test_payload_gravity.py`` uses them.
+The independent formulations (Eq. 7 typed from the paper, the loop closure's
+Jacobians by hand, and the multiplier formulation) live in
+``tests/continuous_reference.py``, whose closed loop integrates them; they
+carry the payload and gravity as well, and ``tests/test_payload_gravity.py``
+imports them from here.
 """
 
 import casadi as ca
@@ -15,6 +17,15 @@ from derive import kinematics as kin
 from derive.parameters import chain_symbols, payload_symbols
 from generated import fivebar
 from tests.conftest import random_configurations
+from tests.continuous_reference import (  # noqa: F401 (coriolis_eq7, gravity_forces: for test_payload_gravity.py)
+    body_points,
+    constraint_jacobian,
+    coriolis_eq7,
+    gravity_forces,
+    lagrange_multiplier_accelerations,
+    mass_matrix_eq7,
+    payload_terms,
+)
 from uncertainty.model.parameters import INDEX
 
 
@@ -100,96 +111,6 @@ def test_integrator_blocks_with_chain_1_constants_as_symbols_are_the_model():
         assert sp.expand(entry).coeff(s["l1"] * s["m2"] * s["r2"]) == 0
 
 
-def mass_matrix_eq7(q, p):
-    """The 4x4 M of Eq. 7, typed from the paper (numpy)."""
-    m = np.zeros((4, 4))
-    for i in range(2):
-        c = i + 1
-        l1, m1, m2 = p[INDEX[f"l1_{c}"]], p[INDEX[f"m1_{c}"]], p[INDEX[f"m2_{c}"]]
-        r1, r2 = p[INDEX[f"r1_{c}"]], p[INDEX[f"r2_{c}"]]
-        alpha = p[INDEX[f"I1_{c}"]] + m1 * r1 ** 2 + m2 * l1 ** 2
-        beta = p[INDEX[f"I2_{c}"]] + m2 * r2 ** 2
-        gamma = m2 * l1 * r2
-        m[i, i], m[i + 2, i + 2] = alpha, beta
-        m[i, i + 2] = m[i + 2, i] = gamma * np.cos(q[i] - q[i + 2])
-    return m
-
-
-def coriolis_eq7(q, dq, p):
-    """The 4x4 C of Eq. 7, typed from the paper (numpy)."""
-    cmat = np.zeros((4, 4))
-    for i in range(2):
-        c = i + 1
-        gamma = p[INDEX[f"m2_{c}"]] * p[INDEX[f"l1_{c}"]] * p[INDEX[f"r2_{c}"]]
-        s = np.sin(q[i] - q[i + 2])
-        cmat[i, i + 2] = gamma * dq[i + 2] * s
-        cmat[i + 2, i] = -gamma * dq[i] * s
-    return cmat
-
-
-def constraint_jacobian(q, p):
-    """dh/dtheta (2x4) of Eq. 10, typed by hand."""
-    l11, l12, l21, l22 = (p[INDEX[n]] for n in ("l1_1", "l1_2", "l2_1", "l2_2"))
-    return np.array([[-l11 * np.sin(q[0]), l12 * np.sin(q[1]), -l21 * np.sin(q[2]), l22 * np.sin(q[3])],
-                     [l11 * np.cos(q[0]), -l12 * np.cos(q[1]), l21 * np.cos(q[2]), -l22 * np.cos(q[3])]])
-
-
-def constraint_bias(q, dq, p):
-    """(d/dt dh/dtheta) theta', typed by hand."""
-    lengths = np.array([p[INDEX[n]] for n in ("l1_1", "l1_2", "l2_1", "l2_2")])
-    signs = np.array([1, -1, 1, -1])
-    return np.array([-np.sum(signs * lengths * np.cos(q) * dq ** 2),
-                     -np.sum(signs * lengths * np.sin(q) * dq ** 2)])
-
-
-def unit(angle):
-    return np.array([np.cos(angle), np.sin(angle)])
-
-
-def unit_rate(angle):
-    """d/dangle of unit(angle)."""
-    return np.array([-np.sin(angle), np.cos(angle)])
-
-
-def body_points(q, p, payload_chain):
-    """(mass, position, 2x4 Jacobian of the position in theta) of every point mass, typed by hand.
-
-    The links' centres of mass of both chains and the payload at P, computed
-    along ``payload_chain`` (P is the same along either chain where h = 0).
-    """
-    points = []
-    for i in range(2):
-        c = i + 1
-        a, th_a, th_p = np.array([p[INDEX[f"xa_{c}"]], 0.0]), q[i], q[i + 2]
-        l1, l2, r1, r2 = (p[INDEX[f"{k}_{c}"]] for k in ("l1", "l2", "r1", "r2"))
-        for mass, along_a, along_p in ((p[INDEX[f"m1_{c}"]], r1, 0.0), (p[INDEX[f"m2_{c}"]], l1, r2)):
-            jac = np.zeros((2, 4))
-            jac[:, i], jac[:, i + 2] = along_a * unit_rate(th_a), along_p * unit_rate(th_p)
-            points.append((mass, a + along_a * unit(th_a) + along_p * unit(th_p), jac))
-        if c == payload_chain:
-            jac = np.zeros((2, 4))
-            jac[:, i], jac[:, i + 2] = l1 * unit_rate(th_a), l2 * unit_rate(th_p)
-            points.append((p[INDEX["m_payload"]], a + l1 * unit(th_a) + l2 * unit(th_p), jac))
-    return points
-
-
-def payload_terms(q, dq, p, payload_chain):
-    """The payload's 4x4 mass matrix m J^T J and velocity force m J^T (dJ/dt theta') at P."""
-    i = payload_chain - 1
-    c = payload_chain
-    l1, l2, m = p[INDEX[f"l1_{c}"]], p[INDEX[f"l2_{c}"]], p[INDEX["m_payload"]]
-    jac = np.zeros((2, 4))
-    jac[:, i], jac[:, i + 2] = l1 * unit_rate(q[i]), l2 * unit_rate(q[i + 2])
-    centripetal = -l1 * unit(q[i]) * dq[i] ** 2 - l2 * unit(q[i + 2]) * dq[i + 2] ** 2
-    return m * jac.T @ jac, m * jac.T @ centripetal
-
-
-def gravity_forces(q, p, payload_chain):
-    """Generalised gravity forces Q = sum J_k^T m_k g on theta (= -G), typed by hand."""
-    g = np.array([p[INDEX["g_x"]], p[INDEX["g_y"]]])
-    return sum(jac.T @ (mass * g) for mass, _, jac in body_points(q, p, payload_chain))
-
-
 def potential_energy(q, p, payload_chain=2):
     """V = -sum m_k g . r_k over the links and the payload, typed by hand."""
     g = np.array([p[INDEX["g_x"]], p[INDEX["g_y"]]])
@@ -199,26 +120,6 @@ def potential_energy(q, p, payload_chain=2):
 def mass_matrix_with_payload(q, p, payload_chain=2):
     """Eq. 7's M plus the payload's m J^T J (in the 4 coordinates)."""
     return mass_matrix_eq7(q, p) + payload_terms(q, np.zeros(4), p, payload_chain)[0]
-
-
-def lagrange_multiplier_accelerations(q, dq, tau, p, eps, payload_chain=2):
-    """theta'' of the closed chain from 4 coordinates and 2 multipliers in one linear solve.
-
-    Eq. 7's M and C, the payload as a point mass at the end of ``payload_chain``'s
-    distal link (by default chain 2, the other chain than the derivation's) and
-    gravity as generalised forces, all typed here.
-    """
-    payload_mass, payload_force = payload_terms(q, dq, p, payload_chain)
-    m = mass_matrix_eq7(q, p) + payload_mass
-    a = constraint_jacobian(q, p)
-    v = np.array([p[INDEX["v1"]], p[INDEX["v2"]]])
-    d = np.array([p[INDEX["d1"]], p[INDEX["d2"]]])
-    friction = v * dq[:2] + d * (np.tanh(dq[:2] / eps) if eps > 0 else np.sign(dq[:2]))
-    force = (np.concatenate([tau - friction, [0.0, 0.0]]) - coriolis_eq7(q, dq, p) @ dq - payload_force
-             + gravity_forces(q, p, payload_chain))
-    kkt = np.block([[m, a.T], [a, np.zeros((2, 2))]])
-    solution = np.linalg.solve(kkt, np.concatenate([force, -constraint_bias(q, dq, p)]))
-    return solution[:4]
 
 
 def test_forward_dynamics_matches_lagrange_multipliers(paper):

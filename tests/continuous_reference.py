@@ -1,0 +1,686 @@
+"""An independent continuous-time reference of the closed loop, and the measurement of the fixed step's error.
+
+What is independent of the project and what is shared:
+
+- **Dynamics** (independent): Eq. 7's M and C of the two chains typed from the
+  paper, the loop closure's Jacobian and its rate typed by hand, the payload as
+  a point mass at the end of chain 2's distal link (the derivation puts it on
+  chain 1's: both are P where the loop closes), gravity as generalised forces,
+  and the closed chain solved with two Lagrange multipliers in one linear solve
+  (`lagrange_multiplier_accelerations`).  The passive angles come from the
+  independent geometry of ``tests/conftest.py`` (`elbow_circle_intersection`).
+  Nothing of ``derive/`` or of ``generated/``'s dynamics is used;
+  ``tests/test_model.py`` and ``tests/test_payload_gravity.py`` check this
+  formulation against the generated one (they import it from here).
+- **Controller** (independent): Eqs. 15-17 written here, tau = M^ w + h^ + f^
+  with w = k_P e + k_D e' + k_I int e dt (+ theta_a^d'' with acceleration
+  feed-forward), the gains k_P = (1 + 2 xi) omega_r^2, k_D = (1 + 2 xi) omega_r,
+  k_I = omega_r^3 computed here from the scenario's omega_r and xi, M^ and
+  h^ = C_t^ theta_a' + G_t^ the reduced model of the same multiplier formulation
+  at the MODEL parameters (`reduced_terms`), and the friction compensation
+  f^ = v^ theta_a' + d^ tanh(theta_a' / eps).  The plant runs on ITS parameters
+  (payload and gravity included).
+- **Integration** (independent): ``scipy.integrate.solve_ivp`` with an implicit
+  method (Radau by default), rtol 1e-10 and a tight atol, the state
+  (theta_a, theta_a', int e dt) reported at the output instants through
+  ``t_eval``; the run is cut at the trajectory's knots (the end of a line's
+  motion, a via point's time), where the reference's higher derivatives jump.
+- **Reference** (shared): the joint references theta_a^d(t) and their two time
+  derivatives are the project's, ``uncertainty.model.trajectory.reference_function``
+  (the CasADi inverse kinematics of the model geometry, differentiated
+  automatically), evaluated at any t the integrator asks for.  A run starts on
+  it as the project's does: theta_a(0) = theta_a^d(0), theta_a'(0) = theta_a^d'(0),
+  integral 0.
+
+Accuracy (measured): Radau at rtol 1e-10 is within 1.1e-10 of the peak |e| of
+Radau at 1e-11 on the paper circle (0.3 s, plant v1 105, v2 95, d1 52.5,
+d2 47.5), BDF at 1e-10 within 9e-9 (for 4.5 times fewer right-hand sides); on
+the vertical example, whose error is twenty times smaller, Radau at 1e-10 is
+within 1.9e-8 of its peak (3e-12 rad).  The project's RK4 converges to it at
+its fourth order: its error falls 15-16-fold per halved step (0.1 to 0.05 ms
+on the circle's first 0.3 s, 0.05 to 0.025 ms on every full run of `runs`
+whose plant's friction differs from the model's).
+
+``python -m tests.continuous_reference`` prints the table of the fixed step's
+error (`measure`): per run the peak |e|, the error of the project's RK4 at 1 ms
+and at the fine steps against this reference, as fractions of the peak |e|,
+and the reference's CPU time.
+"""
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from tests.conftest import elbow_circle_intersection
+from uncertainty.model.parameters import INDEX
+
+#: Relative tolerance of the reference's integration.
+RTOL = 1e-10
+#: Absolute tolerances of (qa1, qa2, dqa1, dqa2, ie1, ie2): rad, rad/s, rad s.  The integral's is smaller
+#: since it enters the acceleration through k_I = omega_r^3 (343000 1/s^3 in the preset).
+ATOL = (1e-12, 1e-12, 1e-12, 1e-12, 1e-14, 1e-14)
+#: Where the payload sits in the independent formulation (the derivation's chain is 1).
+PAYLOAD_CHAIN = 2
+#: The link lengths in the order of the loop closure's Jacobian.
+LENGTHS = ("l1_1", "l1_2", "l2_1", "l2_2")
+
+
+# --- The independent dynamics (Eq. 7, the loop closure, the payload, gravity, multipliers) ---------------------
+
+def mass_matrix_eq7(q, p):
+    """The 4x4 M of Eq. 7, typed from the paper (numpy).
+
+    Parameters
+    ----------
+    q : numpy.ndarray (4,)
+        (theta_a1, theta_a2, theta_p1, theta_p2), rad.
+    p : numpy.ndarray
+        Parameter vector (order of ``PARAMETERS``).
+
+    Returns
+    -------
+    numpy.ndarray (4, 4)
+    """
+    m = np.zeros((4, 4))
+    for i in range(2):
+        c = i + 1
+        l1, m1, m2 = p[INDEX[f"l1_{c}"]], p[INDEX[f"m1_{c}"]], p[INDEX[f"m2_{c}"]]
+        r1, r2 = p[INDEX[f"r1_{c}"]], p[INDEX[f"r2_{c}"]]
+        alpha = p[INDEX[f"I1_{c}"]] + m1 * r1 ** 2 + m2 * l1 ** 2
+        beta = p[INDEX[f"I2_{c}"]] + m2 * r2 ** 2
+        gamma = m2 * l1 * r2
+        m[i, i], m[i + 2, i + 2] = alpha, beta
+        m[i, i + 2] = m[i + 2, i] = gamma * math.cos(q[i] - q[i + 2])
+    return m
+
+
+def coriolis_eq7(q, dq, p):
+    """The 4x4 C of Eq. 7, typed from the paper (numpy).
+
+    Parameters
+    ----------
+    q, dq : numpy.ndarray (4,)
+        Joint angles (rad) and rates (rad/s) in the order of Eq. 7.
+    p : numpy.ndarray
+        Parameter vector.
+
+    Returns
+    -------
+    numpy.ndarray (4, 4)
+    """
+    cmat = np.zeros((4, 4))
+    for i in range(2):
+        c = i + 1
+        gamma = p[INDEX[f"m2_{c}"]] * p[INDEX[f"l1_{c}"]] * p[INDEX[f"r2_{c}"]]
+        s = math.sin(q[i] - q[i + 2])
+        cmat[i, i + 2] = gamma * dq[i + 2] * s
+        cmat[i + 2, i] = -gamma * dq[i] * s
+    return cmat
+
+
+def constraint_jacobian(q, p):
+    """dh/dtheta (2x4) of Eq. 10, typed by hand.
+
+    Parameters
+    ----------
+    q : numpy.ndarray (4,)
+    p : numpy.ndarray
+
+    Returns
+    -------
+    numpy.ndarray (2, 4)
+    """
+    l11, l12, l21, l22 = (p[INDEX[n]] for n in LENGTHS)
+    s0, s1, s2, s3 = (math.sin(angle) for angle in q)
+    c0, c1, c2, c3 = (math.cos(angle) for angle in q)
+    return np.array([[-l11 * s0, l12 * s1, -l21 * s2, l22 * s3],
+                     [l11 * c0, -l12 * c1, l21 * c2, -l22 * c3]])
+
+
+def constraint_bias(q, dq, p):
+    """(d/dt dh/dtheta) theta', typed by hand.
+
+    Parameters
+    ----------
+    q, dq : numpy.ndarray (4,)
+    p : numpy.ndarray
+
+    Returns
+    -------
+    numpy.ndarray (2,)
+    """
+    # Signed lengths along the loop: chain 1 forward (+), chain 2 back (-), as in h.
+    signed = [sign * p[INDEX[n]] * rate ** 2 for sign, n, rate in zip((1, -1, 1, -1), LENGTHS, dq)]
+    return np.array([-sum(w * math.cos(angle) for w, angle in zip(signed, q)),
+                     -sum(w * math.sin(angle) for w, angle in zip(signed, q))])
+
+
+def unit(angle):
+    """(cos, sin) of the scalar ``angle``."""
+    return np.array([math.cos(angle), math.sin(angle)])
+
+
+def unit_rate(angle):
+    """d/dangle of unit(angle) (scalar ``angle``)."""
+    return np.array([-math.sin(angle), math.cos(angle)])
+
+
+def body_points(q, p, payload_chain):
+    """(mass, position, 2x4 Jacobian of the position in theta) of every point mass, typed by hand.
+
+    The links' centres of mass of both chains and the payload at P, computed
+    along ``payload_chain`` (P is the same along either chain where h = 0).
+
+    Parameters
+    ----------
+    q : numpy.ndarray (4,)
+    p : numpy.ndarray
+    payload_chain : {1, 2}
+
+    Returns
+    -------
+    list of (float, numpy.ndarray (2,), numpy.ndarray (2, 4))
+    """
+    points = []
+    for i in range(2):
+        c = i + 1
+        a, th_a, th_p = np.array([p[INDEX[f"xa_{c}"]], 0.0]), q[i], q[i + 2]
+        l1, l2, r1, r2 = (p[INDEX[f"{k}_{c}"]] for k in ("l1", "l2", "r1", "r2"))
+        for mass, along_a, along_p in ((p[INDEX[f"m1_{c}"]], r1, 0.0), (p[INDEX[f"m2_{c}"]], l1, r2)):
+            jac = np.zeros((2, 4))
+            jac[:, i], jac[:, i + 2] = along_a * unit_rate(th_a), along_p * unit_rate(th_p)
+            points.append((mass, a + along_a * unit(th_a) + along_p * unit(th_p), jac))
+        if c == payload_chain:
+            jac = np.zeros((2, 4))
+            jac[:, i], jac[:, i + 2] = l1 * unit_rate(th_a), l2 * unit_rate(th_p)
+            points.append((p[INDEX["m_payload"]], a + l1 * unit(th_a) + l2 * unit(th_p), jac))
+    return points
+
+
+def payload_terms(q, dq, p, payload_chain):
+    """The payload's 4x4 mass matrix m J^T J and velocity force m J^T (dJ/dt theta') at P.
+
+    Parameters
+    ----------
+    q, dq : numpy.ndarray (4,)
+    p : numpy.ndarray
+    payload_chain : {1, 2}
+
+    Returns
+    -------
+    (numpy.ndarray (4, 4), numpy.ndarray (4,))
+    """
+    i = payload_chain - 1
+    c = payload_chain
+    l1, l2, m = p[INDEX[f"l1_{c}"]], p[INDEX[f"l2_{c}"]], p[INDEX["m_payload"]]
+    if m == 0:
+        return np.zeros((4, 4)), np.zeros(4)
+    jac = np.zeros((2, 4))
+    jac[:, i], jac[:, i + 2] = l1 * unit_rate(q[i]), l2 * unit_rate(q[i + 2])
+    centripetal = -l1 * unit(q[i]) * dq[i] ** 2 - l2 * unit(q[i + 2]) * dq[i + 2] ** 2
+    return m * jac.T @ jac, m * jac.T @ centripetal
+
+
+def gravity_forces(q, p, payload_chain):
+    """Generalised gravity forces Q = sum J_k^T m_k g on theta (= -G), typed by hand.
+
+    Parameters
+    ----------
+    q : numpy.ndarray (4,)
+    p : numpy.ndarray
+    payload_chain : {1, 2}
+
+    Returns
+    -------
+    numpy.ndarray (4,)
+    """
+    g = np.array([p[INDEX["g_x"]], p[INDEX["g_y"]]])
+    if not g.any():
+        return np.zeros(4)
+    return sum(jac.T @ (mass * g) for mass, _, jac in body_points(q, p, payload_chain))
+
+
+def active_friction(dqa, p, eps):
+    """f_a = v theta_a' + d tanh(theta_a' / eps) (Eq. 8 smoothed; the exact sign for eps = 0).
+
+    Parameters
+    ----------
+    dqa : numpy.ndarray (2,)
+        Active joint rates (rad/s).
+    p : numpy.ndarray
+        Parameter vector whose ``v1 v2 d1 d2`` are used.
+    eps : float
+        Coulomb smoothing (rad/s).
+
+    Returns
+    -------
+    numpy.ndarray (2,)
+    """
+    v = np.array([p[INDEX["v1"]], p[INDEX["v2"]]])
+    d = np.array([p[INDEX["d1"]], p[INDEX["d2"]]])
+    return v * dqa + d * (np.tanh(dqa / eps) if eps > 0 else np.sign(dqa))
+
+
+def lagrange_multiplier_accelerations(q, dq, tau, p, eps, payload_chain=PAYLOAD_CHAIN):
+    """theta'' of the closed chain from 4 coordinates and 2 multipliers in one linear solve.
+
+    Eq. 7's M and C, the payload as a point mass at the end of ``payload_chain``'s
+    distal link (by default chain 2, the other chain than the derivation's) and
+    gravity as generalised forces, all typed here.
+
+    Parameters
+    ----------
+    q, dq : numpy.ndarray (4,)
+        A consistent state of the closed chain (h(q) = 0, dh/dtheta dq = 0).
+    tau : numpy.ndarray (2,)
+        Active torques (N m).
+    p : numpy.ndarray
+        Parameter vector (its friction is the active joints').
+    eps : float
+        Coulomb smoothing (rad/s).
+    payload_chain : {1, 2}
+
+    Returns
+    -------
+    numpy.ndarray (4,)
+        theta'' in the order of q.
+    """
+    payload_mass, payload_force = payload_terms(q, dq, p, payload_chain)
+    m = mass_matrix_eq7(q, p) + payload_mass
+    a = constraint_jacobian(q, p)
+    friction = active_friction(dq[:2], p, eps)
+    force = (np.concatenate([tau - friction, [0.0, 0.0]]) - coriolis_eq7(q, dq, p) @ dq - payload_force
+             + gravity_forces(q, p, payload_chain))
+    kkt = np.zeros((6, 6))
+    kkt[:4, :4], kkt[:4, 4:], kkt[4:, :4] = m, a.T, a
+    solution = np.linalg.solve(kkt, np.concatenate([force, -constraint_bias(q, dq, p)]))
+    return solution[:4]
+
+
+def reduced_terms(q, dq, p, payload_chain=PAYLOAD_CHAIN):
+    """M_t and h_t = C_t theta_a' + G_t of the active joints, by the same multipliers as the accelerations.
+
+    The torques that give the active accelerations ``ddqa`` without friction
+    solve, with the passive accelerations and the two multipliers, the
+    equations of `lagrange_multiplier_accelerations` (one 6x6 system); they are
+    affine in ``ddqa``: tau = M_t ddqa + h_t.  Columns for ddqa = 0, e_1, e_2
+    give h_t and M_t.
+
+    Parameters
+    ----------
+    q, dq : numpy.ndarray (4,)
+        A consistent state of the closed chain.
+    p : numpy.ndarray
+        Parameter vector (friction not read).
+    payload_chain : {1, 2}
+
+    Returns
+    -------
+    (numpy.ndarray (2, 2), numpy.ndarray (2,))
+    """
+    payload_mass, payload_force = payload_terms(q, dq, p, payload_chain)
+    m = mass_matrix_eq7(q, p) + payload_mass
+    a = constraint_jacobian(q, p)
+    force = -coriolis_eq7(q, dq, p) @ dq - payload_force + gravity_forces(q, p, payload_chain)
+    # Unknowns (ddqp, lambda, tau): M[:, 2:] ddqp + A^T lambda - [I; 0] tau = force - M[:, :2] ddqa,
+    #                               A[:, 2:] ddqp = -bias - A[:, :2] ddqa.
+    system = np.zeros((6, 6))
+    system[:4, 0:2], system[:4, 2:4], system[4:, 0:2] = m[:, 2:], a.T, a[:, 2:]
+    system[0, 4] = system[1, 5] = -1.0
+    ddqa = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])  # columns: 0, e_1, e_2
+    rhs = np.vstack([force[:, None] - m[:, :2] @ ddqa, -constraint_bias(q, dq, p)[:, None] - a[:, :2] @ ddqa])
+    tau = np.linalg.solve(system, rhs)[4:6]
+    bias = tau[:, 0]
+    return tau[:, 1:] - bias[:, None], bias
+
+
+def closed_chain_state(qa, dqa, p):
+    """The joint angles and rates of the closed chain (qa, qp), (dqa, dqp) and P, by independent geometry.
+
+    Parameters
+    ----------
+    qa, dqa : numpy.ndarray (2,)
+    p : numpy.ndarray
+
+    Returns
+    -------
+    (numpy.ndarray (4,), numpy.ndarray (4,), numpy.ndarray (2,))
+    """
+    l11, l12, l21, l22 = (p[INDEX[n]] for n in LENGTHS)
+    b1 = np.array([p[INDEX["xa_1"]], 0.0]) + l11 * unit(qa[0])
+    b2 = np.array([p[INDEX["xa_2"]], 0.0]) + l12 * unit(qa[1])
+    xy = elbow_circle_intersection(b1, b2, l21, l22)
+    q = np.array([qa[0], qa[1], math.atan2(xy[1] - b1[1], xy[0] - b1[0]), math.atan2(xy[1] - b2[1], xy[0] - b2[0])])
+    a = constraint_jacobian(q, p)
+    (h11, h12), (h21, h22) = a[:, 2:]
+    rhs = a[:, :2] @ dqa
+    dqp = -np.array([h22 * rhs[0] - h12 * rhs[1], h11 * rhs[1] - h21 * rhs[0]]) / (h11 * h22 - h12 * h21)
+    return q, np.concatenate([dqa, dqp]), xy
+
+
+# --- The closed loop ----------------------------------------------------------------------------------------------
+
+def pid_gains(omega_r, xi):
+    """(k_P, k_D, k_I) = ((1 + 2 xi) omega_r^2, (1 + 2 xi) omega_r, omega_r^3) (Sec. II-D, docs/model.md)."""
+    return (1 + 2 * xi) * omega_r ** 2, (1 + 2 * xi) * omega_r, omega_r ** 3
+
+
+def breakpoints(trajectory, duration):
+    """Instants in (0, duration) where the reference's higher derivatives may jump.
+
+    The knots of a via-point path or of samples, the end of the motion, the
+    ends of a trapezoidal line's blends; none for the circle.
+
+    Parameters
+    ----------
+    trajectory : uncertainty.model.trajectory.Trajectory
+    duration : float
+
+    Returns
+    -------
+    list of float
+    """
+    knots = set()
+    for name in ("times", "t"):
+        values = getattr(trajectory, name, None)
+        if isinstance(values, tuple):
+            knots.update(float(v) for v in values)
+    motion_time = getattr(trajectory, "motion_time", None)
+    if motion_time is not None:
+        knots.add(float(motion_time))
+        blend_time = getattr(trajectory, "blend_time", None)
+        if blend_time is not None:
+            knots.update((float(blend_time), float(motion_time - blend_time)))
+    return sorted(k for k in knots if 0 < k < duration)
+
+
+class ContinuousClosedLoop:
+    """The closed loop of a scenario with a plant, in continuous time, written independently of the project.
+
+    Parameters
+    ----------
+    scenario : uncertainty.model.scenario.Scenario
+        Its robot is the controller's model; its trajectory, controller and
+        Coulomb smoothing are used.
+    plant : array_like (n_parameters,)
+        The plant's parameters (payload and gravity included).
+    payload_chain : {1, 2}
+        Where the independent formulation carries the payload.
+    """
+
+    def __init__(self, scenario, plant, payload_chain=PAYLOAD_CHAIN):
+        from uncertainty.model.trajectory import reference_function
+        kind = getattr(scenario.controller, "kind", "computed_torque")
+        if kind != "computed_torque":
+            raise ValueError(f"the continuous reference has the computed-torque controller only, not {kind!r}")
+        self.scenario = scenario
+        self.model = np.array(scenario.robot, dtype=float)
+        self.plant = np.array(plant, dtype=float)
+        self.payload_chain = payload_chain
+        self.eps = float(scenario.simulation.coulomb_smoothing)
+        self.gains = pid_gains(scenario.controller.omega_r, scenario.controller.xi)
+        self.feedforward = bool(scenario.controller.acceleration_feedforward)
+        self._reference = reference_function(scenario.trajectory, self.model)
+        #: Number of right-hand side evaluations so far.
+        self.n_evaluations = 0
+
+    def reference(self, t):
+        """(qd, dqd, ddqd) at t (the project's reference function: the shared part)."""
+        r = np.asarray(self._reference(t)[0], dtype=float).ravel()
+        return r[0:2], r[2:4], r[4:6]
+
+    def initial_state(self):
+        """(qa, dqa, ie) at t = 0: on the reference, integral 0."""
+        qd, dqd, _ = self.reference(0.0)
+        return np.concatenate([qd, dqd, np.zeros(2)])
+
+    def control_torque(self, t, x, reference=None):
+        """tau = M^ w + h^ + f^ (Eq. 15) with the PID outer loop (Eqs. 16-17) at the model's parameters.
+
+        Parameters
+        ----------
+        t : float
+        x : numpy.ndarray (6,)
+            (qa, dqa, ie).
+        reference : tuple of numpy.ndarray, optional
+            (qd, dqd, ddqd) at t, when already evaluated.
+
+        Returns
+        -------
+        numpy.ndarray (2,)
+        """
+        qa, dqa, ie = x[0:2], x[2:4], x[4:6]
+        qd, dqd, ddqd = self.reference(t) if reference is None else reference
+        k_p, k_d, k_i = self.gains
+        w = k_p * (qd - qa) + k_d * (dqd - dqa) + k_i * ie + (ddqd if self.feedforward else 0.0)
+        q, dq, _ = closed_chain_state(qa, dqa, self.model)
+        mass_t, bias = reduced_terms(q, dq, self.model, self.payload_chain)
+        return mass_t @ w + bias + active_friction(dqa, self.model, self.eps)
+
+    def derivative(self, t, x):
+        """dx/dt of (qa, dqa, ie): the plant's multiplier dynamics under the controller's torque."""
+        self.n_evaluations += 1
+        qa, dqa = x[0:2], x[2:4]
+        reference = self.reference(t)
+        tau = self.control_torque(t, x, reference)
+        q, dq, _ = closed_chain_state(qa, dqa, self.plant)
+        ddq = lagrange_multiplier_accelerations(q, dq, tau, self.plant, self.eps, self.payload_chain)
+        qd = reference[0]
+        return np.concatenate([dqa, ddq[:2], qd - qa])
+
+    def outputs(self, t, x):
+        """(e, P of the plant, tau) at one instant."""
+        qd, _, _ = self.reference(t)
+        _, _, xy = closed_chain_state(x[0:2], x[2:4], self.plant)
+        return qd - x[0:2], xy, self.control_torque(t, x)
+
+
+@dataclasses.dataclass(frozen=True)
+class ReferenceRun:
+    """A run of the continuous reference; arrays have one row per output instant.
+
+    Attributes
+    ----------
+    t : (n,) time (s); e : (n, 2) e = qd - qa (rad); xy : (n, 2) P of the plant (m);
+    tau : (n, 2) the controller's torques (N m); x : (n, 6) the state (qa, dqa, ie);
+    cpu_s : CPU time of the integration (s); n_evaluations : right-hand sides evaluated;
+    method, rtol : of ``solve_ivp``.
+    """
+
+    t: np.ndarray
+    e: np.ndarray
+    xy: np.ndarray
+    tau: np.ndarray
+    x: np.ndarray
+    cpu_s: float
+    n_evaluations: int
+    method: str
+    rtol: float
+
+
+def reference_run(scenario, plant, t_eval=None, method="Radau", rtol=RTOL, atol=ATOL):
+    """Integrate the independent closed loop with ``scipy.integrate.solve_ivp``.
+
+    Parameters
+    ----------
+    scenario : uncertainty.model.scenario.Scenario
+        The model (its robot), trajectory, controller and Coulomb smoothing.
+    plant : array_like (n_parameters,)
+        The plant's parameters.
+    t_eval : array_like, optional
+        Output instants, increasing, within [0, duration]; default the
+        scenario's k dt, k = 0..n.
+    method : str
+        A ``solve_ivp`` method: "Radau" or "BDF" (implicit), "LSODA".
+    rtol : float
+    atol : float or sequence of 6 floats
+
+    Returns
+    -------
+    ReferenceRun
+    """
+    loop = ContinuousClosedLoop(scenario, plant)
+    t_eval = np.asarray(scenario.simulation.times if t_eval is None else t_eval, dtype=float)
+    duration = float(t_eval[-1])
+    edges = [0.0, *breakpoints(scenario.trajectory, duration), duration]
+    x = loop.initial_state()
+    states = np.empty((len(t_eval), 6))
+    if t_eval[0] == 0.0:
+        states[0] = x
+    start = time.process_time()
+    for a, b in zip(edges[:-1], edges[1:]):
+        inside = np.flatnonzero((t_eval > a) & (t_eval <= b))
+        points = t_eval[inside]
+        if not len(points) or points[-1] != b:
+            points = np.append(points, b)
+        solution = solve_ivp(loop.derivative, (a, b), x, method=method, t_eval=points, rtol=rtol,
+                             atol=np.asarray(atol, dtype=float))
+        if solution.status != 0:
+            raise RuntimeError(f"solve_ivp ({method}) failed on [{a}, {b}] s: {solution.message}")
+        states[inside] = solution.y[:, :len(inside)].T
+        x = solution.y[:, -1]
+    cpu_s = time.process_time() - start
+    outputs = [loop.outputs(t, s) for t, s in zip(t_eval, states)]
+    e, xy, tau = (np.array([o[k] for o in outputs]) for k in range(3))
+    return ReferenceRun(t_eval, e, xy, tau, states, cpu_s, loop.n_evaluations, method, rtol)
+
+
+# --- The measurement ----------------------------------------------------------------------------------------------
+
+def with_step(scenario, dt, duration=None):
+    """The scenario with ``[trajectory] dt`` (and optionally the duration) changed.
+
+    Parameters
+    ----------
+    scenario : uncertainty.model.scenario.Scenario
+    dt : float
+        The project's RK4 step and output interval (s).
+    duration : float, optional
+
+    Returns
+    -------
+    uncertainty.model.scenario.Scenario
+    """
+    settings = {"dt": dt} if duration is None else {"dt": dt, "duration": duration}
+    return dataclasses.replace(scenario, simulation=dataclasses.replace(scenario.simulation, **settings))
+
+
+def project_errors(scenario, plant, steps, duration=None, reference=None):
+    """The project's tracking error at fixed steps against the reference, on the instants of the coarsest step.
+
+    Parameters
+    ----------
+    scenario : uncertainty.model.scenario.Scenario
+    plant : array_like
+    steps : sequence of float
+        RK4 steps (s); each must divide the coarsest, and the duration.
+    duration : float, optional
+        Default the scenario's.
+    reference : ReferenceRun, optional
+        On the coarsest step's instants; computed when not given.
+
+    Returns
+    -------
+    (ReferenceRun, dict)
+        The reference, and per step the worst |e_project - e_reference| over
+        both joints and every instant, as a fraction of the reference's peak |e|.
+    """
+    import uncertainty
+
+    duration = scenario.simulation.duration if duration is None else duration
+    coarse = max(steps)
+    grid = with_step(scenario, coarse, duration).simulation.times
+    if reference is None:
+        reference = reference_run(scenario, plant, t_eval=grid)
+    peak = np.abs(reference.e).max()
+    errors = {}
+    for dt in steps:
+        stride = round(coarse / dt)
+        if abs(stride * dt - coarse) > 1e-12 * coarse:
+            raise ValueError(f"step {dt} does not divide {coarse}")
+        run = uncertainty.Simulator.from_scenario(with_step(scenario, dt, duration)).run(plant)
+        errors[dt] = np.abs(run.e[::stride] - reference.e).max() / peak
+    return reference, errors
+
+
+def runs():
+    """The measured runs: (name, scenario, plant, note) of the integration issue's table and the vertical example.
+
+    Returns
+    -------
+    list of (str, uncertainty.model.scenario.Scenario, numpy.ndarray, str)
+    """
+    import pathlib
+
+    import uncertainty
+
+    examples = pathlib.Path(__file__).resolve().parent.parent / "examples"
+    paper = uncertainty.preset("paper")
+    circle_plant = uncertainty.with_values(paper.robot, {"v1": 105.0, "v2": 95.0, "d1": 52.5, "d2": 47.5})
+    pick = uncertainty.load_scenario(examples / "pick_and_place.toml")
+    pick_plant = uncertainty.with_values(pick.robot, {"v1": 95.0, "v2": 95.0, "d1": 47.5, "d2": 47.5,
+                                                      "m_payload": 0.4})
+    upright = dataclasses.replace(
+        pick, robot=uncertainty.with_values(pick.robot, {"g_y": -9.81}),
+        controller=dataclasses.replace(pick.controller, acceleration_feedforward=True))
+    upright_plant = uncertainty.with_values(upright.robot, {"v1": 95.0, "v2": 95.0, "d1": 47.5, "d2": 47.5,
+                                                            "m_payload": 0.4995})
+    vertical = uncertainty.load_scenario(examples / "vertical_via_points.toml")
+    heavier = uncertainty.with_values(vertical.robot, {name: 1.05 * vertical.robot[INDEX[name]]
+                                                       for name in ("m1_1", "m1_2", "m2_1", "m2_2")})
+    return [
+        ("paper circle", paper, circle_plant, "v1 105, v2 95, d1 52.5, d2 47.5"),
+        ("pick_and_place.toml", pick, pick_plant, "v 95, d 47.5, m_payload 0.4"),
+        ("pick_and_place line, g_y -9.81, feed-forward", upright, upright_plant, "v 95, d 47.5, m_payload 0.4995"),
+        ("vertical_via_points.toml", vertical, vertical.robot, "nominal (= model)"),
+        ("vertical_via_points.toml", vertical, heavier, "the four link masses +5 %"),
+    ]
+
+
+def measure(steps=(1e-3, 5e-4, 5e-5, 2.5e-5), duration=None, names=None, out=print):
+    """Print the table of the fixed step's error against the reference for the measured runs.
+
+    Parameters
+    ----------
+    steps : sequence of float
+        The project's RK4 steps; the coarsest gives the instants compared.
+    duration : float, optional
+        Shorten every run to this (s); default each scenario's.
+    names : sequence of str, optional
+        Only the runs of these names.
+    out : callable
+        Where the lines go.
+
+    Returns
+    -------
+    list of dict
+        Per run: name, plant, peak |e|, the error per step, CPU time and right-hand sides of the reference.
+    """
+    rows = []
+    header = (f"{'run':46s} {'plant':32s} {'peak |e|':>9s} " + " ".join(f"{f'{dt * 1e3:g} ms':>9s}" for dt in steps)
+              + f" {'ref CPU s':>9s} {'ref RHS':>8s}")
+    out(header)
+    for name, scenario, plant, note in runs():
+        if names is not None and name not in names:
+            continue
+        reference, errors = project_errors(scenario, plant, steps, duration)
+        peak = np.abs(reference.e).max()
+        out(f"{name:46s} {note:32s} {peak:9.3e} " + " ".join(f"{errors[dt]:9.2e}" for dt in steps)
+            + f" {reference.cpu_s:9.1f} {reference.n_evaluations:8d}")
+        rows.append({"name": name, "plant": note, "peak": peak, "errors": errors, "cpu_s": reference.cpu_s,
+                     "n_evaluations": reference.n_evaluations})
+    return rows
+
+
+if __name__ == "__main__":
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=None, help="shorten every run to this (s)")
+    parser.add_argument("--run", action="append", default=None, help="only the runs of this name (repeatable)")
+    arguments = parser.parse_args()
+    print("error of the project's RK4 at each step against the reference, as a fraction of the peak |e|")
+    measure(duration=arguments.duration, names=arguments.run)
