@@ -10,7 +10,7 @@ from uncertainty.model.validity import NonFiniteError
 from uncertainty.search import certify
 from uncertainty.search.envelope import Envelope, output_gradients
 from uncertainty.search.state import AnalysisState
-from uncertainty.simulation import adjoint
+from uncertainty.simulation import adjoint, lanes
 from uncertainty.simulation.sensitivity import output_sensitivities
 from uncertainty.simulation.simulate import Simulator
 
@@ -309,3 +309,28 @@ def test_a_non_finite_roll_out_names_its_row_in_the_whole_batch(scenario, simula
                        ) as caught:
         adjoint.instant_gradients(simulator, plants, instants, seeds)
     assert caught.value.index == 5
+
+
+def test_the_sweep_computes_the_bits_of_an_O3_build(scenario, simulator, tmp_path, monkeypatch):
+    """The kernels at -O1 (``lanes.VECTOR_FLAGS``) and the driver at -O3 (its ``#pragma GCC optimize``): the
+    gradients of a build at -O3 throughout, bit for bit."""
+    monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(tmp_path))
+    builds = [adjoint.AdjointKernel(1, "payload")]
+    monkeypatch.setattr(lanes, "VECTOR_FLAGS", ("-O3",) + lanes.VECTOR_FLAGS[1:])
+    builds.append(adjoint.AdjointKernel(1, "payload"))
+    assert builds[0].library != builds[1].library and all(build.vectorised for build in builds)
+    rng = np.random.default_rng(23)
+    plants = np.tile(scenario.robot, (11, 1))
+    plants[:, list(fivebar.PAYLOAD_INDICES)] *= 1.0 + 0.03 * (2.0 * rng.random((11, 5)) - 1.0)
+    states, _ = simulator.outputs(plants)
+    states = np.ascontiguousarray(states.transpose(0, 2, 1))
+    targets = rng.integers(0, states.shape[2], 11)
+    seeds = np.ascontiguousarray(rng.normal(size=(11, 1, 6)))
+    _, r, p_model, s, dt = simulator._shared
+    gradients = []
+    for kernel in builds:
+        out = np.empty((11, 1, fivebar.N_PARAMETERS))
+        lanes.run_blocks(kernel.blocks(targets, states, r, plants, p_model, s, dt, seeds, out), 1)
+        gradients.append(out)
+    assert np.isfinite(gradients[1]).all() and np.abs(gradients[1]).max() > 0
+    np.testing.assert_array_equal(gradients[0].view(np.uint64), gradients[1].view(np.uint64))

@@ -13,7 +13,7 @@ import pytest
 from generated import fivebar
 from uncertainty.model.parameters import INDEX
 from uncertainty.model.trajectory import Circle
-from uncertainty.simulation import lanes
+from uncertainty.simulation import lane_source, lanes
 from uncertainty.simulation.sensitivity import output_sensitivities, sensitivity_function
 from uncertainty.simulation.simulate import SimulationSettings, Simulator, _native_rollout
 
@@ -229,7 +229,7 @@ def test_portable_build_is_bit_identical_to_the_scalar_rollout(simulator, paper,
     """Without the vector build (forced to fail here) the portable one runs, with a warning, exactly."""
     monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(lanes, "VECTOR_FLAGS", lanes.VECTOR_FLAGS + ("-fno-such-option",))
-    step, output = lanes.rollout_functions("friction")
+    step, output = lane_source.rollout_functions("friction")
     with pytest.warns(UserWarning, match="vectorised build unavailable"):
         kernel = lanes.LaneKernel.from_functions("lanes_test", step, output, 6)
     assert not kernel.vectorised and list(tmp_path.glob("*.failed"))
@@ -241,6 +241,36 @@ def test_portable_build_is_bit_identical_to_the_scalar_rollout(simulator, paper,
     native_states, native_outputs = native_run(simulator, plants, "friction")
     np.testing.assert_array_equal(states.transpose(0, 2, 1), native_states)
     np.testing.assert_array_equal(outputs.transpose(0, 2, 1), native_outputs)
+
+
+@pytest.mark.parametrize("kind", ["rollout", "sensitivity"])
+def test_the_vector_build_computes_the_bits_of_an_O3_build(simulator, paper, tmp_path, monkeypatch, kind):
+    """-O1 (``lanes.VECTOR_FLAGS``, chosen because it compiles in about half the time) changes the machine
+    code of the kernels, not their results: the same operations in the same order, vectorised alike."""
+    monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(tmp_path))
+    assert lanes.VECTOR_FLAGS[0] == "-O1"
+    name, source = lane_source.rollout_source("friction") if kind == "rollout" else \
+        lane_source.sensitivity_source(1, "friction")
+    n_outputs, n_directions = ((6, 0), 0) if kind == "rollout" else ((6, 6), 1)
+    builds = [lanes.LaneKernel(name, source, n_outputs, n_directions)]
+    monkeypatch.setattr(lanes, "VECTOR_FLAGS", ("-O3",) + lanes.VECTOR_FLAGS[1:])
+    builds.append(lanes.LaneKernel(name, source, n_outputs, n_directions))
+    assert builds[0].library != builds[1].library and all(build.vectorised for build in builds)
+    plants = friction_plants(paper, 10, np.random.default_rng(22))
+    n_instants = simulator.settings.n_steps + 1
+    x0, r, p_model, s, dt = simulator._shared
+    directions = np.zeros((fivebar.N_PARAMETERS, n_directions), order="F")
+    directions[FRICTION[:n_directions], range(n_directions)] = 1.0
+    results = []
+    for kernel in builds:
+        first, second = np.empty((10, 6, n_instants)), np.empty((10, n_outputs[1] or 6, n_instants))
+        arrays = (first, second, None) if kind == "rollout" else (None, first, second)
+        lanes.run_blocks(kernel.blocks(range(10), x0, r, plants, p_model, s, dt, directions if n_directions else None,
+                                       *arrays), 1)
+        results.append((first, second))
+    for got, expected in zip(results[0], results[1]):
+        assert np.isfinite(expected).all()
+        np.testing.assert_array_equal(got.view(np.uint64), expected.view(np.uint64))
 
 
 def test_arrays_the_driver_cannot_read_are_refused(simulator, paper):
@@ -263,7 +293,7 @@ def test_a_function_that_cannot_run_in_lanes_is_refused():
     inputs = fivebar.rk4_step.mx_in()
     function = ca.Function("mx_step", inputs, [fivebar.rk4_step(*inputs)])
     with pytest.raises(TypeError, match="not an SX function"):
-        lanes.lane_kernel(function, "f", [True] * 6)
+        lane_source.lane_kernel(function, "f", [True] * 6)
 
 
 @pytest.mark.parametrize("variant, names", [("friction", ("v1", "d2")), ("payload", ("m_payload", "d1")),
@@ -291,6 +321,30 @@ def test_lane_sensitivities_agree_with_the_scalar_ones(simulator, paper, variant
     np.testing.assert_array_equal(y, simulator.outputs(plants)[1])
 
 
+def test_a_pass_in_kernels_of_fewer_directions_is_bit_identical(simulator, paper):
+    """A pass through kernels of 2 + 2 or 3 + 1 directions (``DirectionParts``, as the general variant's passes
+    run) gives the very numbers of one kernel of 4: each direction's derivative is the same arithmetic."""
+    plants = friction_plants(paper, 11, np.random.default_rng(21))  # a full block and a part
+    n_instants = simulator.settings.n_steps + 1
+    x0, r, p_model, s, dt = simulator._shared
+    directions = np.zeros((fivebar.N_PARAMETERS, 4), order="F")
+    directions[FRICTION, range(4)] = 1.0
+
+    def run(kernel):
+        y, dy = np.full((11, 6, n_instants), np.nan), np.full((11, 24, n_instants), np.nan)
+        lanes.run_blocks(kernel.blocks(range(11), x0, r, plants, p_model, s, dt, directions, None, y, dy), 2)
+        return y, dy
+
+    y, dy = run(lanes.sensitivity_kernel(4, "friction"))
+    assert np.isfinite(dy).all()
+    for widths in ((2, 2), (3, 1)):
+        parts = lanes.DirectionParts([lanes.sensitivity_kernel(width, "friction") for width in widths])
+        y_parts, dy_parts = run(parts)
+        np.testing.assert_array_equal(y_parts.view(np.uint64), y.view(np.uint64))
+        np.testing.assert_array_equal(dy_parts.view(np.uint64), dy.view(np.uint64))
+    assert lane_source.kernel_widths(4, "general") == [2, 2] and lane_source.kernel_widths(5, "payload") == [4, 1]
+
+
 def test_a_sensitivity_matches_central_differences(simulator, paper):
     plant = general_plants(paper, 3, np.random.default_rng(18))[2]
     index = INDEX["d1"]
@@ -312,25 +366,25 @@ def test_kernel_sources_are_kept_and_generated_again_when_their_inputs_change(tm
     monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(tmp_path / "cache"))
     model = tmp_path / "model.py"
     model.write_text("one")
-    monkeypatch.setattr(lanes, "_SOURCE_INPUTS", (model,))
-    lanes._source_inputs_digest.cache_clear()
+    monkeypatch.setattr(lane_source, "_SOURCE_INPUTS", (model,))
+    lane_source._source_inputs_digest.cache_clear()
     calls = []
 
     def generate(text):
         calls.append(text)
         return text
 
-    assert lanes.stored_source("lanes_test", lambda: generate("first")) == "first"
-    assert lanes.stored_source("lanes_test", lambda: generate("second")) == "first"  # kept
+    assert lane_source.stored_source("lanes_test", lambda: generate("first")) == "first"
+    assert lane_source.stored_source("lanes_test", lambda: generate("second")) == "first"  # kept
     assert calls == ["first"] and len(list((tmp_path / "cache").glob("lanes_test_*.c"))) == 1
     model.write_text("two")
-    lanes._source_inputs_digest.cache_clear()
-    assert lanes.stored_source("lanes_test", lambda: generate("third")) == "third"  # its inputs changed
+    lane_source._source_inputs_digest.cache_clear()
+    assert lane_source.stored_source("lanes_test", lambda: generate("third")) == "third"  # its inputs changed
     monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(model))  # a file, not a directory: nothing can be kept
-    assert lanes.stored_source("lanes_test", lambda: generate("fourth")) == "fourth"
-    lanes._source_inputs_digest.cache_clear()
+    assert lane_source.stored_source("lanes_test", lambda: generate("fourth")) == "fourth"
+    lane_source._source_inputs_digest.cache_clear()
 
 
 def test_every_kernel_source_input_exists():
-    for path in lanes._SOURCE_INPUTS:
+    for path in lane_source._SOURCE_INPUTS:
         assert path.is_file(), path

@@ -1,14 +1,17 @@
 """IPOPT polish of single bounds on the paper preset, against the box's corners."""
 
+import casadi as ca
 import numpy as np
 import pytest
 
 from uncertainty.model.fuzzy import alpha_cut_box
 from uncertainty.model.parameters import INDEX
 from uncertainty.model.scenario import preset
+from uncertainty.model.scenario_file import from_dict
 from uncertainty.search.analysis import fuzzy_parameters
-from uncertainty.search.polish import BoundPolisher
+from uncertainty.search.polish import POLISH_FLAGS, BoundPolisher, selected_outputs
 from uncertainty.search.seeds import corners
+from uncertainty.simulation.compiled import CFLAGS, compile_function
 from uncertainty.simulation.simulate import Simulator
 
 #: An instant far from the velocity reversals, where the response is close to
@@ -52,3 +55,26 @@ def test_polish_of_an_e_sum_minimum_finds_zero_error(setting):
     x, _ = polisher.polish("e_sum", -1, INSTANT, box, centre, e_centre, scale=5e-3)
     e = simulate(scenario, simulator, indices, x[None])[0, INSTANT, 0:2]
     assert np.abs(e).sum() < 1e-3 * np.abs(e_centre).sum()
+
+
+def test_the_polish_library_computes_the_bits_of_the_default_build(tmp_path, monkeypatch):
+    """Its cheaper compiler options (POLISH_FLAGS) change the machine code, not one bit of the objective or the
+    gradient that IPOPT follows (no fast math, no contraction: the same operations in the same order)."""
+    monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(tmp_path))
+    scenario = from_dict({"preset": "paper", "trajectory": {"duration": 0.3}})
+    simulator = Simulator.from_scenario(scenario)
+    indices = [INDEX[name] for name in scenario.uncertain]
+    function = selected_outputs(simulator, scenario.robot, indices)
+    assert POLISH_FLAGS != CFLAGS
+    builds = [compile_function(function, with_jacobian=True, flags=flags) for flags in (POLISH_FLAGS, CFLAGS)]
+    assert all(isinstance(build, ca.Function) and build.is_a("External") for build in builds)  # compiled, not the VM
+    box = alpha_cut_box(fuzzy_parameters(scenario), 0.0)
+    rng = np.random.default_rng(5)
+    for _ in range(4):
+        x = box[:, 0] + rng.random(len(indices)) * (box[:, 1] - box[:, 0])
+        selection = rng.normal(size=function.size_in(1))
+        values = [np.asarray(build(x, selection)) for build in builds]
+        jacobians = [np.asarray(build.jacobian()(x, selection, value)[0]) for build, value in zip(builds, values)]
+        assert np.isfinite(values[0]).all() and np.abs(jacobians[0]).max() > 0
+        np.testing.assert_array_equal(values[0].view(np.uint64), values[1].view(np.uint64))
+        np.testing.assert_array_equal(jacobians[0].view(np.uint64), jacobians[1].view(np.uint64))

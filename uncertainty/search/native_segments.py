@@ -68,10 +68,25 @@ _INT = ctypes.c_longlong
 _POINTER = ctypes.c_void_p
 
 
+#: The library's name in the cache.
+NAME = "segment_open"
+
+
+def built():
+    """Whether the cache holds the library (or no compiler could build it: nothing to build)."""
+    cc = lanes.compiler()
+    return cc is None or lanes._library_path(NAME, SOURCE, lanes.PORTABLE_FLAGS, lanes.PORTABLE_LIBRARIES, cc).exists()
+
+
+def prebuild():
+    """Build the library into the cache (the compiler alone: several builds can run side by side in threads)."""
+    lanes._compile(NAME, SOURCE, lanes.PORTABLE_FLAGS, lanes.PORTABLE_LIBRARIES, None)
+
+
 @functools.lru_cache(maxsize=1)
 def _function():
     """The compiled ``segment_open``, or None when it cannot be built."""
-    library, _ = lanes._compile("segment_open", SOURCE, lanes.PORTABLE_FLAGS, lanes.PORTABLE_LIBRARIES, None)
+    library, _ = lanes._compile(NAME, SOURCE, lanes.PORTABLE_FLAGS, lanes.PORTABLE_LIBRARIES, None)
     if library is None:
         return None
     function = ctypes.CDLL(str(library)).segment_open

@@ -17,6 +17,11 @@ import numpy as np
 from generated import fivebar
 from uncertainty.simulation.compiled import compile_function
 
+#: The compiler's options for the polish's library (specialised to the scenario, so every scenario that
+#: polishes compiles one): -Og compiles the paper preset's in 3.3 s instead of -O2's 4.6 s, the
+#: pick-and-place example's in 4.2 s instead of 6.9 s, with the same bits (no fast math, no contraction);
+#: an evaluation of the objective and its gradient took 1.0 to 1.13 times as long.
+POLISH_FLAGS = ("-Og", "-fPIC", "-shared")
 #: Rows of the roll-out outputs that the polish can select.
 OUTPUT_ROWS = {"e1": 0, "e2": 1, "xp": 2, "yp": 3}
 IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
@@ -65,7 +70,8 @@ class BoundPolisher:
         self.base_plant = np.asarray(base_plant, dtype=float)
         self.n_instants = simulator.settings.n_steps + 1
         n_selected = len(OUTPUT_ROWS) * self.n_instants
-        picked = compile_function(selected_outputs(simulator, self.base_plant, self.indices), with_jacobian=True)
+        picked = compile_function(selected_outputs(simulator, self.base_plant, self.indices), with_jacobian=True,
+                                  flags=POLISH_FLAGS)
         # IPOPT works in the unit box u in [0, 1]^n (x = lower + u * width) on the
         # objective divided by the output's envelope width: unscaled, an objective
         # of 1e-3 rad under IPOPT's first barrier term (mu = 0.1) stays at the

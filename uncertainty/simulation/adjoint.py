@@ -14,7 +14,7 @@ not depend on their number: with the states x_0..x_k of a plain roll-out,
 gives g = d(w^T y_k)/dp for a few weight vectors w at once (at most ``N_SEEDS``).  Both
 vector-Jacobian products are SX functions of ``generated.fivebar`` (reverse
 mode of the very RK4 step the roll-outs run), printed as lane kernels
-(``uncertainty.simulation.lanes.lane_kernel``) and swept back by ``adjoint_driver.c``.
+(``uncertainty.simulation.lane_source.lane_kernel``) and swept back by ``adjoint_driver.c``.
 The gradients equal the forward sensitivities' up to rounding (the same
 derivative of the same discrete map, summed in another order).
 """
@@ -28,7 +28,7 @@ import numpy as np
 
 from generated import fivebar
 from uncertainty.model import validity
-from uncertainty.simulation import lanes
+from uncertainty.simulation import lane_source, lanes
 from uncertainty.simulation.sensitivity import DIRECTIONS_PER_PASS
 
 #: Weight vectors (seeds) per run: e1 and e2, whose Jacobian the steps towards e = 0 and the
@@ -70,7 +70,7 @@ def adjoint_functions(n_seeds=N_SEEDS, variant="general"):
         ``(x, r, p_plant, p_model, s, w) -> (lam, g)``, with lam = (dy/dx)^T w
         and g = (dy/dp)^T w; lam and w are 6 x n_seeds, g n_parameters x n_seeds.
     """
-    x, r3, r, p, p_model, s, dt, _ = lanes.kernel_symbols(0)
+    x, r3, r, p, p_model, s, dt, _ = lane_source.kernel_symbols(0)
     lam, w = ca.SX.sym("lam", 6, n_seeds), ca.SX.sym("w", 6, n_seeds)
     both = ca.vertcat(x, p)
     back = ca.jtimes(fivebar.RK4_STEPS[variant](x, r3, p, p_model, s, dt), both, lam, True)
@@ -85,17 +85,17 @@ def adjoint_functions(n_seeds=N_SEEDS, variant="general"):
 def kernel_source(n_seeds=N_SEEDS, variant="general"):
     """The whole C file of the adjoint sweep: header, both kernels, driver."""
     step, output = adjoint_functions(n_seeds, variant)
-    kernels = [lanes.lane_kernel(step, "lanes_step_adjoint", (True, False, True, False, False, False, True)),
-               lanes.lane_kernel(output, "lanes_output_adjoint", (True, False, True, False, False, True))]
-    return lanes.library_source(kernels, f"{step.name()}, {output.name()}", DRIVER.read_text(),
+    kernels = [lane_source.lane_kernel(step, "lanes_step_adjoint", (True, False, True, False, False, False, True)),
+               lane_source.lane_kernel(output, "lanes_output_adjoint", (True, False, True, False, False, True))]
+    return lane_source.library_source(kernels, f"{step.name()}, {output.name()}", DRIVER.read_text(),
                                 {"nx": 6, "nx0": 6, "ny": 6, "ny1": 6}, f"#define NS {int(n_seeds)}\n")
 
 
 @functools.lru_cache(maxsize=8)
 def adjoint_source(n_seeds=N_SEEDS, variant="general"):
-    """Library name and C of the adjoint sweep, generated once (``uncertainty.simulation.lanes.stored_source``)."""
-    name = f"lanes_adjoint{lanes.variant_suffix(variant)}_{int(n_seeds)}"
-    return name, lanes.stored_source(name, lambda: kernel_source(n_seeds, variant))
+    """Library name and C of the adjoint sweep, generated once (``lane_source.stored_source``)."""
+    name = f"lanes_adjoint{lane_source.variant_suffix(variant)}_{int(n_seeds)}"
+    return name, lane_source.stored_source(name, lambda: kernel_source(n_seeds, variant))
 
 
 class AdjointKernel:

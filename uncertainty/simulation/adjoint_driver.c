@@ -1,4 +1,4 @@
-/* Driver of the lane-vectorised adjoint sweep (appended by uncertainty/adjoint.py to the generated kernels).
+/* Driver of the lane-vectorised adjoint sweep (appended by uncertainty/simulation/adjoint.py to the generated kernels).
  *
  * Expects, defined above it: W (lanes), NP (parameters), NS (seeds per run), and the kernels
  *   lanes_step_adjoint(x, r3, p, p_model, s, dt, lam, lam_prev, g)
@@ -9,6 +9,11 @@
  * x, p, lam, w and results, and plain arrays for the inputs shared by all lanes.  Matrices are
  * column-major (entry (i, c) of lam at i + 6 c, of g at i + NP c).
  */
+
+/* The kernels are compiled at the command line's level (-O1); this small loop nest at -O3, which
+ * unrolls its loops over the lanes and seeds (measured: the sweep of the payload variant took 5 % longer
+ * with it at -O1 or -O2, the same bits). */
+#pragma GCC optimize ("O3")
 
 #define LANES_ALIGNED __attribute__((aligned(64)))
 

@@ -27,6 +27,9 @@ import casadi as ca
 import numpy as np
 
 CFLAGS = ("-O2", "-fPIC", "-shared")
+#: Options of CasADi's code generator: no comments (CasADi prints every index list of an MX function's
+#: operations in them, megabytes for a long roll-out that the compiler reads for nothing).
+CODEGEN_OPTIONS = {"with_header": False, "verbose": False}
 
 
 def cache_directory():
@@ -71,6 +74,17 @@ def remove_quietly(path):
         os.unlink(path)
 
 
+def write_whole(path, text, directory):
+    """Write a small text file so that no reader ever sees part of it (private file, then rename)."""
+    handle, partial = tempfile.mkstemp(prefix=f".{path.name}_", dir=directory)
+    try:
+        with os.fdopen(handle, "w") as stream:
+            stream.write(text)
+        os.replace(partial, path)
+    finally:
+        remove_quietly(partial)
+
+
 def compiler():
     """The C compiler used: ``$CC`` or the first of gcc, cc, clang on the PATH (None if none)."""
     for candidate in (os.environ.get("CC"), "gcc", "cc", "clang"):
@@ -79,7 +93,7 @@ def compiler():
     return None
 
 
-def build_library(function, name=None, with_jacobian=False):
+def build_library(function, name=None, with_jacobian=False, flags=CFLAGS):
     """Write a CasADi function's C code and build it into the cache.
 
     Parameters
@@ -90,6 +104,8 @@ def build_library(function, name=None, with_jacobian=False):
     with_jacobian : bool
         Also compile its Jacobian as ``jac_<name>``, which ``casadi.external``
         then uses for derivatives.
+    flags : tuple of str
+        The compiler's options (default `CFLAGS`).
 
     Returns
     -------
@@ -97,17 +113,18 @@ def build_library(function, name=None, with_jacobian=False):
         The shared library, or None (with a warning) when no C compiler is
         available or compilation fails.
     """
-    library, job = library_build(function, name, with_jacobian)
+    library, job = library_build(function, name, with_jacobian, flags)
     if library is None or job is None:
         return library
     return library if job() else None
 
 
-def library_build(function, name=None, with_jacobian=False):
+def library_build(function, name=None, with_jacobian=False, flags=CFLAGS):
     """The cached library of a CasADi function, and what builds it if it is not there yet.
 
     The C is generated here (CasADi, in the calling thread); the returned job
     only runs the compiler, so that several can run side by side in threads.
+    Parameters as for `build_library`.
 
     Returns
     -------
@@ -126,15 +143,15 @@ def library_build(function, name=None, with_jacobian=False):
         function = ca.Function(name, inputs, function(inputs), function.name_in(), function.name_out())
     # The key is a hash of the function's serialisation (deterministic, and several times
     # cheaper than printing the C of a long roll-out, which is only done to build).
-    fingerprint = function.serialize() + ("+jacobian" if with_jacobian else "")
-    key = hashlib.sha256((fingerprint + " ".join((cc,) + CFLAGS) + ca.__version__).encode()).hexdigest()[:20]
+    fingerprint = function.serialize() + ("+jacobian" if with_jacobian else "") + repr(sorted(CODEGEN_OPTIONS.items()))
+    key = hashlib.sha256((fingerprint + " ".join((cc, *flags)) + ca.__version__).encode()).hexdigest()[:20]
     directory = cache_directory()
     library = directory / f"{name}_{key}.so"
     if library.exists():
         return library, None
     tmp = tempfile.mkdtemp()
     source = pathlib.Path(tmp) / f"{name}.c"
-    generator = ca.CodeGenerator(source.name, {"with_header": False})
+    generator = ca.CodeGenerator(source.name, CODEGEN_OPTIONS)
     generator.add(function)
     if with_jacobian:
         generator.add(function.jacobian())  # named jac_<name>: casadi.external finds it
@@ -150,7 +167,7 @@ def library_build(function, name=None, with_jacobian=False):
                 handle, partial = tempfile.mkstemp(prefix=f".{name}_", suffix=".so", dir=directory)
                 os.close(handle)
                 try:
-                    result = subprocess.run([cc, *CFLAGS, str(source), "-o", partial, "-lm"],
+                    result = subprocess.run([cc, *flags, str(source), "-o", partial, "-lm"],
                                             capture_output=True, text=True)
                     if result.returncode != 0:
                         warnings.warn(f"compiling {name} failed; running CasADi's virtual machine:\n"
@@ -166,13 +183,14 @@ def library_build(function, name=None, with_jacobian=False):
     return library, build
 
 
-def compile_function(function, name=None, with_jacobian=False):
+def compile_function(function, name=None, with_jacobian=False, flags=CFLAGS):
     """Return a natively compiled equivalent of a CasADi function (``casadi.external``).
 
     Falls back to ``function`` itself, with a warning, when it cannot be compiled.
+    Parameters as for `build_library`.
     """
     name = name or function.name()
-    library = build_library(function, name, with_jacobian)
+    library = build_library(function, name, with_jacobian, flags)
     if library is None:
         return function
     return ca.external(name, str(library))

@@ -1,8 +1,8 @@
-/* Driver of the lane-vectorised roll-out (appended by uncertainty/lanes.py to the generated kernels).
+/* Driver of the lane-vectorised roll-out (appended by uncertainty/simulation/lane_source.py to the generated kernels).
  *
  * Expects, defined above it: W (lanes), NP (parameters), NX (state: x, then any sensitivities),
  * NX0 (entries of NX taken from x0; the rest start at 0), NY (outputs), NY1 (outputs written to
- * out_y1; the others go to out_y2), and the kernels
+ * out_y1; the others go to out_y2), ND (directions of the sensitivities, at least 1), and the kernels
  *   lanes_step(state, r3, p, p_model, s, dt, directions, state_next)
  *   lanes_output(state, r, p, p_model, s, directions, y)
  * which read and write lane-major arrays (entry j of lane l at [j * W + l]) for the lane-varying
@@ -15,23 +15,30 @@
  *
  * r is the 6 x (2 n_steps + 1) reference, column-major (RK4 stage columns t_0, t_0 + dt/2, t_1, ...):
  * step k reads its three stage columns, 18 contiguous numbers from column 2k.  plants is
- * (n_rows, NP) row-major; out_states (may be NULL), out_y1 and out_y2 (NULL when NY == NY1) are
- * row-major (n_rows, width, n_steps + 1) with width NX0, NY1 and NY - NY1: each output's time
- * series is contiguous, as the analysis reads it.
+ * (n_rows, NP) row-major; out_states (may be NULL), out_y1 (may be NULL) and out_y2 (NULL when
+ * NY == NY1) are row-major (n_rows, width, n_steps + 1) with width NX0, NY1 and
+ * (NY - NY1) / ND * n_columns: each output's time series is contiguous, as the analysis reads it.
+ * The kernel's ND directions are columns first_column.. of the caller's n_columns: output j of
+ * out_y2's (NY - NY1) / ND goes to its rows j * n_columns + first_column + (0..ND-1), so that
+ * kernels of a few directions each fill one array of all of them.
  * Returns 0, or 1 for invalid arguments.
  */
 int fivebar_lanes_rollout(long long n_steps, long long n_valid, const long long *rows,
                           const double *x0, const double *r, const double *plants, const double *p_model,
                           const double *s, const double *dt, const double *directions,
-                          double *out_states, double *out_y1, double *out_y2)
+                          double *out_states, double *out_y1, double *out_y2,
+                          long long n_columns, long long first_column)
 {
     double p[NP * W] LANES_ALIGNED;
     double state[2][NX * W] LANES_ALIGNED;
     double y[NY * W] LANES_ALIGNED;
     long long row[W];
     const long long n_instants = n_steps + 1;
+    const long long rows_y2 = (NY - NY1) / ND * n_columns;
 
     if (n_steps < 1 || n_valid < 1 || n_valid > W || (NY > NY1 && !out_y2))
+        return 1;
+    if (NY > NY1 && (first_column < 0 || first_column + ND > n_columns))
         return 1;
     for (int lane = 0; lane < W; ++lane)
         row[lane] = rows[lane < n_valid ? lane : n_valid - 1];
@@ -50,10 +57,13 @@ int fivebar_lanes_rollout(long long n_steps, long long n_valid, const long long 
             if (out_states)
                 for (int j = 0; j < NX0; ++j)
                     out_states[(at * NX0 + j) * n_instants + k] = x[j * W + lane];
-            for (int j = 0; j < NY1; ++j)
-                out_y1[(at * NY1 + j) * n_instants + k] = y[j * W + lane];
-            for (int j = NY1; j < NY; ++j)
-                out_y2[(at * (NY - NY1) + j - NY1) * n_instants + k] = y[j * W + lane];
+            if (out_y1)
+                for (int j = 0; j < NY1; ++j)
+                    out_y1[(at * NY1 + j) * n_instants + k] = y[j * W + lane];
+            for (int j = NY1; j < NY; ++j) {
+                const long long to = (j - NY1) / ND * n_columns + first_column + (j - NY1) % ND;
+                out_y2[(at * rows_y2 + to) * n_instants + k] = y[j * W + lane];
+            }
         }
         if (k == n_steps)
             break;

@@ -7,15 +7,16 @@ are the lane-vectorised kernels of ``uncertainty.simulation.lanes``;
 ``sensitivity_function`` keeps the scalar compiled roll-out for comparisons.
 
 A kernel carries a fixed number of directions, and its C grows (and gcc's time
-with it, faster than linearly) with that number: 4 directions compile in about
-half a minute, 22 in about five.  So at most ``DIRECTIONS_PER_PASS`` directions
-go through one kernel; more parameters run in passes, each pass with the
-next columns of the direction matrix (an input of the kernel, not compiled
-into it): full passes of ``DIRECTIONS_PER_PASS`` and, for the remainder, one
-pass of a kernel of that many directions (``pass_widths``).  Each pass repeats
-the roll-out itself (about a fifth of a full pass's cost), and the kernels
-compiled never carry more than ``DIRECTIONS_PER_PASS`` directions, whatever
-the number of parameters.
+with it, faster than linearly) with that number.  So at most
+``DIRECTIONS_PER_PASS`` directions go through one pass; more parameters run in
+passes, each pass with the next columns of the direction matrix (an input of
+the kernel, not compiled into it): full passes of ``DIRECTIONS_PER_PASS`` and,
+for the remainder, one pass of that many directions (``pass_widths``).  Each
+pass repeats the roll-out itself (about a fifth of a full pass's cost), and the
+kernels compiled never carry more than ``DIRECTIONS_PER_PASS`` directions,
+whatever the number of parameters; the general variant's passes run kernels of
+at most two, one after the other (``uncertainty.simulation.lane_source.KERNEL_DIRECTIONS``),
+with the same numbers.
 """
 
 from functools import lru_cache
