@@ -41,6 +41,7 @@ from uncertainty.model import validity
 from uncertainty.model.fuzzy import alpha_cut_box
 from uncertainty.model.parameters import INDEX
 from uncertainty.model.scenario import ScenarioError
+from uncertainty.model.settings import POLISH_BUDGET
 from uncertainty.progress import Progress
 from uncertainty.report.result import FuzzyResult
 from uncertainty.search import de
@@ -253,7 +254,7 @@ def _certify_and_polish(analysis, boxes, levels, budget, progress, timer, known=
             "certify_tolerance": CERTIFY_TOLERANCE, **hops, **faces}
 
 
-def analyze(scenario, progress=None, polish_budget=20, stages=STAGES):
+def analyze(scenario, progress=None, polish_budget=POLISH_BUDGET, stages=STAGES):
     """Fuzzy response of a scenario: bounds of every output at every alpha-level and instant.
 
     Parameters

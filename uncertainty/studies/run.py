@@ -29,7 +29,6 @@ from uncertainty.studies import cases as study_cases
 from uncertainty.studies import description as descriptions
 from uncertainty.studies.progress import CaseEvent, StudyProgress
 
-DEFAULT_POLISH_BUDGET = POLISH_BUDGET
 #: Simulation threads of each case's analysis on an executor: its workers already occupy the cores.
 EXECUTOR_THREADS = 1
 
@@ -138,7 +137,7 @@ def _positive_int(name, value, minimum):
     return value
 
 
-def study(study, executor=None, *, directory=None, polish_budget=DEFAULT_POLISH_BUDGET, threads_per_case=None,
+def study(study, executor=None, *, directory=None, polish_budget=POLISH_BUDGET, threads_per_case=None,
           case_figures=True, magnification=None, progress=None):
     """Run the analysis of every case of a study and stack the bounds in one labelled dataset.
 
