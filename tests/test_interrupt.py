@@ -3,7 +3,9 @@
 The command runs in a session of its own and gets SIGINT as a terminal sends
 it, to its whole process group (compilers and worker threads included), at
 0.3 s (Python and numpy loading), 1 s (the scenario read, the analysis'
-modules loading) and 5 s (the analysis running).
+modules loading) and 5 s (the analysis running).  A Ctrl-C that a library
+swallowed (CasADi's SWIG layer catches a ``KeyboardInterrupt`` raised in its
+callbacks into Python) still stops the run: ``uncertainty.interrupts``.
 """
 
 import os
@@ -33,3 +35,37 @@ def test_ctrl_c_is_one_line_and_exit_130_with_nothing_written(tmp_path, after_s)
     assert stdout == ""
     assert not out.exists()
     assert sorted(path.name for path in tmp_path.iterdir()) == [], "a staging directory was left behind"
+
+
+def _swallowed_ctrl_c():
+    """SIGINT to this process, its ``KeyboardInterrupt`` caught as CasADi's SWIG layer does (a failed overload)."""
+    try:
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(1.0)  # the handler runs here
+    except KeyboardInterrupt:
+        return
+    raise AssertionError("SIGINT did not raise KeyboardInterrupt")
+
+
+def test_a_ctrl_c_a_library_swallowed_stops_the_run_at_the_next_report_and_writes_nothing(tmp_path):
+    from uncertainty import interrupts
+    from uncertainty.progress import Progress
+    from uncertainty.report.output import StagedOutput
+
+    previous = signal.getsignal(signal.SIGINT)
+    try:
+        interrupts.install()
+        interrupts.checkpoint()  # nothing received yet: no effect
+        Progress(False)("stage", 0, 1)
+        output = StagedOutput(tmp_path / "out", overwrite=False)
+        with pytest.raises(KeyboardInterrupt):
+            with output as staging:
+                _swallowed_ctrl_c()
+                (staging / "file").write_text("x")
+        assert sorted(tmp_path.iterdir()) == [], "the run was committed or its staging left behind"
+        with pytest.raises(KeyboardInterrupt):
+            Progress(False)("stage", 0, 1)  # a report, even one not shown, is a checkpoint
+        interrupts.install()  # a new command starts unlatched
+        Progress(False)("stage", 0, 1)
+    finally:
+        signal.signal(signal.SIGINT, previous)

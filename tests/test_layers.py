@@ -19,7 +19,8 @@ def test_the_layers_contract_names_every_subpackage_in_the_order_of_the_flow():
     contracts = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]["contracts"]
     inner = [c for c in contracts if c.get("containers") == ["uncertainty"]]
     assert len(inner) == 1 and inner[0]["type"] == "layers"
-    assert inner[0]["layers"] == ["cli", "studies", "search", "report", "simulation", "model", "progress"]
+    assert inner[0]["layers"] == ["cli", "studies", "search", "report", "simulation", "model", "progress",
+                                 "interrupts"]
     subpackages = {path.parent.name for path in (ROOT / "uncertainty").glob("*/__init__.py")}
     modules = {path.stem for path in (ROOT / "uncertainty").glob("*.py")} - {"__init__"}
     assert subpackages | modules == set(inner[0]["layers"]), "a subpackage or module outside the layers"

@@ -3,6 +3,8 @@
 import sys
 import time
 
+from uncertainty import interrupts
+
 
 class LineReport:
     """A report on a stream that may leave its last line open; ``close`` (or leaving a ``with``) ends it.
@@ -54,6 +56,7 @@ class Progress(LineReport):
         self._last = None
 
     def __call__(self, stage, done, total):
+        interrupts.checkpoint()  # every report, shown or not, is where a Ctrl-C lost in a library is found
         if not self.enabled:
             return
         width = 30

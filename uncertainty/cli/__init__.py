@@ -2,7 +2,8 @@
 
 ``main`` is the console script's entry point.  It imports the commands itself,
 so that a Ctrl-C at any moment, while the modules load too, is one line on
-stderr and exit code 130; each command imports its numeric machinery only when
+stderr and exit code 130 (``uncertainty.interrupts`` finds the ones a library
+swallows); each command imports its numeric machinery only when
 it runs, so that ``--version``, ``--help`` and a refused input answer at once.
 
 May import every other layer of ``uncertainty``; nothing imports it.
@@ -26,7 +27,10 @@ def main(argv=None):
     -------
     int
     """
+    from uncertainty import interrupts
+
     try:
+        interrupts.install()
         from uncertainty.cli import parser
 
         return parser.main(argv)

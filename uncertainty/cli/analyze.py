@@ -6,6 +6,7 @@ The analysis and the figures are imported when the command runs, so that
 
 import argparse
 
+from uncertainty import interrupts
 from uncertainty.cli.arguments import add_run_arguments, non_negative_int, select_scenario
 from uncertainty.model.settings import POLISH_BUDGET
 from uncertainty.report.magnification import DEFAULT_MAGNIFICATION, check_magnification
@@ -64,6 +65,7 @@ def run(args):
     check_magnification(args.magnification)
     output = StagedOutput(args.out, args.overwrite, inputs=[args.scenario])
     from uncertainty.search.analysis import analyze  # after every refusal: it loads CasADi, SciPy, matplotlib
+    interrupts.checkpoint()  # a Ctrl-C while CasADi built its expressions may have been swallowed
     with Progress(False if args.quiet or args.no_progress else None) as progress, output as staging:
         result = analyze(scenario, progress=progress, polish_budget=args.polish_budget)
         with output.writing():

@@ -14,6 +14,7 @@ import argparse
 import json
 import sys
 
+from uncertainty import interrupts
 from uncertainty.cli import analyze as analysis_cli
 from uncertainty.cli import study as study_cli
 from uncertainty.cli.arguments import add_run_arguments, select_scenario
@@ -44,6 +45,7 @@ def simulate(args):
     plant = with_values(scenario.robot, overrides, "plant parameter")
     output = StagedOutput(args.out, args.overwrite, inputs=[args.scenario])
     from uncertainty.simulation.simulate import Simulator  # after every refusal: it loads CasADi
+    interrupts.checkpoint()  # a Ctrl-C while CasADi built its expressions may have been swallowed
     with output as staging:
         result = Simulator.from_scenario(scenario).run(plant)
         summary = {"max_abs_e1": float(abs(result.e[:, 0]).max()), "max_abs_e2": float(abs(result.e[:, 1]).max()),

@@ -15,6 +15,7 @@ import signal
 import sys
 import time
 
+from uncertainty import interrupts
 from uncertainty.cli.arguments import non_negative_int
 from uncertainty.model.settings import POLISH_BUDGET
 from uncertainty.report.magnification import DEFAULT_MAGNIFICATION, check_magnification
@@ -188,6 +189,7 @@ def run(args):
     check_magnification(args.magnification)
     CaseStore(args.out)  # checked before any worker starts; nothing is written yet
     from uncertainty.studies.run import CaseFailed, study  # after every refusal: it loads the analysis
+    interrupts.checkpoint()  # a Ctrl-C while CasADi built its expressions may have been swallowed
     counting = _Counting(None if args.quiet or args.no_progress else StudyProgress())
     with executor_of(args) as (executor, threads):
         try:

@@ -13,6 +13,7 @@ import shutil
 import signal
 import threading
 
+from uncertainty import interrupts
 from uncertainty.report.files import staging_name
 
 #: Files by which a directory is recognised as the result of an earlier run
@@ -165,6 +166,12 @@ class StagedOutput:
                 self._discard()
             return False
         try:
+            interrupts.checkpoint()
+        except KeyboardInterrupt:  # one that a library swallowed during the run: nothing is written
+            with interrupts_deferred():
+                self._discard()
+            raise
+        try:
             with interrupts_deferred():
                 self._commit()
         except OutputError:
@@ -178,6 +185,7 @@ class StagedOutput:
     @contextlib.contextmanager
     def writing(self):
         """A block that writes into the staging directory: its ``OSError`` becomes an ``OutputError``."""
+        interrupts.checkpoint()
         try:
             yield
         except OSError as error:

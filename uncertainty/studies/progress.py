@@ -3,6 +3,7 @@
 import dataclasses
 import time
 
+from uncertainty import interrupts
 from uncertainty.progress import LineReport
 
 
@@ -81,6 +82,7 @@ class StudyProgress(LineReport):
         self.start = time.perf_counter()
 
     def __call__(self, event):
+        interrupts.checkpoint()
         if self.terminal:
             width = 30
             filled = int(width * event.done / max(event.total, 1))
