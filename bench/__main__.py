@@ -7,7 +7,7 @@ from bench import machine_header
 
 #: Benchmark modules, each with ``run() -> bench.Table``; add new ones here.
 MODULES = ("bench.simulation", "bench.fuzzy_methods", "bench.ablations", "bench.many_parameters", "bench.tasks",
-           "bench.studies", "bench.compile", "bench.cli")
+           "bench.studies", "bench.compile", "bench.cli", "bench.integration")
 
 
 def main(argv=None):
@@ -30,9 +30,10 @@ def main(argv=None):
         raise SystemExit(f"unknown benchmark {', '.join(unknown)}; known: {', '.join(known)}")
     print(machine_header(), flush=True)
     for name in names:
-        table = importlib.import_module(known[name]).run()
-        print()
-        print(table.render(), flush=True)
+        tables = importlib.import_module(known[name]).run()
+        for table in tables if isinstance(tables, (list, tuple)) else [tables]:
+            print()
+            print(table.render(), flush=True)
     return 0
 
 

@@ -15,6 +15,7 @@ joint error e = qd - qa.  Reference r = (qd1, qd2, dqd1, dqd2, ddqd1, ddqd2).
 Settings s = (k_p, k_d, k_i, feedforward, eps).
 """
 
+import hashlib
 from types import MappingProxyType
 
 import casadi as ca
@@ -288,40 +289,53 @@ def _check_variant(variant):
         raise ValueError(f"variant must be one of {', '.join(map(repr, VARIANTS))}, got {variant!r}")
 
 
-def rk4_rollout(n_steps, variant="general"):
-    """Fixed-step RK4 roll-out of the closed loop over ``n_steps`` steps.
+def rk4_rollout(n_steps, variant="general", substeps=None):
+    """Fixed-step RK4 roll-out of the closed loop over ``n_steps`` output intervals.
 
     Parameters
     ----------
     n_steps : int
-        Number of RK4 steps; the roll-out reports ``n_steps + 1`` instants.
+        Number of output intervals; the roll-out reports ``n_steps + 1`` instants.
     variant : str
         A key of ``VARIANTS``: "friction" (``friction_only_derivative``) and
         "payload" (``payload_derivative``) are valid only for plants that equal
         the model but for the variant's parameters (the other plant entries are
         not read); "general" takes any plant.
+    substeps : sequence of int, optional
+        RK4 steps of dt / substeps[k] in output interval k (default: one step of dt each).
 
     Returns
     -------
     casadi.Function
-        ``(x0[6], r[6 x (2 n + 1)], p_plant, p_model, s, dt) -> (x[6 x (n + 1)], y[6 x (n + 1)])``
-        with r the reference at t_0, t_0 + dt/2, t_1, ..., t_n (the RK4 stage
-        times) and y = (e1, e2, xp, yp, tau1, tau2) at every instant.
+        ``(x0[6], r[6 x (2 F + 1)], p_plant, p_model, s, dt) -> (x[6 x (n + 1)], y[6 x (n + 1)])``
+        with F = sum(substeps) the number of steps, r the reference at their stage
+        times (t_0, t_0 + h_0/2, t_0 + h_0, ...) and y = (e1, e2, xp, yp, tau1,
+        tau2) at every output instant.
     """
     if int(n_steps) != n_steps or n_steps < 1:
         raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
     _check_variant(variant)
     n_steps = int(n_steps)
+    substeps = (1,) * n_steps if substeps is None else tuple(int(n) for n in substeps)
+    if len(substeps) != n_steps or min(substeps) < 1:
+        raise ValueError(f"substeps must be {n_steps} whole numbers >= 1, got {substeps!r}")
+    n_fine = sum(substeps)
     x0, p_plant = ca.MX.sym("x0", 6), ca.MX.sym("p_plant", N_PARAMETERS)
     p_model, s, dt = ca.MX.sym("p_model", N_PARAMETERS), ca.MX.sym("s", 5), ca.MX.sym("dt")
-    r = ca.MX.sym("r", 6, 2 * n_steps + 1)
-    stages = ca.vertcat(r[:, 0:2 * n_steps:2], r[:, 1:2 * n_steps:2], r[:, 2:2 * n_steps + 1:2])
-    steps = RK4_STEPS[variant].mapaccum("rk4_steps", n_steps)
-    x_next = steps(x0, stages, p_plant, p_model, s, dt)
-    x_all = ca.horzcat(x0, x_next)
+    r = ca.MX.sym("r", 6, 2 * n_fine + 1)
+    stages = ca.vertcat(r[:, 0:2 * n_fine:2], r[:, 1:2 * n_fine:2], r[:, 2:2 * n_fine + 1:2])
+    steps = RK4_STEPS[variant].mapaccum("rk4_steps", n_fine)
+    one_step = all(n == 1 for n in substeps)
+    sizes = dt if one_step else dt / ca.DM([[n for n in substeps for _ in range(n)]])
+    x_fine = ca.horzcat(x0, steps(x0, stages, p_plant, p_model, s, sizes))
+    ends = [0]
+    for n in substeps:
+        ends.append(ends[-1] + n)
+    x_all = x_fine if one_step else x_fine[:, ends]
     outputs = closed_loop_outputs.map(n_steps + 1)
-    y_all = outputs(x_all, r[:, 0:2 * n_steps + 1:2], p_plant, p_model, s)
-    name = f"rk4_rollout_{'' if variant == 'general' else variant + '_'}{n_steps}"
+    y_all = outputs(x_all, r[:, 0:2 * n_steps + 1:2] if one_step else r[:, [2 * k for k in ends]], p_plant, p_model, s)
+    schedule = "" if one_step else "_s" + hashlib.sha256(repr(substeps).encode()).hexdigest()[:12]
+    name = f"rk4_rollout_{'' if variant == 'general' else variant + '_'}{n_steps}{schedule}"
     return ca.Function(name, [x0, r, p_plant, p_model, s, dt], [x_all, y_all],
                        ["x0", "r", "p_plant", "p_model", "s", "dt"], ["x", "y"])
 

@@ -557,14 +557,14 @@ def with_step(scenario, dt, duration=None):
     ----------
     scenario : uncertainty.model.scenario.Scenario
     dt : float
-        The project's RK4 step and output interval (s).
+        The project's RK4 step and output interval (s): one step per interval (``substeps = 1``).
     duration : float, optional
 
     Returns
     -------
     uncertainty.model.scenario.Scenario
     """
-    settings = {"dt": dt} if duration is None else {"dt": dt, "duration": duration}
+    settings = {"dt": dt, "substeps": 1} if duration is None else {"dt": dt, "duration": duration, "substeps": 1}
     return dataclasses.replace(scenario, simulation=dataclasses.replace(scenario.simulation, **settings))
 
 
@@ -675,12 +675,73 @@ def measure(steps=(1e-3, 5e-4, 5e-5, 2.5e-5), duration=None, names=None, out=pri
     return rows
 
 
+#: Substeps per 1-ms interval of the convergence figure.
+FIGURE_SUBSTEPS = (1, 2, 4, 8, 16, 32)
+
+
+def convergence_figure(path, names=("paper circle", "pick_and_place.toml",
+                                    "pick_and_place line, g_y -9.81, feed-forward")):
+    """Plot the error against the reference of N substeps per interval, and of ``"auto"``, for the runs ``names``.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        Where the PNG goes.
+    names : sequence of str
+        Runs of `runs`.
+
+    Returns
+    -------
+    dict
+        Per run: the errors at ``FIGURE_SUBSTEPS`` and (mean substeps, error) of "auto".
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    import uncertainty
+
+    figure, ax = plt.subplots(figsize=(6.4, 4.2))
+    measured = {}
+    for name, scenario, plant, note in runs():
+        if name not in names:
+            continue
+        reference = reference_run(scenario, plant)
+        peak = np.abs(reference.e).max()
+        errors = []
+        for n in FIGURE_SUBSTEPS:
+            fixed = dataclasses.replace(scenario, simulation=dataclasses.replace(scenario.simulation, substeps=n))
+            errors.append(np.abs(uncertainty.Simulator.from_scenario(fixed).run(plant).e - reference.e).max() / peak)
+        auto = dataclasses.replace(scenario, simulation=dataclasses.replace(scenario.simulation, substeps="auto"))
+        run = uncertainty.Simulator.from_scenario(auto).run(plant)
+        auto_point = (float(run.integration.substeps.mean()), float(np.abs(run.e - reference.e).max() / peak))
+        line, = ax.loglog(FIGURE_SUBSTEPS, errors, "o-", label=f"{name} ({note})")
+        ax.loglog(*auto_point, "*", markersize=14, color=line.get_color())
+        measured[name] = {"errors": dict(zip(FIGURE_SUBSTEPS, errors)), "auto": auto_point}
+    ax.axhline(2e-4, color="0.4", linestyle="--", linewidth=1, label="tolerance 2e-4")
+    ax.set_xlabel("RK4 substeps per 1-ms interval (star: \"auto\" at its mean)")
+    ax.set_ylabel("worst |e| error / peak |e|")
+    ax.set_title("Discretisation error against the continuous-time reference")
+    ax.legend(fontsize=7)
+    ax.grid(True, which="both", alpha=0.3)
+    figure.tight_layout()
+    figure.savefig(path, dpi=130)
+    plt.close(figure)
+    return measured
+
+
 if __name__ == "__main__":
     import argparse
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=None, help="shorten every run to this (s)")
     parser.add_argument("--run", action="append", default=None, help="only the runs of this name (repeatable)")
+    parser.add_argument("--figure", default=None, help="write the convergence figure (substeps) to this PNG instead")
     arguments = parser.parse_args()
-    print("error of the project's RK4 at each step against the reference, as a fraction of the peak |e|")
-    measure(duration=arguments.duration, names=arguments.run)
+    if arguments.figure:
+        for run_name, found in convergence_figure(arguments.figure).items():
+            print(run_name, found)
+    else:
+        print("error of the project's RK4 at each step against the reference, as a fraction of the peak |e|")
+        measure(duration=arguments.duration, names=arguments.run)

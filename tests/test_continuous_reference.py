@@ -45,7 +45,18 @@ CIRCLE_PLANT = {"v1": 105.0, "v2": 95.0, "d1": 52.5, "d2": 47.5}
 FINE_STEPS = (5e-5, 2.5e-5)
 #: The integration issue's default tolerance, 2e-4 of an output's peak width (DESIGN.md): the 1 ms step on the
 #: stiff run must miss it by more than a factor of 5 for the problem to be documented, not rounding.
-INTEGRATION_TOLERANCE = 2e-4
+INTEGRATION_TOLERANCE = 2e-4  # uncertainty.model.settings.INTEGRATION_TOLERANCE, the default of "auto"
+
+
+def with_auto_substeps(scenario):
+    """The scenario with ``[integration] substeps = "auto"`` (its default tolerance)."""
+    return dataclasses.replace(scenario, simulation=dataclasses.replace(scenario.simulation, substeps="auto"))
+
+
+def auto_error(scenario, plant, reference):
+    """``Simulator.run`` with ``substeps = "auto"`` against ``reference``: worst |e| error / peak |e|, and the run."""
+    run = uncertainty.Simulator.from_scenario(with_auto_substeps(scenario)).run(plant)
+    return np.abs(run.e - reference.e).max() / np.abs(reference.e).max(), run
 
 
 @pytest.fixture(scope="module")
@@ -152,6 +163,16 @@ def test_the_one_millisecond_step_is_far_off_on_the_stiff_run(short_circle, circ
     assert stiff[1e-3] > 100 * nominal[1e-3], (stiff, nominal)
 
 
+def test_auto_substeps_meet_the_tolerance_against_the_reference(short_circle, circle_reference):
+    # Measured (0.2 s): 4.3e-6 of the peak |e| (one step of 1 ms: 6.2e-3), with 1 to 16 steps per interval (mean 2.1).
+    scenario, plant = short_circle
+    error, run = auto_error(scenario, plant, circle_reference)
+    assert error <= INTEGRATION_TOLERANCE, error
+    assert run.integration.met and run.integration.mode == "auto"
+    assert run.integration.substeps.max() > 1  # it did refine somewhere
+    assert 0 < run.integration.largest <= INTEGRATION_TOLERANCE
+
+
 @pytest.mark.slow
 def test_bdf_agrees_with_radau(short_circle):
     scenario, plant = short_circle
@@ -175,7 +196,12 @@ def test_full_runs_of_the_integration_table(index):
     15-16-fold to 0.025 ms, its fourth order); elsewhere the 1 ms step is already accurate.
     """
     name, scenario, plant, note = runs()[index]
-    _, errors = project_errors(scenario, plant, (1e-3, *FINE_STEPS))
+    reference, errors = project_errors(scenario, plant, (1e-3, *FINE_STEPS))
+    # substeps = "auto" (the acceptance of the integration issue): within its tolerance of the peak |e|.  Measured:
+    # 1.1e-5, 7.0e-5, 7.3e-5, 4.5e-7, 3.4e-7.
+    error, run = auto_error(scenario, plant, reference)
+    assert error <= INTEGRATION_TOLERANCE, (name, note, error)
+    assert run.integration.met, (name, note, run.integration)
     assert errors[2.5e-5] < 2e-7, (name, note, errors)
     if any(plant[INDEX[k]] != scenario.robot[INDEX[k]] for k in ("d1", "d2")):
         assert errors[5e-5] / errors[2.5e-5] > 8, (name, note, errors)  # fourth order towards the reference

@@ -37,7 +37,8 @@ CASES = [{"controller.omega_r": 50.0, "controller.xi": 1.0, "robot.m_payload": 0
 NOT_QUANTITIES = {"output", "bound", "unit", "case", "case_id", "seed", "settings"}
 #: Those whose values are outputs of different units, named by the coordinate ``unit``.
 PER_OUTPUT = {"bounds", "nominal"}
-EXPECTED = {"t": "s", "alpha": "1", "wall_s": "s", "n_simulations": "1", "controller.omega_r": "rad/s",
+EXPECTED = {"t": "s", "alpha": "1", "wall_s": "s", "n_simulations": "1", "discretisation_error": "1", "substeps": "1",
+            "controller.omega_r": "rad/s",
             "controller.xi": "1", "robot.m_payload": fivebar.UNITS["m_payload"]}
 OUTPUT_UNITS = {"e1": "rad", "e2": "rad", "e_sum": "rad", "xp": "m", "yp": "m"}
 

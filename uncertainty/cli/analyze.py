@@ -55,6 +55,20 @@ def summary_table(result):
     return "\n".join(lines)
 
 
+def integration_lines(integration):
+    """How the bounds were integrated and their discretisation error per output, as text."""
+    schedule = integration["substeps"]
+    counts = [count for count, _ in schedule]
+    lines = [f"integration: RK4, {min(counts)} to {max(counts)} substeps per interval "
+             f"(mean {integration['substeps_mean']:.2f}, {integration['mode']}); discretisation error of the bounds "
+             f"(one more halving, a fraction of the peak width; tolerance {integration['tolerance']:g}, search "
+             f"{integration['search_tolerance']:g}):",
+             "  " + "   ".join(f"{name} {value:.1e}" for name, value in integration["error_estimate"].items())]
+    if not integration["met"]:
+        lines.append(f"  the tolerance is NOT met: {integration['note']}")
+    return "\n".join(lines)
+
+
 def run(args):
     """Run the analysis; the output directory gets the whole result or nothing."""
     from uncertainty.progress import Progress
@@ -74,5 +88,7 @@ def run(args):
         print("peak envelope width (upper - lower) per output and alpha-level:")
         print(summary_table(result))
         print(result.contribution_table())
+        if result.integration:
+            print(integration_lines(result.integration))
         print(f"wrote {args.out}")
     return 0

@@ -49,12 +49,13 @@ def simulate(args):
     with output as staging:
         result = Simulator.from_scenario(scenario).run(plant)
         summary = {"max_abs_e1": float(abs(result.e[:, 0]).max()), "max_abs_e2": float(abs(result.e[:, 1]).max()),
-                   "plant_overrides": overrides}
+                   "plant_overrides": overrides, "integration": result.integration.to_dict()}
         with output.writing():
             write_simulation(result, summary, scenario, staging)
     if not args.quiet:
         print(f"max |e1| = {summary['max_abs_e1']:.4e} rad, max |e2| = {summary['max_abs_e2']:.4e} rad; "
               f"wrote {args.out}")
+        print(result.integration.summary())
     return 0
 
 

@@ -163,6 +163,8 @@ class Scenario:
             "simulation": {"duration": self.simulation.duration, "dt": self.simulation.dt,
                            "coulomb_smoothing": self.simulation.coulomb_smoothing,
                            "singularity_margin": self.simulation.singularity_margin},
+            "integration": {"substeps": self.simulation.substeps,
+                            "tolerance": self.simulation.integration_tolerance},
             "fuzzy": {"alpha_levels": list(self.alpha_levels), "dispersion": dict(self.dispersion),
                       "parameters": {name: describe_fuzzy_number(number)
                                      for name, number in self.fuzzy_parameters.items()},

@@ -19,12 +19,14 @@ from uncertainty.model.fuzzy_settings import parse_fuzzy_parameters
 from uncertainty.model.inputs import ScenarioError, read_input_file
 from uncertainty.model.parameters import INDEX, PARAMETERS
 from uncertainty.model.scenario import OUTPUTS, Scenario, percent, preset
+from uncertainty.model.settings import MAX_SUBSTEPS
 from uncertainty.model.trajectories import TrajectorySettingError
 from uncertainty.model.trajectory import Circle
 
-TOP_LEVEL = ("preset", "robot", "trajectory", "controller", "friction", "fuzzy", "analysis")
+TOP_LEVEL = ("preset", "robot", "trajectory", "controller", "friction", "integration", "fuzzy", "analysis")
 CONTROLLER_KEYS = ("omega_r", "xi", "acceleration_feedforward")
 FRICTION_KEYS = ("v", "d", "coulomb_smoothing")
+INTEGRATION_KEYS = ("substeps", "tolerance")
 FUZZY_KEYS = ("alpha_levels", "dispersion", "parameters")
 ANALYSIS_KEYS = ("outputs", "seed", "population_per_variable", "generations", "stall_generations", "crossover",
                  "mutation", "polish")
@@ -122,9 +124,45 @@ def _check_robot(robot, set_by):
             raise ScenarioError(f"friction {key}: must not be negative, got {robot[INDEX[key]]!r}")
 
 
-def _simulation(trajectory_table, friction, base):
-    """The time grid (``trajectory.duration``, ``dt``, ``singularity_margin``) and ``friction.coulomb_smoothing``."""
+def _integration(table):
+    """``[integration]``: the RK4 substeps per output interval and the tolerance of ``"auto"``, as changes of
+    ``SimulationSettings`` (``_simulation`` applies them)."""
+    table = _table("integration", table, INTEGRATION_KEYS)
     changes = {}
+    if "substeps" in table:
+        value = table["substeps"]
+        if value != "auto" and (isinstance(value, bool) or not isinstance(value, int)
+                                or not 1 <= value <= MAX_SUBSTEPS):
+            raise ScenarioError(f"integration.substeps: expected \"auto\" or a whole number from 1 to "
+                                f"{MAX_SUBSTEPS}, got {type(value).__name__} {value!r}")
+        changes["substeps"] = value
+    if "tolerance" in table:
+        value = _number("integration.tolerance", table["tolerance"])
+        if not 0 < value < 1:
+            raise ScenarioError(f"integration.tolerance: must lie in (0, 1) (a fraction of each output's peak "
+                                f"width), got {value!r}")
+        changes["integration_tolerance"] = value
+    return changes
+
+
+def _check_auto_substeps(changes, base):
+    """``integration.substeps = "auto"`` needs ``friction.coulomb_smoothing > 0``; the error names the key the
+    file set (the other coming from the preset) and both keys."""
+    substeps = changes.get("substeps", base.simulation.substeps)
+    smoothing = changes.get("coulomb_smoothing", base.simulation.coulomb_smoothing)
+    if substeps != "auto" or smoothing != 0:
+        return
+    key = "friction.coulomb_smoothing" if "substeps" not in changes else "integration.substeps"
+    raise ScenarioError(f"{key}: integration.substeps = \"auto\" needs friction.coulomb_smoothing > 0 (with the "
+                        f"exact sign, coulomb_smoothing = 0, the closed loop is discontinuous and no step size "
+                        f"converges); set integration.substeps to a whole number from 1 to {MAX_SUBSTEPS} (its "
+                        f"discretisation error is then only reported) or friction.coulomb_smoothing > 0")
+
+
+def _simulation(trajectory_table, friction, integration, base):
+    """The time grid (``trajectory.duration``, ``dt``, ``singularity_margin``), ``friction.coulomb_smoothing``
+    and the changes of ``[integration]`` (``_integration``), over the base's."""
+    changes = dict(integration)
     for key in ("duration", "dt"):
         if key in trajectory_table:
             changes[key] = _number(f"trajectory.{key}", trajectory_table[key], positive=True)
@@ -136,6 +174,7 @@ def _simulation(trajectory_table, friction, base):
     if "coulomb_smoothing" in friction:
         changes["coulomb_smoothing"] = _number("friction.coulomb_smoothing", friction["coulomb_smoothing"],
                                                nonnegative=True)
+    _check_auto_substeps(changes, base)
     try:
         return replace(base.simulation, **changes)
     except ValueError as error:
@@ -247,8 +286,8 @@ def from_dict(settings, base_dir=None):
     ----------
     settings : dict
         ``preset`` (default ``"paper"``) and any of the tables ``robot``,
-        ``trajectory``, ``controller``, ``friction``, ``fuzzy`` (with
-        ``dispersion`` and ``parameters``) and ``analysis``.  A parameter given
+        ``trajectory``, ``controller``, ``friction``, ``integration``, ``fuzzy``
+        (with ``dispersion`` and ``parameters``) and ``analysis``.  A parameter given
         a fuzzy number in ``fuzzy.parameters`` takes the number's nominal (the
         midpoint of its core) as its model value unless ``robot`` or
         ``friction`` sets it (then that value must lie in the number's support).
@@ -285,7 +324,8 @@ def from_dict(settings, base_dir=None):
         trajectory_settings.kind_of(trajectory_table)
     except TrajectorySettingError as error:
         raise _trajectory_error(error) from None
-    simulation = _simulation(trajectory_table, friction, base)
+    integration = _integration(settings.get("integration", {}))
+    simulation = _simulation(trajectory_table, friction, integration, base)
     controller = _controller(settings.get("controller", {}), base)
     alpha_levels = _alpha_levels(fuzzy, base)
     dispersion = _dispersion(fuzzy, fuzzy_numbers, base)

@@ -46,6 +46,13 @@ class ControllerSettings:
         return tuple(float(g) for g in np.asarray(fivebar.pid_gains(self.omega_r, self.xi)).ravel())
 
 
+#: The most RK4 substeps per output interval (``SimulationSettings.substeps``, and what ``"auto"`` may choose).
+MAX_SUBSTEPS = 64
+#: The default of ``SimulationSettings.integration_tolerance``: the largest discretisation error of a reported
+#: bound, as a fraction of its output's peak width.
+INTEGRATION_TOLERANCE = 2e-4
+
+
 @dataclass(frozen=True)
 class SimulationSettings:
     """Time grid and numerical choices.
@@ -55,17 +62,28 @@ class SimulationSettings:
     duration : float
         Simulated time (s); a whole multiple of ``dt``.
     dt : float
-        RK4 step (s); outputs are reported at every step.
+        Output and reference interval (s): outputs are reported every ``dt``.
     coulomb_smoothing : float
         eps of sign(v) ~ tanh(v / eps) (rad/s); 0 for the exact sign.
     singularity_margin : float
         Least admissible singularity measure along the reference (a sine).
+    substeps : int or "auto"
+        RK4 steps per output interval: a whole number from 1 (one step of ``dt``,
+        the paper preset's reading and the default) to ``MAX_SUBSTEPS``, the same
+        in every interval, or ``"auto"``: chosen per interval from the measured
+        discretisation error (``uncertainty.simulation.step_control``).  Whatever
+        the choice, the discretisation error is estimated and reported.
+    integration_tolerance : float
+        With ``"auto"``, the largest discretisation error allowed, as a fraction
+        of each output's peak width (of a run's peak |e| for one run).
     """
 
     duration: float = 2.0
     dt: float = 1e-3
     coulomb_smoothing: float = 0.01
     singularity_margin: float = 0.1
+    substeps: object = 1
+    integration_tolerance: float = INTEGRATION_TOLERANCE
 
     def __post_init__(self):
         for name in ("duration", "dt"):
@@ -81,6 +99,18 @@ class SimulationSettings:
             raise ValueError(f"coulomb_smoothing must be >= 0, got {self.coulomb_smoothing!r}")
         if not (isinstance(self.singularity_margin, (int, float)) and 0 <= self.singularity_margin < 1):
             raise ValueError(f"singularity_margin must be in [0, 1), got {self.singularity_margin!r}")
+        if self.substeps != "auto" and (isinstance(self.substeps, bool) or not isinstance(self.substeps, int)
+                                        or not 1 <= self.substeps <= MAX_SUBSTEPS):
+            raise ValueError(f"integration substeps must be \"auto\" or a whole number from 1 to {MAX_SUBSTEPS}, "
+                             f"got {self.substeps!r}")
+        tolerance = self.integration_tolerance
+        if isinstance(tolerance, bool) or not isinstance(tolerance, (int, float)) or not math.isfinite(tolerance) \
+                or not 0 < tolerance < 1:
+            raise ValueError(f"integration tolerance must be a number in (0, 1), got {tolerance!r}")
+        if self.substeps == "auto" and self.coulomb_smoothing == 0:
+            raise ValueError("integration substeps = \"auto\" needs coulomb_smoothing > 0: with the exact sign the "
+                             "closed loop is discontinuous and no step size converges; set integration substeps to "
+                             "a whole number (its error is then only reported) or coulomb_smoothing > 0")
 
     @property
     def n_steps(self):
@@ -89,8 +119,12 @@ class SimulationSettings:
 
     @property
     def stage_times(self):
-        """The RK4 stage times k dt / 2, k = 0..2 n_steps, at which the reference is sampled."""
+        """The RK4 stage times k dt / 2, k = 0..2 n_steps, of one step per interval (``schedule_stage_times``)."""
         return np.arange(2 * self.n_steps + 1) * (self.dt / 2)
+
+    def fixed_schedule(self):
+        """Substeps per output interval when ``substeps`` is a whole number; ``None`` for ``"auto"``."""
+        return None if self.substeps == "auto" else np.full(self.n_steps, self.substeps, dtype=np.int64)
 
     @property
     def times(self):

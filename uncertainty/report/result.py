@@ -16,7 +16,7 @@ from uncertainty.report.versions import versions
 
 ARRAYS = ("t", "bounds", "arguments", "boxes", "nominal", "xy_reference", "qd", "robot")
 #: Arrays saved when present (results of older versions lack them).
-OPTIONAL_ARRAYS = ("width_contributions",)
+OPTIONAL_ARRAYS = ("width_contributions", "substeps")
 
 
 def motion_end(trajectory):
@@ -61,6 +61,10 @@ class FuzzyResult:
     wall_s : wall time of the analysis (s).
     width_contributions : (n_outputs, n_alpha, n_instants, n_uncertain) each parameter's first-order
         contribution to the envelope's width (``uncertainty.search.contributions``), or None.
+    integration : how the runs were integrated and the bounds' discretisation error (meta.json's
+        ``integration``: ``error_estimate`` per output as a fraction of its peak width, ``tolerance``,
+        ``met``, the schedule as runs of equal ``substeps``), or None (a result from before it was kept).
+    substeps : (n_instants - 1,) RK4 steps in each output interval, or None.
     """
 
     t: np.ndarray
@@ -81,6 +85,8 @@ class FuzzyResult:
     wall_s: float
     versions: dict = field(default_factory=versions)
     width_contributions: np.ndarray = None
+    integration: dict = None
+    substeps: np.ndarray = None
 
     def bound(self, output, alpha_level):
         """(n_instants, 2) bounds of one output at one alpha-level."""
@@ -142,7 +148,8 @@ class FuzzyResult:
         return {"wall_s": self.wall_s, "n_simulations": self.n_simulations, "settings": self.settings,
                 "versions": self.versions, "seed": self.seed, "counts": self.counts,
                 "outputs": list(self.outputs), "alpha_levels": list(self.alpha_levels),
-                "uncertain": list(self.uncertain), "peak_envelope": self.peak_envelope()}
+                "uncertain": list(self.uncertain), "peak_envelope": self.peak_envelope(),
+                "integration": self.integration}
 
     def envelope_rows(self):
         """Rows (output, alpha, t, lower, upper) of ``envelope.csv``."""
@@ -191,7 +198,7 @@ class FuzzyResult:
         return cls(outputs=tuple(meta["outputs"]), alpha_levels=tuple(meta["alpha_levels"]),
                    uncertain=tuple(meta["uncertain"]), n_simulations=meta["n_simulations"], counts=meta["counts"],
                    settings=meta["settings"], seed=meta["seed"], wall_s=meta["wall_s"], versions=meta["versions"],
-                   **data)
+                   integration=meta.get("integration"), **data)
 
     def _bounds_of(self, output):
         if output not in self.outputs:

@@ -17,7 +17,7 @@ SETTING_UNITS = {
     "trajectory.points": "m", "trajectory.times": "s",
     "controller.omega_r": "rad/s", "controller.xi": DIMENSIONLESS,
     "friction.v": fivebar.UNITS["v1"], "friction.d": fivebar.UNITS["d1"], "friction.coulomb_smoothing": "rad/s",
-    "fuzzy.alpha_levels": DIMENSIONLESS,
+    "fuzzy.alpha_levels": DIMENSIONLESS, "integration.tolerance": DIMENSIONLESS,
 }
 #: Display scale and unit of an envelope width in a unit (a width of micro-radians reads better in mrad).
 DISPLAY = {"rad": (1e3, "mrad"), "m": (1e3, "mm")}

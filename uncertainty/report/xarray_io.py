@@ -23,7 +23,8 @@ from uncertainty.report.units import DIMENSIONLESS, OUTPUT_UNITS, setting_unit
 UNITS = OUTPUT_UNITS
 #: The CF ``units`` of the variables and coordinates of one unit; ``bounds`` and ``nominal`` hold
 #: outputs of different units, named per output by the coordinate ``unit`` (``PER_OUTPUT``).
-VARIABLE_UNITS = {"t": "s", "alpha": DIMENSIONLESS, "wall_s": "s", "n_simulations": DIMENSIONLESS}
+VARIABLE_UNITS = {"t": "s", "alpha": DIMENSIONLESS, "wall_s": "s", "n_simulations": DIMENSIONLESS,
+                  "discretisation_error": DIMENSIONLESS, "substeps": DIMENSIONLESS}
 PER_OUTPUT = ("bounds", "nominal")
 ENGINE = "netcdf4"
 #: Packages named in a study's provenance.
@@ -86,6 +87,7 @@ def result_dataset(result):
                         {"long_name": "outputs of the nominal plant (the robot's values)"}),
             "n_simulations": ((), np.int64(result.n_simulations), {"long_name": "trajectories simulated"}),
             "wall_s": ((), float(result.wall_s), {"long_name": "wall time of the analysis", "units": "s"}),
+            **_integration_variables(result),
         },
         coords={
             "output": ("output", outputs),
@@ -99,6 +101,22 @@ def result_dataset(result):
                "settings": _json(result.settings), "counts": _json(result.counts),
                "versions": _json(result.versions)},
     ))
+
+
+def _integration_variables(result):
+    """``discretisation_error`` (output) and ``substeps`` (interval) of a result that has them."""
+    variables = {}
+    if result.integration:
+        estimate = result.integration["error_estimate"]
+        variables["discretisation_error"] = (
+            ("output",), np.array([estimate.get(name, np.nan) for name in result.outputs], dtype=float),
+            {"long_name": "largest change of a bound under one more halving of every RK4 step, as a fraction of "
+                          "the output's peak width", "tolerance": float(result.integration["tolerance"]),
+             "met": int(bool(result.integration["met"]))})
+    if result.substeps is not None:
+        variables["substeps"] = (("interval",), np.asarray(result.substeps, dtype=np.int64),
+                                 {"long_name": "RK4 steps in each output interval [t_k, t_k+1]"})
+    return variables
 
 
 def coordinate_values(values):

@@ -26,6 +26,12 @@ the alpha-cut box of the uncertain parameters:
    (``uncertainty.search.polish``); a polished point, simulated again, replaces an
    incumbent only where it is better.
 
+Around them: with ``[integration] substeps = "auto"`` the RK4 steps of every
+output interval are chosen first (``uncertainty.search.integration_check.plan``),
+and after the search the bounds' witnesses run again with every step halved,
+which gives the reported discretisation error
+(``uncertainty.search.integration_check.witness_estimate``).
+
 Every trajectory simulated in any stage updates every bound at every instant
 of every level whose box contains it.  Bounds are values actually simulated,
 so none is narrower than an evaluated point; they are nested across
@@ -44,7 +50,7 @@ from uncertainty.model.scenario import ScenarioError
 from uncertainty.model.settings import POLISH_BUDGET
 from uncertainty.progress import Progress
 from uncertainty.report.result import FuzzyResult
-from uncertainty.search import de
+from uncertainty.search import de, integration_check
 from uncertainty.search.certify import CERTIFY_TOLERANCE, BoundCertifier
 from uncertainty.search.contributions import first_order_contributions, incumbent_gradients
 from uncertainty.search.edge_ranking import edge_hops, search_corners_and_edges
@@ -56,6 +62,7 @@ from uncertainty.search.polish import BoundPolisher
 from uncertainty.search.refine import refine
 from uncertainty.search.state import CHUNK, AnalysisState
 from uncertainty.search.zero_error import refine_zero_errors
+from uncertainty.simulation import step_control
 from uncertainty.simulation.simulate import Simulator
 
 #: The polish stops after this many polished bounds in a row that it did not improve:
@@ -302,20 +309,64 @@ def analyze(scenario, progress=None, polish_budget=POLISH_BUDGET, stages=STAGES)
                            key=keys)
     except validity.BoxError as error:
         raise ScenarioError(str(error)) from None
-    indices = [INDEX[name] for name in uncertain]
-    envelope = Envelope(boxes, len(scenario.analysis.outputs), scenario.simulation.n_steps + 1)
-    analysis = AnalysisState(scenario, simulator, envelope, indices)
-    rng = de.make_rng(scenario.analysis.seed)
-
     unknown_stages = sorted(set(stages) - set(STAGES))
     if unknown_stages:
         raise ValueError(f"stages: unknown {', '.join(map(repr, unknown_stages))}; known: {', '.join(STAGES)}")
+    indices = [INDEX[name] for name in uncertain]
     timer = StageTimer()
+    settings = scenario.simulation
+    widest = np.column_stack([boxes[:, :, 0].min(axis=0), boxes[:, :, 1].max(axis=0)])
+    nominal = np.asarray(scenario.robot, dtype=float)[indices]
+
+    def plants_of(points):
+        plants = np.tile(scenario.robot, (len(points), 1))
+        plants[:, indices] = points
+        return plants
+
+    plan = None
+    if settings.substeps == "auto":
+        with timer("integration"):
+            report("choosing the RK4 substeps", 0, 1)
+            representative = plants_of(integration_check.representative_points(widest, nominal,
+                                                                                scenario.analysis.seed))
+            substeps, plan = integration_check.plan(simulator, representative, settings.integration_tolerance)
+            simulator = simulator.with_substeps(substeps)
+        report("choosing the RK4 substeps", 1, 1)
+    envelope, analysis, counts, width_contributions = _search(
+        scenario, simulator, boxes, alpha_levels, indices, nominal, report, polish_budget, stages, timer)
+    with timer("integration"):
+        report("discretisation error of the bounds", 0, 1)
+        estimate, scales = integration_check.witness_estimate(simulator, envelope, plants_of,
+                                                              scenario.analysis.outputs, boxes)
+    report("discretisation error of the bounds", 1, 1)
+    met = max(estimate.values()) <= settings.integration_tolerance
+    integration = step_control.IntegrationReport(
+        "auto" if settings.substeps == "auto" else "fixed", simulator.substeps, settings.integration_tolerance,
+        estimate, scales, met, "" if met else integration_check.NOT_MET)
+    counts["stage_seconds"] = {name: round(value, 3) for name, value in timer.seconds.items()}
+    nominal_raw = simulator.outputs(analysis.plants(nominal[None]))[1][0]
+    return FuzzyResult(
+        t=simulator.times, outputs=tuple(scenario.analysis.outputs), alpha_levels=tuple(alpha_levels.tolist()),
+        bounds=envelope.bounds.copy(), arguments=envelope.arguments.copy(), uncertain=scenario.uncertain,
+        boxes=boxes, nominal=output_values(nominal_raw, scenario.analysis.outputs),
+        xy_reference=simulator.xy_reference, qd=simulator.reference_outputs[0:2].T,
+        robot=np.asarray(scenario.robot), n_simulations=analysis.n_simulations, counts=counts,
+        settings=scenario.to_dict(), seed=scenario.analysis.seed,
+        wall_s=time.perf_counter() - start_time, width_contributions=width_contributions,
+        integration={**integration.to_dict(), "search_tolerance": CERTIFY_TOLERANCE,
+                     "plan": plan},
+        substeps=np.asarray(simulator.substeps))
+
+
+def _search(scenario, simulator, boxes, alpha_levels, indices, nominal, report, polish_budget, stages, timer):
+    """Every stage of the search with ``simulator``'s schedule: (envelope, analysis state, counts, contributions)."""
+    envelope = Envelope(boxes, len(scenario.analysis.outputs), scenario.simulation.n_steps + 1)
+    analysis = AnalysisState(scenario, simulator, envelope, indices)
+    rng = de.make_rng(scenario.analysis.seed)
     levels = [a for a in range(len(alpha_levels)) if np.any(boxes[a][:, 1] > boxes[a][:, 0])]
     with timer("compilation"):
         warm_kernels(simulator, scenario.robot, indices, report, polish=scenario.analysis.polish and bool(levels))
     # The nominal point is the model's (robot's) value, which may lie anywhere in a number's support.
-    nominal = np.asarray(scenario.robot, dtype=float)[indices]
     lower_outputs = np.array([name != "e_sum" for name in scenario.analysis.outputs])
     with timer("seeds"):
         nominal_values, _ = analysis.simulate(nominal[None])
@@ -369,13 +420,4 @@ def analyze(scenario, progress=None, polish_budget=POLISH_BUDGET, stages=STAGES)
     counts["segment_simulations"] = segments["simulations"]
     counts["segment_intervals_at_floor"] = segments["at_floor"]
     counts.update(ranked)
-    counts["stage_seconds"] = {name: round(value, 3) for name, value in timer.seconds.items()}
-    nominal_raw = simulator.outputs(analysis.plants(nominal[None]))[1][0]
-    return FuzzyResult(
-        t=simulator.times, outputs=tuple(scenario.analysis.outputs), alpha_levels=tuple(alpha_levels.tolist()),
-        bounds=envelope.bounds.copy(), arguments=envelope.arguments.copy(), uncertain=scenario.uncertain,
-        boxes=boxes, nominal=output_values(nominal_raw, scenario.analysis.outputs),
-        xy_reference=simulator.xy_reference_stages[:, ::2].T, qd=simulator.reference[0:2, ::2].T,
-        robot=np.asarray(scenario.robot), n_simulations=analysis.n_simulations, counts=counts,
-        settings=scenario.to_dict(), seed=scenario.analysis.seed,
-        wall_s=time.perf_counter() - start_time, width_contributions=width_contributions)
+    return envelope, analysis, counts, width_contributions

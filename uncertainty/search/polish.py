@@ -45,11 +45,11 @@ def selected_outputs(simulator, base_plant, indices):
     plant = ca.MX(ca.DM(base_plant))
     for j, index in enumerate(indices):
         plant[index] = x[j]
-    _, y = fivebar.rk4_rollout(n_steps, variant)(simulator.initial_state, simulator.reference, plant,
-                                                 simulator.model_parameters, simulator.control_vector,
-                                                 simulator.settings.dt)
+    rollout = fivebar.rk4_rollout(n_steps, variant, simulator.substeps)
+    _, y = rollout(simulator.initial_state, simulator.reference, plant, simulator.model_parameters,
+                   simulator.control_vector, simulator.settings.dt)
     selection = ca.MX.sym("selection", len(OUTPUT_ROWS) * (n_steps + 1), 2)
-    name = f"polish_outputs_{'' if variant == 'general' else variant + '_'}{n_steps}_{len(indices)}"
+    name = f"polish_outputs_{rollout.name().removeprefix('rk4_rollout_')}_{len(indices)}"
     return ca.Function(name, [x, selection], [ca.mtimes(selection.T, ca.vec(y[0:len(OUTPUT_ROWS), :]))])
 
 

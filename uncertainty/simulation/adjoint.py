@@ -28,6 +28,7 @@ import numpy as np
 
 from generated import fivebar
 from uncertainty.model import validity
+from uncertainty.model.settings import MAX_SUBSTEPS
 from uncertainty.simulation import lane_source, lanes
 from uncertainty.simulation.sensitivity import DIRECTIONS_PER_PASS
 
@@ -85,10 +86,13 @@ def adjoint_functions(n_seeds=N_SEEDS, variant="general"):
 def kernel_source(n_seeds=N_SEEDS, variant="general"):
     """The whole C file of the adjoint sweep: header, both kernels, driver."""
     step, output = adjoint_functions(n_seeds, variant)
-    kernels = [lane_source.lane_kernel(step, "lanes_step_adjoint", (True, False, True, False, False, False, True)),
+    forward, _ = lane_source.rollout_functions(variant)
+    kernels = [lane_source.lane_kernel(forward, "lanes_step", (True, False, True, False, False, False, False)),
+               lane_source.lane_kernel(step, "lanes_step_adjoint", (True, False, True, False, False, False, True)),
                lane_source.lane_kernel(output, "lanes_output_adjoint", (True, False, True, False, False, True))]
     return lane_source.library_source(kernels, f"{step.name()}, {output.name()}", DRIVER.read_text(),
-                                {"nx": 6, "nx0": 6, "ny": 6, "ny1": 6}, f"#define NS {int(n_seeds)}\n")
+                                      {"nx": 6, "nx0": 6, "ny": 6, "ny1": 6},
+                                      f"#define NS {int(n_seeds)}\n#define MAX_SUBSTEPS {MAX_SUBSTEPS}\n")
 
 
 @functools.lru_cache(maxsize=8)
@@ -111,9 +115,9 @@ class AdjointKernel:
             raise RuntimeError(f"{self.library} has {self._dll.fivebar_lanes_width()} lanes, not {lanes.WIDTH}")
         self._entry = self._dll.fivebar_lanes_adjoint
         self._entry.restype = ctypes.c_int
-        self._entry.argtypes = [ctypes.c_longlong, ctypes.c_longlong] + [ctypes.c_void_p] * 10
+        self._entry.argtypes = [ctypes.c_longlong, ctypes.c_longlong] + [ctypes.c_void_p] * 11
 
-    def blocks(self, targets, states, r, plants, p_model, s, dt, seeds, out_grad):
+    def blocks(self, targets, states, r, plants, p_model, s, dt, seeds, out_grad, substeps=None):
         """Calls that sweep every run back from its target instant, one per block of `WIDTH` runs.
 
         Parameters
@@ -122,13 +126,16 @@ class AdjointKernel:
             The instant of each run's outputs (0 <= target < n_instants).
         states : ndarray (n_runs, 6, n_instants), C order
             The runs' states, each quantity's time series contiguous (as ``Simulator.outputs`` has them).
-        r : ndarray (6, 2 n + 1), Fortran order
+        r : ndarray (6, 2 F + 1), Fortran order
+            The reference at the stage times of the F = sum(substeps) RK4 steps.
         plants : ndarray (n_runs, n_parameters), C order
         p_model, s, dt : as for ``uncertainty.simulation.lanes.LaneKernel.blocks``
         seeds : ndarray (n_runs, n_seeds, 6), C order
             Per run, the output weights of each seed.
         out_grad : ndarray (n_runs, n_seeds, n_parameters), C order
             Receives d(seed^T y(t_target))/d(plant).
+        substeps : ndarray (n_instants - 1,) of int64, optional
+            RK4 steps in each output interval, at most ``MAX_SUBSTEPS`` (default one).
 
         Returns
         -------
@@ -136,9 +143,15 @@ class AdjointKernel:
             Independent calls without arguments, for ``uncertainty.simulation.lanes.run_blocks``.
         """
         n_runs, n_instants, n_parameters = len(plants), states.shape[2], fivebar.N_PARAMETERS
+        substeps = np.ones(n_instants - 1, dtype=np.int64) if substeps is None else \
+            np.ascontiguousarray(substeps, dtype=np.int64)
+        if substeps.shape != (n_instants - 1,) or (substeps.size and not 1 <= substeps.min() <= substeps.max()
+                                                    <= MAX_SUBSTEPS):
+            raise ValueError(f"{self.name}: substeps must be {n_instants - 1} whole numbers from 1 to {MAX_SUBSTEPS}")
         for name, array, shape, order, dtype in (
                 ("targets", targets, (n_runs,), "C", np.int64), ("states", states, (n_runs, 6, n_instants), "C", None),
-                ("r", r, (6, 2 * n_instants - 1), "F", None), ("plants", plants, (n_runs, n_parameters), "C", None),
+                ("r", r, (6, 2 * int(substeps.sum()) + 1), "F", None),
+                ("plants", plants, (n_runs, n_parameters), "C", None),
                 ("p_model", p_model, (n_parameters,), "F", None), ("s", s, (5,), "F", None),
                 ("dt", dt, (1,), "F", None), ("seeds", seeds, (n_runs, self.n_seeds, 6), "C", None),
                 ("out_grad", out_grad, (n_runs, self.n_seeds, n_parameters), "C", None)):
@@ -149,7 +162,7 @@ class AdjointKernel:
                 raise ValueError(f"{self.name}: {name} must be a {order}-ordered array of shape {shape}")
         if n_runs and (targets.min() < 0 or targets.max() >= n_instants):
             raise ValueError(f"{self.name}: targets must lie in [0, {n_instants - 1}]")
-        arrays = (targets, states, r, plants, p_model, s, dt, seeds, out_grad)
+        arrays = (targets, states, r, plants, p_model, s, dt, seeds, out_grad, substeps)
         return [functools.partial(self._run_block, n_instants, np.arange(i, min(i + lanes.WIDTH, n_runs)), arrays)
                 for i in range(0, n_runs, lanes.WIDTH)]
 
@@ -218,14 +231,15 @@ def instant_gradients(simulator, plants, instants, seeds, indices=None):
         rollout = lanes.rollout_kernel(variant)  # both loaded (or built) before the threads start
         sweep = adjoint_kernel(seeds.shape[1], variant)
         for block, steps in lanes.horizon_blocks(rows, instants):
-            arrays = {"r": np.asfortranarray(r[:, :2 * steps + 1]), "plants": np.ascontiguousarray(plants[block]),
+            r_block, substeps = simulator.truncated(steps)
+            arrays = {"r": r_block, "substeps": substeps, "plants": np.ascontiguousarray(plants[block]),
                       "states": np.empty((len(block), 6, steps + 1)), "y": np.empty((len(block), 6, steps + 1)),
                       "targets": np.ascontiguousarray(instants[block]), "seeds": np.ascontiguousarray(seeds[block]),
                       "grad": np.empty((len(block), seeds.shape[1], fivebar.N_PARAMETERS))}
             calls = rollout.blocks(np.arange(len(block)), x0, arrays["r"], arrays["plants"], p_model, s, dt, None,
-                                   arrays["states"], arrays["y"])
+                                   arrays["states"], arrays["y"], substeps=substeps)
             calls += sweep.blocks(arrays["targets"], arrays["states"], arrays["r"], arrays["plants"], p_model, s, dt,
-                                  arrays["seeds"], arrays["grad"])
+                                  arrays["seeds"], arrays["grad"], substeps=substeps)
             tasks.append(functools.partial(_in_order, calls))
             blocks.append((block, steps, arrays))
     lanes.run_blocks(tasks, simulator.n_threads)
@@ -288,7 +302,7 @@ def gradients_from_runs(simulator, plants, states, outputs, instants, seeds, ind
                   "seeds": np.ascontiguousarray(seeds[rows]),
                   "grad": np.empty((len(rows), seeds.shape[1], fivebar.N_PARAMETERS))}
         tasks += sweep.blocks(arrays["targets"], arrays["states"], r, arrays["plants"], p_model, s, dt,
-                              arrays["seeds"], arrays["grad"])
+                              arrays["seeds"], arrays["grad"], substeps=simulator.substeps)
         blocks.append((rows, arrays))
     lanes.run_blocks(tasks, simulator.n_threads)
     gradients = np.empty((len(plants), seeds.shape[1], len(indices)))

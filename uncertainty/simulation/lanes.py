@@ -275,7 +275,7 @@ class LaneKernel:
             raise RuntimeError(f"{self.library} has {self._dll.fivebar_lanes_width()} lanes, not {WIDTH}")
         self._entry = self._dll.fivebar_lanes_rollout
         self._entry.restype = ctypes.c_int
-        self._entry.argtypes = [_INT, _INT] + [_POINTER] * 11 + [_INT, _INT]
+        self._entry.argtypes = [_INT, _INT] + [_POINTER] * 11 + [_INT, _INT] + [_POINTER] * 3
 
     @classmethod
     def from_functions(cls, name, step, output, n_outputs_first):
@@ -283,7 +283,8 @@ class LaneKernel:
         return cls(name, kernel_source(step, output, n_outputs_first),
                    (n_outputs_first, output.nnz_out(0) - n_outputs_first), step.size_in(6)[1])
 
-    def blocks(self, rows, x0, r, plants, p_model, s, dt, directions, out_states, out_y1, out_y2=None):
+    def blocks(self, rows, x0, r, plants, p_model, s, dt, directions, out_states, out_y1, out_y2=None,
+               substeps=None, r_half=None, out_local=None):
         """Calls that run ``plants[rows]`` into ``out_*[rows]``, one per block of `WIDTH` rows.
 
         Parameters
@@ -291,8 +292,8 @@ class LaneKernel:
         rows : sequence of int
             Distinct rows of ``plants`` (and of the outputs) to run.
         x0 : ndarray (6,)
-        r : ndarray (6, 2 n + 1), Fortran order
-            Reference at the RK4 stage times; n is the number of steps.
+        r : ndarray (6, 2 F + 1), Fortran order
+            Reference at the RK4 stage times of the F = sum(substeps) steps.
         plants : ndarray (n_rows, n_parameters), C order
         p_model : ndarray (n_parameters,)
         s : ndarray (5,)
@@ -302,6 +303,12 @@ class LaneKernel:
         out_y1, out_y2 : ndarray (n_rows, k, n + 1)
             The two parts of the outputs (``out_y2`` None when there is one); each
             quantity's time series is contiguous.
+        substeps : ndarray (n,) of int64, optional
+            RK4 steps in each of the n output intervals (default: one, n from ``r``).
+        r_half, out_local : ndarray, optional
+            A probe of the local error (``lanes_driver.c``): the reference of twice
+            ``substeps`` (6, 4 F + 1), Fortran order, and (n_rows, 6, n), C order,
+            for the change of each interval's end state under one more halving.
 
         Returns
         -------
@@ -309,7 +316,8 @@ class LaneKernel:
             Independent calls without arguments, for `run_blocks`; each writes only its own rows.
         """
         n_steps, rows, arrays = checked_arrays(self.name, self.n_outputs, self.n_directions, rows, x0, r, plants,
-                                               p_model, s, dt, directions, out_states, out_y1, out_y2)
+                                               p_model, s, dt, directions, out_states, out_y1, out_y2,
+                                               substeps, r_half, out_local)
         return [functools.partial(self._run_block, n_steps, np.ascontiguousarray(rows[i:i + WIDTH]), arrays)
                 for i in range(0, len(rows), WIDTH)]
 
@@ -319,8 +327,8 @@ class LaneKernel:
         pointers[6] += 8 * fivebar.N_PARAMETERS * first_column  # directions: column-major
         if not write_y1:
             pointers[8] = None
-        status = self._entry(n_steps, len(rows), rows.ctypes.data, *pointers,
-                             self.n_directions if n_columns is None else n_columns, first_column)
+        status = self._entry(n_steps, len(rows), rows.ctypes.data, *pointers[:10],
+                             self.n_directions if n_columns is None else n_columns, first_column, *pointers[10:])
         if status != 0:
             raise RuntimeError(f"{self.name} returned {status}")
 
@@ -346,10 +354,12 @@ class DirectionParts:
         self.name = "+".join(part.name for part in self.parts)
         self.vectorised = all(part.vectorised for part in self.parts)
 
-    def blocks(self, rows, x0, r, plants, p_model, s, dt, directions, out_states, out_y1, out_y2=None):
+    def blocks(self, rows, x0, r, plants, p_model, s, dt, directions, out_states, out_y1, out_y2=None,
+               substeps=None, r_half=None, out_local=None):
         """Calls that run ``plants[rows]`` into ``out_*[rows]``, one per block: as `LaneKernel.blocks`."""
         n_steps, rows, arrays = checked_arrays(self.name, self.n_outputs, self.n_directions, rows, x0, r, plants,
-                                               p_model, s, dt, directions, out_states, out_y1, out_y2)
+                                               p_model, s, dt, directions, out_states, out_y1, out_y2,
+                                               substeps, r_half, out_local)
         return [functools.partial(self._run_block, n_steps, np.ascontiguousarray(rows[i:i + WIDTH]), arrays)
                 for i in range(0, len(rows), WIDTH)]
 
@@ -361,7 +371,7 @@ class DirectionParts:
 
 
 def checked_arrays(name, n_outputs, n_directions, rows, x0, r, plants, p_model, s, dt, directions, out_states,
-                   out_y1, out_y2):
+                   out_y1, out_y2, substeps=None, r_half=None, out_local=None):
     """The arguments of `LaneKernel.blocks`, checked: (number of steps, rows as int64, the arrays in order).
 
     Raises
@@ -369,19 +379,28 @@ def checked_arrays(name, n_outputs, n_directions, rows, x0, r, plants, p_model, 
     ValueError
         Naming the array that the driver cannot read (wrong type, order or shape), or rows out of range or repeated.
     """
-    n_steps = (r.shape[1] - 1) // 2 if np.ndim(r) == 2 else 0
+    if substeps is None:
+        n_steps = (r.shape[1] - 1) // 2 if np.ndim(r) == 2 else 0
+        substeps = np.ones(n_steps, dtype=np.int64)
+    substeps = np.ascontiguousarray(substeps, dtype=np.int64)
+    n_steps, n_fine = len(substeps), int(substeps.sum())
+    if substeps.ndim != 1 or (n_steps and substeps.min() < 1):
+        raise ValueError(f"{name}: substeps must be whole numbers >= 1, one per output interval")
     n_instants, n_rows, n_parameters = n_steps + 1, len(plants), fivebar.N_PARAMETERS
     if directions is None:
         directions = np.zeros((n_parameters, 0), order="F")
-    may_be_none = {"out_states": True, "out_y2": n_outputs[1] == 0}
+    if (r_half is None) != (out_local is None):
+        raise ValueError(f"{name}: a probe takes both r_half and out_local")
+    may_be_none = {"out_states": True, "out_y2": n_outputs[1] == 0, "r_half": True, "out_local": True}
     for label, array, shape, order in (
-            ("x0", x0, (6,), "F"), ("r", r, (6, 2 * n_steps + 1), "F"),
+            ("x0", x0, (6,), "F"), ("r", r, (6, 2 * n_fine + 1), "F"),
             ("plants", plants, (n_rows, n_parameters), "C"), ("p_model", p_model, (n_parameters,), "F"),
             ("s", s, (5,), "F"), ("dt", dt, (1,), "F"),
             ("directions", directions, (n_parameters, n_directions), "F"),
             ("out_states", out_states, (n_rows, 6, n_instants), "C"),
             ("out_y1", out_y1, (n_rows, n_outputs[0], n_instants), "C"),
-            ("out_y2", out_y2, (n_rows, n_outputs[1], n_instants), "C")):
+            ("out_y2", out_y2, (n_rows, n_outputs[1], n_instants), "C"),
+            ("r_half", r_half, (6, 4 * n_fine + 1), "F"), ("out_local", out_local, (n_rows, 6, n_steps), "C")):
         if array is None and may_be_none.get(label, False):
             continue
         good = isinstance(array, np.ndarray) and array.dtype == np.float64 and n_steps >= 1 \
@@ -395,7 +414,8 @@ def checked_arrays(name, n_outputs, n_directions, rows, x0, r, plants, p_model, 
     if len(np.unique(rows)) != len(rows):
         raise ValueError(f"{name}: rows repeat (two blocks would write one row)")
     # The partial calls hold the arrays, so they stay alive as long as the calls may run.
-    return n_steps, rows, (x0, r, plants, p_model, s, dt, directions, out_states, out_y1, out_y2)
+    return n_steps, rows, (x0, r, plants, p_model, s, dt, directions, out_states, out_y1, out_y2, substeps, r_half,
+                           out_local)
 
 
 def variant_groups(variants):

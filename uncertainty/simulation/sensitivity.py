@@ -145,14 +145,15 @@ def _run_pass(simulator, plants, variants, columns, y_all, dy_rows, horizons=Non
     for variant, rows in lanes.variant_groups(variants):
         kernel = lanes.sensitivity_kernel(width, variant)  # loaded (or built) before the threads start
         if horizons is None:
-            calls += kernel.blocks(rows, x0, r, plants, p_model, s, dt, directions, None, y_all, dy_rows)
+            calls += kernel.blocks(rows, x0, r, plants, p_model, s, dt, directions, None, y_all, dy_rows,
+                                   substeps=simulator.substeps)
             continue
         for block, steps in lanes.horizon_blocks(rows, horizons):
-            r_block = np.asfortranarray(r[:, :2 * steps + 1])
+            r_block, substeps = simulator.truncated(steps)
             y_block = np.empty((len(block), 6, steps + 1))
             dy_block = np.empty((len(block), dy_rows.shape[1], steps + 1)) if dy_rows is not None else None
             calls += kernel.blocks(np.arange(len(block)), x0, r_block, np.ascontiguousarray(plants[block]), p_model,
-                                   s, dt, directions, None, y_block, dy_block)
+                                   s, dt, directions, None, y_block, dy_block, substeps=substeps)
             copies.append((block, steps, y_block, dy_block))
     lanes.run_blocks(calls, simulator.n_threads)
     if horizons is None:
@@ -175,6 +176,6 @@ def _check_finite(simulator, plants, rows, columns, y, dy):
     n_instants = y.shape[2]
     derivatives = tuple(f"d{output}/d{fivebar.PARAMETERS[index]}" for output in fivebar.OUTPUTS for index in columns)
     arrays = ((fivebar.OUTPUTS, y),) + (((derivatives, dy),) if dy is not None else ())
-    qd = simulator.reference[0:2, :2 * n_instants - 1:2]
+    qd = simulator.reference_outputs[0:2, :n_instants]
     validity.check_finite_rows(plants, rows, simulator.times[:n_instants], simulator.model_parameters, arrays,
                                joint_angles=lambda i: qd - y[i, 0:2], margin=simulator.settings.singularity_margin)

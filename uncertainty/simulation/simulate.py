@@ -11,6 +11,7 @@ them (no NaN or infinite number, ``uncertainty.model.validity.check_finite``).
 ``generated.fivebar.rk4_rollout`` for comparisons.
 """
 
+import dataclasses
 import os
 from dataclasses import dataclass
 from functools import lru_cache
@@ -20,9 +21,9 @@ import numpy as np
 from generated import fivebar
 from uncertainty.model import validity
 from uncertainty.model.parameters import PARAMETERS, as_parameter_vector
-from uncertainty.model.settings import ControllerSettings, SimulationSettings
+from uncertainty.model.settings import MAX_SUBSTEPS, ControllerSettings, SimulationSettings
 from uncertainty.model.trajectory import sample_reference
-from uncertainty.simulation import lanes
+from uncertainty.simulation import lanes, step_control
 from uncertainty.simulation.compiled import NativeFunction
 
 
@@ -35,7 +36,9 @@ class SimulationResult:
     t : (n,) time (s); qa, dqa : (n, 2) active joints (rad, rad/s);
     qd, dqd : (n, 2) their references; e : (n, 2) e = qd - qa (rad);
     tau : (n, 2) active torques (N m); xy : (n, 2) end effector P of the plant (m);
-    xy_reference : (n, 2) the reference path; plant : (n_parameters,) the plant vector.
+    xy_reference : (n, 2) the reference path; plant : (n_parameters,) the plant vector;
+    integration : uncertainty.simulation.step_control.IntegrationReport or None, the schedule of RK4 steps
+    and the run's discretisation error (``Simulator.run``; None from ``Simulator.outputs``' raw runs).
     """
 
     t: np.ndarray
@@ -48,6 +51,7 @@ class SimulationResult:
     xy: np.ndarray
     xy_reference: np.ndarray
     plant: np.ndarray
+    integration: object = None
 
     CSV_COLUMNS = ("t", "qa1", "qa2", "dqa1", "dqa2", "qd1", "qd2", "e1", "e2", "xp", "yp", "tau1", "tau2")
 
@@ -74,18 +78,60 @@ class BatchResult:
     dqd: np.ndarray
     xy_reference: np.ndarray
     plants: np.ndarray
+    integration: object = None
 
     def __len__(self):
         return self.plants.shape[0]
 
     def __getitem__(self, i):
         return SimulationResult(self.t, self.qa[i], self.dqa[i], self.qd, self.dqd, self.e[i], self.tau[i],
-                                self.xy[i], self.xy_reference, self.plants[i])
+                                self.xy[i], self.xy_reference, self.plants[i], self.integration)
 
 
 #: Per roll-out variant, the plant parameters its step reads from the model instead (``Simulator.variant_rows``).
 _READ_FROM_MODEL = {name: np.array([parameter not in names for parameter in PARAMETERS])
                     for name, names in fivebar.VARIANTS.items()}
+
+
+def schedule_of(settings, substeps=None):
+    """RK4 steps per output interval (n_steps,) of int64: ``substeps`` checked, else the settings' (one for "auto").
+
+    Raises
+    ------
+    ValueError
+        For a schedule of another length, or a count outside 1..``MAX_SUBSTEPS``.
+    """
+    if substeps is None:
+        fixed = settings.fixed_schedule()
+        return np.ones(settings.n_steps, dtype=np.int64) if fixed is None else fixed
+    schedule = np.asarray(substeps)
+    # Twice the most a schedule may take: the error estimate runs every schedule once more with its counts doubled.
+    if schedule.shape != (settings.n_steps,) or not np.issubdtype(schedule.dtype, np.integer) \
+            or schedule.min() < 1 or schedule.max() > 2 * MAX_SUBSTEPS:
+        raise ValueError(f"substeps must be {settings.n_steps} whole numbers from 1 to {2 * MAX_SUBSTEPS} (one per "
+                         f"output interval), got {substeps!r}")
+    return np.ascontiguousarray(schedule, dtype=np.int64)
+
+
+def schedule_stage_times(dt, substeps):
+    """The stage times of the RK4 steps of ``substeps`` (two per step and the end), as the kernels read them.
+
+    Interval k's steps of dt / substeps[k] start at t_k = k dt: the steps' starts and midpoints are
+    t_k + j dt / (2 substeps[k]), j = 0..2 substeps[k] - 1; with one step everywhere, k dt / 2 exactly as before.
+    """
+    substeps = np.asarray(substeps, dtype=np.int64)
+    counts = 2 * substeps
+    interval = np.repeat(np.arange(len(substeps)), counts)
+    within = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
+    if np.all(substeps == 1):  # bit for bit the one-step grid
+        return np.arange(2 * len(substeps) + 1) * (dt / 2)
+    times = interval * dt + within * (dt / np.repeat(counts, counts))
+    return np.append(times, len(substeps) * dt)
+
+
+def output_columns(substeps):
+    """The reference column (stage) of each output instant: 2 (substeps[0] + ... + substeps[k - 1])."""
+    return np.concatenate([[0], 2 * np.cumsum(np.asarray(substeps, dtype=np.int64))])
 
 
 @lru_cache(maxsize=8)
@@ -137,7 +183,7 @@ class Simulator:
         mode or comes within the margin of a singularity.
     """
 
-    def __init__(self, trajectory, model_parameters, controller=None, settings=None, n_threads=None):
+    def __init__(self, trajectory, model_parameters, controller=None, settings=None, n_threads=None, substeps=None):
         if n_threads is not None and (isinstance(n_threads, bool) or not isinstance(n_threads, int)
                                       or n_threads < 1):
             raise ValueError(f"n_threads must be a positive integer, got {n_threads!r}")
@@ -146,8 +192,14 @@ class Simulator:
         self.model_parameters = as_parameter_vector(model_parameters, "model parameters")
         self.controller = controller or ControllerSettings()
         self.settings = settings or SimulationSettings()
-        #: The RK4 stage times t_k = k dt / 2, k = 0..2 n_steps, of ``reference``.
-        self.stage_times = self.settings.stage_times
+        #: RK4 steps in each output interval (n_steps,): the given schedule, else the settings' fixed count,
+        #: else (``substeps = "auto"``) one, the start that ``uncertainty.simulation.step_control`` refines.
+        self.substeps = schedule_of(self.settings, substeps)
+        self._auto = substeps is None and self.settings.substeps == "auto"
+        #: The stage times of the RK4 steps (two per step and the end), at which ``reference`` is sampled.
+        self.stage_times = schedule_stage_times(self.settings.dt, self.substeps)
+        #: The column of ``reference`` at each output instant.
+        self.output_columns = output_columns(self.substeps)
         self.reference, self.xy_reference_stages = sample_reference(
             trajectory, self.model_parameters, self.stage_times, self.settings.singularity_margin)
         self.times = self.settings.times
@@ -161,20 +213,41 @@ class Simulator:
                          np.array([[self.settings.dt]]))]
 
     @classmethod
-    def from_scenario(cls, scenario, n_threads=None):
+    def from_scenario(cls, scenario, n_threads=None, substeps=None):
         """The closed loop of a scenario: its trajectory, robot (the model), controller and simulation settings.
 
         Parameters
         ----------
         scenario : uncertainty.model.scenario.Scenario
-        n_threads : int, optional
+        n_threads, substeps : optional
             As for ``Simulator``.
 
         Returns
         -------
         Simulator
         """
-        return cls(scenario.trajectory, scenario.robot, scenario.controller, scenario.simulation, n_threads=n_threads)
+        return cls(scenario.trajectory, scenario.robot, scenario.controller, scenario.simulation, n_threads=n_threads,
+                   substeps=substeps)
+
+    def with_substeps(self, substeps):
+        """The same closed loop with another schedule of RK4 steps per output interval (n_steps,)."""
+        return Simulator(self.trajectory, self.model_parameters, self.controller, self.settings, self.n_threads,
+                         substeps)
+
+    @property
+    def reference_outputs(self):
+        """The reference (6, n_instants) at the output instants: qd, dqd, ddqd."""
+        return self.reference[:, self.output_columns]
+
+    @property
+    def xy_reference(self):
+        """The reference path of P (n_instants, 2) at the output instants."""
+        return self.xy_reference_stages[:, self.output_columns].T
+
+    def truncated(self, steps):
+        """The reference (Fortran order) and schedule of the first ``steps`` output intervals, for the kernels."""
+        return (np.asfortranarray(self.reference[:, :self.output_columns[steps] + 1]),
+                np.ascontiguousarray(self.substeps[:steps]))
 
     def friction_only(self, plants):
         """True when every plant equals the model but for friction (the faster, exact roll-out applies)."""
@@ -220,12 +293,42 @@ class Simulator:
         validity.check_plants(plants, self.reference[0:2], self.stage_times, self.model_parameters,
                               self.settings.singularity_margin)
 
+    @property
+    def auto(self):
+        """Whether ``run`` and ``run_batch`` choose the schedule (settings ``substeps = "auto"``, none given)."""
+        return self._auto
+
+    def integrated(self, plants):
+        """The simulator whose schedule ``run`` and ``run_batch`` use for ``plants``, and its report.
+
+        With ``substeps = "auto"`` (and no schedule given) the schedule is
+        chosen on these runs (``step_control.choose``) to the settings'
+        ``integration_tolerance`` of their peak |e| and |P - P_d|; otherwise
+        the simulator's own, with the error estimate of one more halving.
+
+        Returns
+        -------
+        (Simulator, uncertainty.simulation.step_control.IntegrationReport)
+        """
+        measure = step_control.run_measure_with(self.xy_reference)
+        tolerance = self.settings.integration_tolerance
+        if self.auto:
+            substeps, report, _ = step_control.choose(self, plants, measure, tolerance)
+            return self.with_substeps(substeps), report
+        estimate, scales, _ = measure(self.outputs(plants)[1],
+                                      self.with_substeps(step_control.doubled(self.substeps)).outputs(plants)[1])
+        met = max(estimate.values()) <= tolerance
+        return self, step_control.IntegrationReport(
+            "fixed", self.substeps, tolerance, estimate, scales, met,
+            "" if met else "the substeps are fixed; more of them (or \"auto\") would reduce the error")
+
     def run(self, plant=None):
         """One run; ``plant`` defaults to the model parameters.
 
-        The same code as a batch's (``outputs``), so the same numbers, bit for
-        bit; it fills a whole block of lanes, costing about as much as
-        `uncertainty.simulation.lanes.WIDTH` runs in a batch.
+        Integrated as ``integrated`` says (with ``substeps = "auto"``, the
+        schedule is chosen for this run), by the same code as a batch's
+        (``outputs``); the result's ``integration`` reports the schedule and
+        the discretisation error.
 
         Raises
         ------
@@ -234,8 +337,9 @@ class Simulator:
             whose roll-out produced a non-finite number (``NonFiniteError``).
         """
         plant = self.model_parameters if plant is None else as_parameter_vector(plant, "plant parameters")
-        states, outputs = self.outputs(plant[None])
-        return self._result(plant, states[0], outputs[0])
+        simulator, report = self.integrated(plant[None])
+        states, outputs = simulator.outputs(plant[None])
+        return dataclasses.replace(simulator._result(plant, states[0], outputs[0]), integration=report)
 
     def outputs(self, plants, horizons=None):
         """Raw states and outputs of a batch of runs.
@@ -287,13 +391,15 @@ class Simulator:
         for variant, rows in lanes.variant_groups(variants):
             kernel = lanes.rollout_kernel(variant)  # loaded (or built) before the threads start
             if horizons is None:
-                calls += kernel.blocks(rows, x0, r, plants, p_model, s, dt, None, states, outputs)
+                calls += kernel.blocks(rows, x0, r, plants, p_model, s, dt, None, states, outputs,
+                                       substeps=self.substeps)
                 continue
             for block, steps in lanes.horizon_blocks(rows, horizons):
                 arrays = (np.ascontiguousarray(plants[block]), np.empty((len(block), 6, steps + 1)),
                           np.empty((len(block), 6, steps + 1)))
-                calls += kernel.blocks(np.arange(len(block)), x0, np.asfortranarray(r[:, :2 * steps + 1]), arrays[0],
-                                       p_model, s, dt, None, arrays[1], arrays[2])
+                r_block, substeps = self.truncated(steps)
+                calls += kernel.blocks(np.arange(len(block)), x0, r_block, arrays[0],
+                                       p_model, s, dt, None, arrays[1], arrays[2], substeps=substeps)
                 partial.append((block, steps, arrays))
         lanes.run_blocks(calls, self.n_threads)
         for block, steps, (_, block_states, block_outputs) in partial:
@@ -311,14 +417,18 @@ class Simulator:
         return states.transpose(0, 2, 1), outputs.transpose(0, 2, 1)
 
     def run_batch(self, plants):
-        """Runs for every row of ``plants`` (n_samples x n_parameters); checked as in ``outputs``."""
+        """Runs for every row of ``plants`` (n_samples x n_parameters), integrated as ``integrated`` says for
+        all of them (one schedule); checked as in ``outputs``."""
         plants = np.atleast_2d(np.asarray(plants, dtype=float))
-        states, outputs = self.outputs(plants)
+        simulator, report = self.integrated(plants)
+        states, outputs = simulator.outputs(plants)
+        reference = simulator.reference_outputs
         return BatchResult(self.times, states[:, :, 0:2], states[:, :, 2:4], outputs[:, :, 0:2],
-                           outputs[:, :, 4:6], outputs[:, :, 2:4], self.reference[0:2, ::2].T,
-                           self.reference[2:4, ::2].T, self.xy_reference_stages[:, ::2].T, plants.copy())
+                           outputs[:, :, 4:6], outputs[:, :, 2:4], reference[0:2].T,
+                           reference[2:4].T, simulator.xy_reference, plants.copy(), report)
 
     def _result(self, plant, x, y):
-        return SimulationResult(self.times, x[:, 0:2], x[:, 2:4], self.reference[0:2, ::2].T,
-                                self.reference[2:4, ::2].T, y[:, 0:2], y[:, 4:6], y[:, 2:4],
-                                self.xy_reference_stages[:, ::2].T, plant.copy())
+        reference = self.reference_outputs
+        return SimulationResult(self.times, x[:, 0:2], x[:, 2:4], reference[0:2].T,
+                                reference[2:4].T, y[:, 0:2], y[:, 4:6], y[:, 2:4],
+                                self.xy_reference, plant.copy())

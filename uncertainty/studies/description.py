@@ -246,6 +246,10 @@ def effective_value(scenario, key):
         return [float(scenario.robot[INDEX[f"{rest}{chain}"]]) for chain in (1, 2)]
     if key == "friction.coulomb_smoothing":
         return scenario.simulation.coulomb_smoothing
+    if key == "integration.substeps":
+        return scenario.simulation.substeps
+    if key == "integration.tolerance":
+        return scenario.simulation.integration_tolerance
     if section == "trajectory":
         if rest in ("duration", "dt", "singularity_margin"):
             return getattr(scenario.simulation, rest)

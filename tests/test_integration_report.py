@@ -1,0 +1,129 @@
+"""Analyses report how they were integrated and their discretisation error: meta.json, envelope.nc, the CLI.
+
+A short analysis (0.3 s of the paper circle, v1 and d2 fuzzy, a few DE
+generations), with ``[integration] substeps`` 1, 2 and ``"auto"``.  ``"auto"``
+must take more steps where the Coulomb compensation is stiff (joint velocities
+near zero with the plants' friction off the model's), one elsewhere, give the
+same numbers when run again, and its bounds must be closer to an analysis at 8
+substeps everywhere than those of one substep.
+"""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+import uncertainty
+from uncertainty.cli import parser as cli
+from uncertainty.report import xarray_io
+from uncertainty.search import integration_check
+
+SHORT = """\
+[trajectory]
+duration = 0.3
+[fuzzy]
+alpha_levels = [0, 0.5, 1]
+[fuzzy.dispersion]
+v1 = 5
+d2 = 5
+[analysis]
+generations = 3
+[integration]
+substeps = {substeps}
+"""
+
+
+def scenario(substeps):
+    return uncertainty.from_dict({"trajectory": {"duration": 0.3}, "fuzzy": {"alpha_levels": [0, 0.5, 1],
+                                  "dispersion": {"v1": 5, "d2": 5}}, "analysis": {"generations": 3},
+                                  "integration": {"substeps": substeps}})
+
+
+@pytest.fixture(scope="module")
+def results():
+    return {substeps: uncertainty.analyze(scenario(substeps), progress=False) for substeps in (1, "auto", 8)}
+
+
+def test_a_fixed_schedule_is_reported_with_its_estimate(results):
+    report = results[1].integration
+    assert report["mode"] == "fixed" and report["substeps"] == [[1, 300]] and report["substeps_max"] == 1
+    assert set(report["error_estimate"]) == set(results[1].outputs)
+    assert all(value >= 0 for value in report["error_estimate"].values())
+    assert report["met"] == (max(report["error_estimate"].values()) <= report["tolerance"])
+    assert report["search_tolerance"] == 1e-4
+    np.testing.assert_array_equal(results[1].substeps, np.ones(300))
+
+
+def test_auto_refines_where_the_compensation_is_stiff_only(results):
+    result = results["auto"]
+    counts = result.substeps
+    plan = result.integration["plan"]
+    assert result.integration["mode"] == "auto"
+    assert plan["stiff_intervals"] > 0 and counts.max() > 1
+    assert 1 < counts.mean() < counts.max()  # fine only in places
+    # The stiff intervals are those where a joint's reference velocity is small: the rest keep one step.
+    simulator = uncertainty.Simulator.from_scenario(scenario(1))
+    slow = np.abs(simulator.reference_outputs[2:4]).min(axis=0)[:-1] < 0.3
+    assert np.all(counts[~slow] == 1)
+    assert plan["coulomb_mismatch"] == [0.0, pytest.approx(2.5)]  # d2 fuzzy by 5 % of 50 N m
+
+
+def test_auto_bounds_are_closer_to_a_finer_analysis_than_one_substep(results):
+    fine = results[8].bounds
+    widths = np.max(fine[:, 0, :, 1] - fine[:, 0, :, 0], axis=1)[:, None, None, None]
+    one = np.max(np.abs(results[1].bounds - fine) / widths)
+    auto = np.max(np.abs(results["auto"].bounds - fine) / widths)
+    assert auto < one / 4, (auto, one)
+
+
+def test_auto_gives_the_same_numbers_again(results):
+    again = uncertainty.analyze(scenario("auto"), progress=False)
+    np.testing.assert_array_equal(again.bounds, results["auto"].bounds)
+    np.testing.assert_array_equal(again.substeps, results["auto"].substeps)
+    assert again.integration == results["auto"].integration
+
+
+def test_the_representative_points_are_the_nominal_the_corners_and_drawn_points():
+    box = np.array([[0.0, 1.0], [2.0, 4.0]])
+    points = integration_check.representative_points(box, np.array([0.5, 3.0]), seed=7)
+    assert len(points) == 1 + 4 + integration_check.INTERIOR_POINTS
+    assert np.all((points >= box[:, 0]) & (points <= box[:, 1]))
+    np.testing.assert_array_equal(points, integration_check.representative_points(box, np.array([0.5, 3.0]), 7))
+
+
+def test_meta_envelope_and_the_command_line_carry_the_report(tmp_path, capsys):
+    path = tmp_path / "short.toml"
+    path.write_text(SHORT.format(substeps=2))
+    assert cli.main(["analyze", str(path), "--out", str(tmp_path / "out"), "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "integration: RK4, 2 to 2 substeps per interval (mean 2.00, fixed)" in printed
+    meta = json.loads((tmp_path / "out" / "meta.json").read_text())
+    assert meta["integration"]["substeps"] == [[2, 300]]
+    assert meta["settings"]["integration"] == {"substeps": 2, "tolerance": 2e-4}
+    dataset = xarray_io.read_netcdf(tmp_path / "out" / "envelope.nc")
+    np.testing.assert_array_equal(dataset["substeps"].values, np.full(300, 2))
+    estimate = meta["integration"]["error_estimate"]
+    np.testing.assert_allclose(dataset["discretisation_error"].values,
+                               [estimate[name] for name in dataset["output"].values])
+    loaded = uncertainty.FuzzyResult.load(tmp_path / "out")
+    assert loaded.integration == meta["integration"]
+    np.testing.assert_array_equal(loaded.substeps, np.full(300, 2))
+
+
+def test_simulate_reports_its_estimate(tmp_path, capsys):
+    path = tmp_path / "short.toml"
+    path.write_text(SHORT.format(substeps='"auto"'))
+    assert cli.main(["simulate", str(path), "--out", str(tmp_path / "run"), "--plant", "d2=47.5"]) == 0
+    printed = capsys.readouterr().out
+    assert "integration: RK4, 1 to " in printed and "auto" in printed
+    summary = json.loads((tmp_path / "run" / "simulation.json").read_text())
+    assert summary["integration"]["mode"] == "auto"
+    assert summary["integration"]["met"] is True
+    assert max(summary["integration"]["error_estimate"].values()) <= 2e-4
+
+
+def test_substeps_change_the_settings_digest_of_a_result():
+    one, two = scenario(1), dataclasses.replace(scenario(1), simulation=dataclasses.replace(
+        scenario(1).simulation, substeps=2))
+    assert one.to_dict()["integration"] != two.to_dict()["integration"]
