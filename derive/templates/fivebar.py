@@ -323,18 +323,33 @@ def rk4_rollout(n_steps, variant="general", substeps=None):
     p_model, s, dt = ca.MX.sym("p_model", N_PARAMETERS), ca.MX.sym("s", 5), ca.MX.sym("dt")
     r = ca.MX.sym("r", 6, 2 * n_fine + 1)
     stages = ca.vertcat(r[:, 0:2 * n_fine:2], r[:, 1:2 * n_fine:2], r[:, 2:2 * n_fine + 1:2])
-    steps = RK4_STEPS[variant].mapaccum("rk4_steps", n_fine)
     one_step = all(n == 1 for n in substeps)
-    sizes = dt if one_step else dt / ca.DM([[n for n in substeps for _ in range(n)]])
-    x_fine = ca.horzcat(x0, steps(x0, stages, p_plant, p_model, s, sizes))
-    ends = [0]
+    # Runs of intervals with the same count: one mapaccum of steps dt / n each, its states at the intervals'
+    # ends taken by a regular slice (no index lists: the polish's library stays as small as one step's).
+    if one_step:
+        steps = RK4_STEPS[variant].mapaccum("rk4_steps", n_steps)
+        x_all = ca.horzcat(x0, steps(x0, stages, p_plant, p_model, s, dt))
+        y_all = closed_loop_outputs.map(n_steps + 1)(x_all, r[:, 0:2 * n_steps + 1:2], p_plant, p_model, s)
+        name = f"rk4_rollout_{'' if variant == 'general' else variant + '_'}{n_steps}"
+        return ca.Function(name, [x0, r, p_plant, p_model, s, dt], [x_all, y_all],
+                           ["x0", "r", "p_plant", "p_model", "s", "dt"], ["x", "y"])
+    runs = []
     for n in substeps:
-        ends.append(ends[-1] + n)
-    x_all = x_fine if one_step else x_fine[:, ends]
-    outputs = closed_loop_outputs.map(n_steps + 1)
-    y_all = outputs(x_all, r[:, 0:2 * n_steps + 1:2] if one_step else r[:, [2 * k for k in ends]], p_plant, p_model, s)
-    schedule = "" if one_step else "_s" + hashlib.sha256(repr(substeps).encode()).hexdigest()[:12]
-    name = f"rk4_rollout_{'' if variant == 'general' else variant + '_'}{n_steps}{schedule}"
+        if runs and runs[-1][0] == n:
+            runs[-1][1] += 1
+        else:
+            runs.append([n, 1])
+    x, first, states, references = x0, 0, [x0], [r[:, 0]]
+    for n, m in runs:
+        steps = RK4_STEPS[variant].mapaccum(f"rk4_steps_{n}x{m}", n * m)
+        x_run = steps(x, stages[:, first:first + n * m], p_plant, p_model, s, dt / n if n > 1 else dt)
+        states.append(x_run[:, n - 1::n])
+        references.append(r[:, 2 * (first + n):2 * (first + n * m) + 1:2 * n])
+        x, first = x_run[:, -1], first + n * m
+    x_all = ca.horzcat(*states)
+    y_all = closed_loop_outputs.map(n_steps + 1)(x_all, ca.horzcat(*references), p_plant, p_model, s)
+    schedule = hashlib.sha256(repr(substeps).encode()).hexdigest()[:12]
+    name = f"rk4_rollout_{'' if variant == 'general' else variant + '_'}{n_steps}_s{schedule}"
     return ca.Function(name, [x0, r, p_plant, p_model, s, dt], [x_all, y_all],
                        ["x0", "r", "p_plant", "p_model", "s", "dt"], ["x", "y"])
 
