@@ -175,6 +175,11 @@ class Simulator:
         runs outside Python's interpreter lock, `uncertainty.simulation.lanes.WIDTH` plants
         per call; each run is independent, so the numbers do not depend on the
         number of threads, the batch or a plant's place in it.
+    substeps : array_like (n_steps,) of int, optional
+        RK4 steps in each output interval (``schedule_of``).  Default: the
+        settings' whole number everywhere; with ``substeps = "auto"`` one
+        everywhere for ``outputs`` (raw runs), while ``run`` and ``run_batch``
+        choose a schedule for their plants (``integrated``).
 
     Raises
     ------

@@ -1,9 +1,9 @@
 """Step control: the RK4 substeps of each output interval, chosen from the measured discretisation error.
 
 The roll-outs integrate every output interval dt with ``substeps[k]`` RK4 steps
-(``lanes_driver.c``).  With ``substeps = "auto"`` the schedule is chosen on a
-set of plants (the runs that make the bounds: the nominal plant and the
-corners of the widest box, or the run itself) in two nested loops:
+(``lanes_driver.c``).  With ``substeps = "auto"`` the schedule of single runs
+(``Simulator.run``, ``run_batch``) is chosen on those runs by ``choose``, in two
+nested loops:
 
 - **local**: a probe (``lanes_driver.c``) integrates each interval once more
   with twice the steps from the same state, which measures the interval's
@@ -18,8 +18,10 @@ corners of the widest box, or the run itself) in two nested loops:
   the tolerance, the local target is lowered in proportion and the local loop
   goes on.
 
-The estimate is what is reported (``IntegrationReport``), and for an analysis
-it is measured again on the bounds' witnesses (``uncertainty.search.integration_check``).
+The estimate is what is reported (``IntegrationReport``).  An analysis' schedule
+is chosen otherwise (``uncertainty.search.integration_check.plan``): from the
+stiffness of the Coulomb compensation (``stiffness_floor``) and the local rule
+alone (``refine_locally``), its estimate measured on the bounds' witnesses.
 Everything here is deterministic: the same plants give the same schedule.
 """
 
