@@ -54,9 +54,14 @@ def with_auto_substeps(scenario):
 
 
 def auto_error(scenario, plant, reference):
-    """``Simulator.run`` with ``substeps = "auto"`` against ``reference``: worst |e| error / peak |e|, and the run."""
+    """``Simulator.run`` with ``substeps = "auto"`` against ``reference``: worst |e| error / peak |e|, and the run.
+
+    Compared at the reference's instants (a coarser grid than the scenario's, as ``project_errors`` takes).
+    """
     run = uncertainty.Simulator.from_scenario(with_auto_substeps(scenario)).run(plant)
-    return np.abs(run.e - reference.e).max() / np.abs(reference.e).max(), run
+    at = np.rint(reference.t / scenario.simulation.dt).astype(int)
+    np.testing.assert_allclose(run.t[at], reference.t, rtol=0, atol=1e-12)
+    return np.abs(run.e[at] - reference.e).max() / np.abs(reference.e).max(), run
 
 
 @pytest.fixture(scope="module")
