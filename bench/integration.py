@@ -10,7 +10,8 @@ independent continuous-time reference of the tests (Lagrange-multiplier
 dynamics, ``solve_ivp`` Radau, rtol 1e-10): the worst |e| error over the run as
 a fraction of its peak |e|, against the tolerance 2e-4.
 
-Analyses: the paper preset and ``examples/pick_and_place.toml``, analysed with
+Analyses: the paper preset, ``examples/pick_and_place.toml`` and
+``examples/vertical_via_points.toml``, analysed with
 ``substeps`` = 1, ``"auto"`` and 16 (every interval): the largest difference of
 a bound from the 16-substep analysis' as a fraction of the output's peak width,
 the error each analysis reports (``meta.json`` ``integration``), the mean
@@ -63,15 +64,25 @@ def runs_table():
     return table
 
 
-def analyses_table():
-    """The preset and pick-and-place analysed at one substep, "auto" and ``FINE``; bounds against ``FINE``'s."""
+def analyses_table(names=None):
+    """The examples analysed at one substep, "auto" and ``FINE``; bounds against ``FINE``'s.
+
+    Parameters
+    ----------
+    names : sequence of str, optional
+        Keys of the examples (default all: the preset, pick-and-place, vertical).
+    """
     table = Table(f"Analyses: each bound against the same analysis at {FINE} substeps, as a fraction of the "
                   f"output's peak width (target {TOLERANCE:g})",
                   ("scenario", "substeps", "largest difference", "reported estimate", "mean substeps", "wall s",
                    "x one substep"))
-    scenarios = {"paper preset": uncertainty.preset("paper"),
-                 "pick_and_place": uncertainty.load_scenario(EXAMPLES / "pick_and_place.toml")}
-    for label, scenario in scenarios.items():
+    scenarios = {"paper preset": lambda: uncertainty.preset("paper"),
+                 "pick_and_place": lambda: uncertainty.load_scenario(EXAMPLES / "pick_and_place.toml"),
+                 "vertical_via_points": lambda: uncertainty.load_scenario(EXAMPLES / "vertical_via_points.toml")}
+    for label, make in scenarios.items():
+        if names is not None and label not in names:
+            continue
+        scenario = make()
         results = {}
         for substeps in (1, "auto", FINE):
             case = with_substeps(scenario, substeps)
