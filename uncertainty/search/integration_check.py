@@ -44,6 +44,9 @@ STIFF_LAMBDA_H = 0.75
 #: What the report says when the estimate exceeds the tolerance.
 NOT_MET = ("the estimate is above the tolerance; it is an upper figure where witnesses lie where the Coulomb "
            "compensation makes runs stick or slip at the smallest change (docs/performance.md, Integration error)")
+#: The same, with a fixed number of substeps.
+NOT_MET_FIXED = ("the substeps are fixed: more of them, or [integration] substeps = \"auto\", reduce the error; "
+                 + NOT_MET)
 
 
 def representative_points(box, nominal, seed):
