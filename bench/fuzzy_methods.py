@@ -439,7 +439,7 @@ def pyfuzzy(problem):
     start = time.perf_counter()
     solution = solver.solve(method="standard", n_grid_points=PYFUZZY_GRID_POINTS)
     seconds = time.perf_counter() - start
-    qd = simulator.reference[0:2, ::2]  # (2, n_instants)
+    qd = simulator.reference_outputs[0:2]  # (2, n_instants)
     bounds = np.full(problem.reference.shape, np.nan)
     for row, alpha in enumerate(solution.alphas):
         a = int(np.argmin(np.abs(problem.alpha_levels - alpha)))

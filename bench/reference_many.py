@@ -182,7 +182,7 @@ def reversal_windows(simulator):
     list of numpy.ndarray
         Instant indices of each window, in order, covering every instant.
     """
-    dqd = simulator.reference[2:4, ::2]
+    dqd = simulator.reference_outputs[2:4]
     changes = set()
     for row in dqd:
         signs = np.sign(row)

@@ -161,7 +161,7 @@ def lockstep_nelder_mead(problem, tasks, max_evaluations=600):
 def choose_instants(problem, grid, fixed_s, n_from_gaps):
     """The fixed instants, the one where the joint speeds reach the smoothing velocity, and the widest gaps."""
     dt = problem.scenario.simulation.dt
-    speeds = np.abs(problem.simulator.reference[2:4, ::2]).max(axis=0)
+    speeds = np.abs(problem.simulator.reference_outputs[2:4]).max(axis=0)
     onset = int(np.argmax(speeds >= problem.scenario.simulation.coulomb_smoothing))
     fixed = sorted({round(t / dt) for t in fixed_s} | {onset})
     peak = np.max(grid["max"] - grid["min"], axis=0)

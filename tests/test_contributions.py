@@ -156,7 +156,7 @@ def _one_at_a_time_widths(scenario, result, points=257):
 def _smooth_instants(scenario, width, count=10):
     """``count`` instants evenly spread where the width is >= 0.1 of its peak, not just after a reversal."""
     simulator = Simulator.from_scenario(scenario)
-    dqd = simulator.reference[2:4, ::2]
+    dqd = simulator.reference_outputs[2:4]
     allowed = width >= 0.1 * width.max()
     after = round(AFTER_REVERSAL_S / scenario.simulation.dt)
     for row in dqd:

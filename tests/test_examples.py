@@ -142,7 +142,7 @@ def test_fig6_arrow_points_along_the_path(path):
     """The drawn arrow of Fig. 6 runs forward along the path, however short the path is on the page."""
     scenario = load(path)
     simulator = Simulator.from_scenario(scenario)
-    xy = simulator.xy_reference_stages[:, ::2].T
+    xy = simulator.xy_reference
     fig = plots.workspace(xy, scenario.robot, simulator.reference[0:2, 0])
     fig.canvas.draw()
     ax = fig.axes[0]

@@ -72,7 +72,7 @@ def test_a_run_does_not_depend_on_its_batch(simulator, paper):
 
 def test_reference_is_on_the_circle_with_exact_derivatives(simulator, paper):
     t = simulator.times
-    r = simulator.reference[:, ::2]
+    r = simulator.reference_outputs
     xy = np.asarray(fivebar.forward_kinematics.map(len(t))(r[0:2], paper)[1]).T
     angle = 2 * np.pi * t / 2.0
     np.testing.assert_allclose(xy, np.column_stack([0.05 * np.cos(angle), 0.1 + 0.05 * np.sin(angle)]),
