@@ -16,6 +16,14 @@ Analyses: the paper preset, ``examples/pick_and_place.toml`` and
 a bound from the 16-substep analysis' as a fraction of the output's peak width,
 the error each analysis reports (``meta.json`` ``integration``), the mean
 substeps and the wall time, with the ratio of ``"auto"``'s to one substep's.
+
+Separatrix: why pick-and-place's bounds at about 0.14 s are no test of the
+integration.  From the witness of the 16-substep analysis' e1 lower bound at
+t = 0.144 s, v1 alone is bisected to the surface beyond which the run's e1
+jumps up (the plants on its near side linger at an unstable sticking motion,
+the longer the closer): e1 at 0.139, 0.144 and 0.145 s against the distance to
+that surface and over the last doubles next to it, at 16 and 64 substeps, next
+to the analyses' bounds.
 The analyses run one after the other in this process; every library the timed
 ones (1 and ``"auto"``) need is built (when the cache lacks it) by a first
 analysis of each that is not timed.
@@ -64,13 +72,15 @@ def runs_table():
     return table
 
 
-def analyses_table(names=None):
+def analyses_table(names=None, keep=None):
     """The examples analysed at one substep, "auto" and ``FINE``; bounds against ``FINE``'s.
 
     Parameters
     ----------
     names : sequence of str, optional
         Keys of the examples (default all: the preset, pick-and-place, vertical).
+    keep : dict, optional
+        Receives pick-and-place's results, ``{substeps: FuzzyResult}`` (for ``separatrix_table``).
     """
     table = Table(f"Analyses: each bound against the same analysis at {FINE} substeps, as a fraction of the "
                   f"output's peak width (target {TOLERANCE:g})",
@@ -90,6 +100,8 @@ def analyses_table(names=None):
                 uncertainty.analyze(case, progress=False)
             start = time.perf_counter()
             results[substeps] = (uncertainty.analyze(case, progress=False), time.perf_counter() - start)
+        if keep is not None and label == "pick_and_place":
+            keep.update({substeps: result for substeps, (result, _) in results.items()})
         fine = results[FINE][0].bounds
         widths = np.max(fine[:, 0, :, 1] - fine[:, 0, :, 0], axis=1)
         for substeps, (result, seconds) in results.items():
@@ -109,11 +121,102 @@ def analyses_table(names=None):
     return table
 
 
+#: The instants (output index) the separatrix table reports: before, at and after the analyses' largest difference.
+SEPARATRIX_INSTANTS = (139, 144, 145)
+#: Bisection steps to the surface from a bracket of 1e-8 of v1: then the last bits of v1.
+BISECTIONS = 40
+#: Relative distances from the surface the table reports, and how many doubles of v1 next to it it runs.
+DISTANCES = (1e-4, 1e-6, 1e-8, 1e-10, 1e-12)
+LAST_DOUBLES = 64
+
+
+class _AlongV1:
+    """e1 of pick-and-place runs at a point with v1 replaced, at a fixed number of substeps."""
+
+    def __init__(self, scenario, point, substeps, horizon):
+        from uncertainty.model.parameters import INDEX
+        names = list(scenario.require_uncertain())
+        self.v1 = names.index("v1")
+        self.point, self.horizon = np.asarray(point, dtype=float), horizon
+        self.indices = [INDEX[name] for name in names]
+        self.robot = np.asarray(scenario.robot, dtype=float)
+        self.simulator = uncertainty.Simulator.from_scenario(
+            scenario, substeps=np.full(scenario.simulation.n_steps, substeps))
+
+    def __call__(self, v1_values):
+        """e1 (n, horizon + 1) with v1 = each of ``v1_values``."""
+        from uncertainty.search.envelope import output_values
+        points = np.tile(self.point, (len(v1_values), 1))
+        points[:, self.v1] = v1_values
+        plants = np.tile(self.robot, (len(points), 1))
+        plants[:, self.indices] = points
+        raw = self.simulator.outputs(plants, horizons=np.full(len(points), self.horizon))[1]
+        return output_values(raw, ["e1"])[:, 0, :self.horizon + 1]
+
+
+def separatrix_table(analyses):
+    """e1 along v1 near the surface where a pick-and-place run's e1 jumps (see the module).
+
+    Parameters
+    ----------
+    analyses : dict
+        ``{substeps: FuzzyResult}`` of the pick-and-place analyses (``analyses_table(keep=...)``); the
+        other parameters are those of ``FINE``'s witness of e1's lower bound at alpha = 0 and instant
+        ``SEPARATRIX_INSTANTS[1]``.
+    """
+    fine = analyses[FINE]
+    scenario = uncertainty.load_scenario(EXAMPLES / "pick_and_place.toml")
+    width = np.max(fine.bounds[0, 0, :, 1] - fine.bounds[0, 0, :, 0])
+    k_mid = SEPARATRIX_INSTANTS[1]
+    witness = fine.arguments[0, 0, k_mid, 0]
+    horizon = max(SEPARATRIX_INSTANTS) + 1
+    table = Table(f"Pick-and-place: e1 / its peak width near the sticking separatrix in v1 (the other parameters at "
+                  f"the {FINE}-substep analysis' witness of e1's lower bound at t = {k_mid} ms)",
+                  ("substeps", "v1 from the surface (relative)", *(f"e1 at {k} ms" for k in SEPARATRIX_INSTANTS)))
+
+    def cells(rows):
+        return [f"{rows[:, k].min() / width:+.4f}" if len(rows) == 1 else
+                f"{rows[:, k].min() / width:+.4f} .. {rows[:, k].max() / width:+.4f}" for k in SEPARATRIX_INSTANTS]
+
+    for substeps in (FINE, 64):
+        along = _AlongV1(scenario, witness, substeps, horizon)
+        v1 = witness[along.v1]
+        # The surface moves with the step: bracket it by the largest jump of a scan around the witness.
+        scan = v1 * (1 + np.linspace(-1e-6, 1e-6, 201))
+        values = along(scan)[:, k_mid]
+        j = int(np.argmax(np.abs(np.diff(values))))
+        near, far = (scan[j], scan[j + 1]) if values[j] < values[j + 1] else (scan[j + 1], scan[j])
+        for _ in range(BISECTIONS):  # keep the side whose value is the lower: the near side of the jump
+            middle = 0.5 * (near + far)
+            pair = along(np.array([middle, near]))[:, k_mid]
+            near, far = (middle, far) if pair[0] <= pair[1] else (near, middle)
+        inward = np.sign(near - far)
+        for distance in DISTANCES:
+            table.add_row(str(substeps), f"{distance:.0e}", *cells(along(np.array([near * (1 + inward * distance)]))))
+        last = [near]
+        for _ in range(LAST_DOUBLES - 1):
+            last.append(np.nextafter(last[-1], near + inward))
+        table.add_row(str(substeps), f"its last {LAST_DOUBLES} doubles", *cells(along(np.array(last))))
+    for substeps, result in analyses.items():
+        table.add_row(f"analysis, {substeps}", "(its bound)",
+                      *(f"{result.bounds[0, 0, k, 0] / width:+.4f}" for k in SEPARATRIX_INSTANTS))
+    table.notes += [
+        "Nearer the surface a run lingers longer at an unstable sticking motion and e1 keeps falling toward a "
+        "limit, by smaller steps per factor 100 in the distance, down to the last doubles of v1, where the bits "
+        "decide (the range over them); 16 and 64 substeps agree at every distance a double resolves, and the "
+        "analyses' witnesses lie among those last doubles.  The bounds at these instants are infima over the "
+        "surface, below what a double reaches: analyses differ there by the lottery of the last bits "
+        "(about 2e-3 of the width), whatever their integration.",
+        "Reproduce: .venv/bin/python -m bench integration"]
+    return table
+
+
 def run():
-    """Both tables: the runs', then the analyses'.
+    """The three tables: the runs', the analyses', the pick-and-place separatrix's.
 
     Returns
     -------
     list of bench.Table
     """
-    return [runs_table(), analyses_table()]
+    analyses = {}
+    return [runs_table(), analyses_table(keep=analyses), separatrix_table(analyses)]
