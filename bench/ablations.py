@@ -77,6 +77,7 @@ def scenario_with(changes=None, trajectory=None):
         settings["analysis"] = dict(changes)
     if trajectory:
         settings["trajectory"] = dict(trajectory)
+    settings["integration"] = {"substeps": 1}  # the ablations are of the search and of dt at one RK4 step
     return from_dict(settings)
 
 

@@ -45,6 +45,7 @@ from bench import Table
 from bench.reference import COMMAND as REFERENCE_COMMAND
 from bench.reference import load_or_build as load_reference
 from bench.simulation import IVP_OPTIONS, NumpyClosedLoop, solve_ivp_errors
+from tests.fixed_step import one_substep
 from uncertainty.model.fuzzy import alpha_cut_box
 from uncertainty.model.parameters import INDEX
 from uncertainty.model.scenario import preset
@@ -85,7 +86,7 @@ class Problem:
     """
 
     def __init__(self, reference):
-        self.scenario = preset("paper")
+        self.scenario = one_substep(preset("paper"))  # the reference's model: one RK4 step of 1 ms
         self.simulator = Simulator.from_scenario(self.scenario)
         self.outputs = tuple(self.scenario.analysis.outputs)
         self.alpha_levels = np.asarray(self.scenario.alpha_levels, dtype=float)

@@ -37,10 +37,11 @@ _ANALYSIS = """
 import json, pathlib, re, sys, time
 import numpy as np
 import uncertainty
+from tests.fixed_step import one_substep
 from uncertainty.model.scenario import preset
 name, out = sys.argv[1], sys.argv[2]
 if name == "paper":
-    scenario = preset("paper")
+    scenario = one_substep(preset("paper"))
 else:
     from bench.reference_many import scenario as many
     scenario = many(name)
@@ -61,9 +62,10 @@ from bench.reference_many import scenario as many
 from uncertainty.search.kernel_warmup import warm_kernels
 from uncertainty.model.parameters import INDEX
 from uncertainty.search.polish import BoundPolisher
+from tests.fixed_step import one_substep
 from uncertainty.model.scenario import preset
 from uncertainty.simulation.simulate import Simulator
-scenario = preset("paper") if sys.argv[1] == "paper" else many(sys.argv[1])
+scenario = one_substep(preset("paper")) if sys.argv[1] == "paper" else many(sys.argv[1])
 simulator = Simulator.from_scenario(scenario)
 indices = [INDEX[name] for name in scenario.uncertain]
 start = time.perf_counter()

@@ -91,6 +91,7 @@ from bench.reference_common import (
     versions,
 )
 from generated.fivebar import PAPER
+from tests.fixed_step import one_substep
 from uncertainty.model.fuzzy import FuzzyNumber
 from uncertainty.model.parameters import INDEX, PARAMETERS
 from uncertainty.model.scenario import describe_fuzzy_number, preset
@@ -548,7 +549,7 @@ def build(path=PATH, verbose=True):
     started = time.perf_counter()
     say = stage_printer(verbose)
 
-    scenario = preset("paper")
+    scenario = one_substep(preset("paper"))
     if tuple(scenario.analysis.outputs) != OUTPUTS:
         raise ValueError(f"the reference covers the outputs {OUTPUTS}, the preset has {scenario.analysis.outputs}")
     search = Search(scenario)
@@ -728,7 +729,8 @@ def load_or_build(path=PATH, verbose=True):
         the stored one was used).
     """
     path = pathlib.Path(path)
-    reasons = [f"{path.name} is missing"] if not path.exists() else stale_reasons(load(path), preset("paper"))
+    scenario = one_substep(preset("paper"))  # the search's exactness is measured at one RK4 step of 1 ms
+    reasons = [f"{path.name} is missing"] if not path.exists() else stale_reasons(load(path), scenario)
     if not reasons:
         return load(path), []
     if verbose:

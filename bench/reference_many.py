@@ -142,7 +142,7 @@ def dispersion(name):
 
 def scenario(name):
     """The paper preset with the fuzzy parameters of scenario ``name`` (alpha = 0, 0.5, 1; all outputs)."""
-    return from_dict({"preset": "paper", "fuzzy": {"dispersion": dispersion(name)}})
+    return from_dict({"preset": "paper", "fuzzy": {"dispersion": dispersion(name)}, "integration": {"substeps": 1}})
 
 
 def instants_of(name, simulation):

@@ -36,11 +36,15 @@ def outputs_of(raw):
 
 
 class Problem:
-    """The example's simulator and its alpha = 0 box, in unit coordinates."""
+    """The example's simulator and its alpha = 0 box, in unit coordinates.
 
-    def __init__(self, scenario):
+    ``substeps``: the RK4 steps of each output interval (the analysed result's
+    schedule, which ``"auto"`` chose); default the scenario's fixed count.
+    """
+
+    def __init__(self, scenario, substeps=None):
         self.scenario = scenario
-        self.simulator = Simulator.from_scenario(scenario)
+        self.simulator = Simulator.from_scenario(scenario, substeps=substeps)
         numbers = scenario.fuzzy_numbers()
         self.names = tuple(numbers)
         self.box = np.array([numbers[name].support for name in self.names])
@@ -182,7 +186,8 @@ def search(scenario, result, fixed_s, n_from_gaps, max_evaluations=600):
 
     ``fixed_s`` are instants in seconds, ``n_from_gaps`` how many are added where
     the grid's interior beats its edges by most, ``max_evaluations`` each
-    Nelder-Mead search's budget.
+    Nelder-Mead search's budget.  The runs take the result's RK4 schedule
+    (``result.substeps``): the search is of the same discretised model.
 
     Returns
     -------
@@ -191,7 +196,7 @@ def search(scenario, result, fixed_s, n_from_gaps, max_evaluations=600):
         ``true_min`` (n_instants, 5) the best values found, ``argmax``,
         ``argmin`` (n_instants, 5, n_vars) their unit points; ``grid``.
     """
-    problem = Problem(scenario)
+    problem = Problem(scenario, substeps=result.substeps)
     grid = grid_search(problem)
     instants, onset, gap = choose_instants(problem, grid, fixed_s, n_from_gaps)
     tasks = []

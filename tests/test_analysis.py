@@ -39,7 +39,7 @@ def test_bounds_are_nested_across_alpha_levels(result):
 
 
 def test_alpha_one_is_the_crisp_nominal_simulation(result, scenario):
-    nominal = Simulator.from_scenario(scenario).run()
+    nominal = Simulator.from_scenario(scenario, substeps=result.substeps).run()  # the analysis' RK4 schedule
     raw = np.column_stack([nominal.e, nominal.xy, nominal.tau])
     expected = output_values(raw, result.outputs)
     np.testing.assert_allclose(result.bounds[:, 2, :, 0], expected, rtol=0, atol=1e-12)
@@ -55,7 +55,7 @@ def test_no_random_point_of_the_box_falls_outside(result, scenario):
     points = box[:, 0] + rng.random((512, len(box))) * (box[:, 1] - box[:, 0])
     plants = np.tile(scenario.robot, (512, 1))
     plants[:, [INDEX[name] for name in result.uncertain]] = points
-    _, raw = Simulator.from_scenario(scenario).outputs(plants)
+    _, raw = Simulator.from_scenario(scenario, substeps=result.substeps).outputs(plants)
     values = output_values(raw, result.outputs)
     lower, upper = result.bounds[:, 0, :, 0], result.bounds[:, 0, :, 1]
     assert np.max(lower[None] - values) <= 1e-9
@@ -64,7 +64,7 @@ def test_no_random_point_of_the_box_falls_outside(result, scenario):
 
 def test_bounds_are_attained_by_their_arguments(result, scenario):
     rng = np.random.default_rng(3)
-    simulator = Simulator.from_scenario(scenario)
+    simulator = Simulator.from_scenario(scenario, substeps=result.substeps)
     for _ in range(5):
         o, a, k, side = rng.integers(len(result.outputs)), rng.integers(2), rng.integers(2001), rng.integers(2)
         plant = scenario.robot.copy()

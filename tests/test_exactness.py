@@ -25,6 +25,7 @@ from scipy.optimize import minimize
 
 import uncertainty
 import uncertainty.search.seeds
+from tests.fixed_step import one_substep
 from uncertainty.model.parameters import INDEX
 from uncertainty.model.scenario import preset
 from uncertainty.simulation.simulate import Simulator
@@ -165,7 +166,7 @@ def largest_apart(score, excluded, n, separation):
 @pytest.fixture(scope="module")
 def independent():
     """The independent search over the alpha = 0 box: instants, bounds (5, n_instants_checked, 2), peaks."""
-    scenario = preset("paper")
+    scenario = one_substep(preset("paper"))  # the search's exactness at one RK4 step of 1 ms
     simulator = Simulator.from_scenario(scenario)
     names = scenario.uncertain
     widths = [scenario.robot[INDEX[n]] * scenario.dispersion[n] / 100 for n in names]
@@ -228,7 +229,7 @@ def outputs_at(simulator, base, names, points, instants):
 
 @pytest.fixture(scope="module")
 def analysed():
-    scenario = preset("paper")
+    scenario = one_substep(preset("paper"))  # the search's exactness at one RK4 step of 1 ms
     return scenario, uncertainty.analyze(scenario, progress=False)
 
 

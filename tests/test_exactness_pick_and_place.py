@@ -19,8 +19,12 @@ rest phase after it, and the 8 instants where the grid's interior beats its
 own points on the box edges by most (where extremes lie off the edges).  A
 minimum of e_sum is compared only where the search finds it clearly above 0
 (by more than 1e-2 of the peak).  The search is ``independent_search``'s.
+
+Both at ``[integration] substeps = 1`` (the default, the example's) and with
+``"auto"``, where the search runs the schedule the analysis chose.
 """
 
+import dataclasses
 import pathlib
 
 import numpy as np
@@ -42,10 +46,17 @@ CLEARLY_ABOVE_ZERO = 1e-2
 TOLERANCE = 1e-3
 
 
-@pytest.fixture(scope="module")
-def searched():
+@pytest.fixture(scope="module", params=[1, "auto"], ids=["one_substep", "auto"])
+def searched(request):
     scenario = load(EXAMPLE)
-    return search(scenario, uncertainty.analyze(scenario, progress=False), FIXED_S, N_FROM_GAPS)
+    scenario = dataclasses.replace(scenario, simulation=dataclasses.replace(scenario.simulation,
+                                                                            substeps=request.param))
+    result = uncertainty.analyze(scenario, progress=False)
+    if request.param == "auto":
+        assert result.integration["mode"] == "auto" and result.substeps.max() > 1
+    else:
+        assert np.all(result.substeps == 1)
+    return search(scenario, result, FIXED_S, N_FROM_GAPS)
 
 
 def test_the_search_box_is_the_analysis_alpha_0_box(searched):

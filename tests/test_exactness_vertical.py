@@ -19,6 +19,7 @@ import pytest
 from independent_search import bound_misses, search
 
 import uncertainty
+from tests.fixed_step import one_substep
 from uncertainty.model.scenario_file import load
 
 pytestmark = pytest.mark.slow
@@ -34,7 +35,7 @@ TOLERANCE = 1e-3
 
 @pytest.fixture(scope="module")
 def searched():
-    scenario = load(EXAMPLE)
+    scenario = one_substep(load(EXAMPLE))  # the search's exactness at one RK4 step
     return search(scenario, uncertainty.analyze(scenario, progress=False), FIXED_S, N_FROM_GAPS)
 
 

@@ -17,6 +17,7 @@ import pytest  # noqa: E402
 from matplotlib.path import Path  # noqa: E402
 from matplotlib.text import Annotation  # noqa: E402
 
+from tests.fixed_step import one_substep  # noqa: E402
 from tests.test_lanes import lane_run  # noqa: E402
 from uncertainty.model.parameters import INDEX, with_values  # noqa: E402
 from uncertainty.model.scenario import preset  # noqa: E402
@@ -100,7 +101,7 @@ def test_gravity_is_compensated_exactly_on_the_vertical_example():
     that error is the integrator's truncation error on the reference: it falls
     as dt^4 (a factor of 16 per halving of dt).
     """
-    vertical = feedforward(load(EXAMPLES / "vertical_via_points.toml"))
+    vertical = one_substep(feedforward(load(EXAMPLES / "vertical_via_points.toml")))  # RK4's order in dt
     horizontal = feedforward(vertical, {"g_y": 0.0})
     simulator = Simulator.from_scenario(vertical)
     nominal = simulator.model_parameters[None]

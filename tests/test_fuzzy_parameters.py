@@ -60,7 +60,7 @@ def test_bounds_are_nested_and_contain_the_nominal_run(result, scenario):
     assert np.all(lower[:, 0] <= lower[:, 1]) and np.all(lower[:, 1] <= lower[:, 2])
     assert np.all(upper[:, 2] <= upper[:, 1]) and np.all(upper[:, 1] <= upper[:, 0])
     # The nominal run is the robot's (the controller's model), not the numbers' core midpoints.
-    run = Simulator.from_scenario(scenario).run()
+    run = Simulator.from_scenario(scenario, substeps=result.substeps).run()  # the analysis' RK4 schedule
     expected = output_values(np.column_stack([run.e, run.xy, run.tau]), result.outputs)
     np.testing.assert_array_equal(result.nominal, expected)
     for k in range(len(ALPHA_LEVELS)):
@@ -74,7 +74,7 @@ def test_no_random_point_of_a_box_falls_outside(result, scenario, level):
     points = box[:, 0] + rng.random((256, len(box))) * (box[:, 1] - box[:, 0])
     plants = np.tile(scenario.robot, (len(points), 1))
     plants[:, [INDEX[name] for name in result.uncertain]] = points
-    _, raw = Simulator.from_scenario(scenario).outputs(plants)
+    _, raw = Simulator.from_scenario(scenario, substeps=result.substeps).outputs(plants)
     values = output_values(raw, result.outputs)
     assert np.max(result.bounds[:, level, :, 0][None] - values) <= 1e-9
     assert np.max(values - result.bounds[:, level, :, 1][None]) <= 1e-9

@@ -18,6 +18,7 @@ import uncertainty
 from uncertainty.cli import parser as cli
 from uncertainty.report import xarray_io
 from uncertainty.search import integration_check
+from uncertainty.simulation import step_control
 
 SHORT = """\
 [trajectory]
@@ -127,3 +128,17 @@ def test_substeps_change_the_settings_digest_of_a_result():
     one, two = scenario(1), dataclasses.replace(scenario(1), simulation=dataclasses.replace(
         scenario(1).simulation, substeps=2))
     assert one.to_dict()["integration"] != two.to_dict()["integration"]
+
+
+def test_a_run_that_tracks_exactly_is_measured_against_the_scale_floor():
+    """e and P within a nanoradian and a nanometre: the scale is the floor, not the run's own (0) peak."""
+    measure = step_control.run_measure_with(np.zeros((5, 2)))
+    outputs = np.zeros((1, 5, 6))
+    finer = outputs.copy()
+    finer[0, 3, 0] = 1e-13  # e1 moves by 1e-13 rad under halving
+    finer[0, 2, 2:4] = [3e-14, 4e-14]  # P by 5e-14 m
+    estimate, scales, angle_scale = measure(outputs, finer)
+    assert scales == {"e": step_control.RUN_SCALE_FLOOR, "P": step_control.RUN_SCALE_FLOOR} and angle_scale == 1e-9
+    assert estimate["e"] == pytest.approx(1e-4) and estimate["P"] == pytest.approx(5e-5)
+    outputs[0, 1, 1] = 2e-3  # a real peak is its own scale
+    assert measure(outputs, finer)[1]["e"] == 2e-3

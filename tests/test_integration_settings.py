@@ -34,10 +34,10 @@ def settings_of(scenario):
 
 def test_without_the_table_the_defaults_hold():
     scenario = from_dict({"preset": "paper"})
-    assert scenario.simulation.substeps == 1
+    assert scenario.simulation.substeps == "auto"
     assert scenario.simulation.integration_tolerance == INTEGRATION_TOLERANCE == 2e-4
     assert from_dict({"integration": {}}).simulation == scenario.simulation
-    assert preset("paper").to_dict()["integration"] == {"substeps": 1, "tolerance": 2e-4}
+    assert preset("paper").to_dict()["integration"] == {"substeps": "auto", "tolerance": 2e-4}
 
 
 @pytest.mark.parametrize("table", [
@@ -48,7 +48,7 @@ def test_without_the_table_the_defaults_hold():
 def test_good_values_are_taken_and_round_trip(table):
     scenario = integration(**table)
     simulation = scenario.simulation
-    assert simulation.substeps == table.get("substeps", 1)
+    assert simulation.substeps == table.get("substeps", "auto")
     assert simulation.integration_tolerance == table.get("tolerance", INTEGRATION_TOLERANCE)
     assert isinstance(simulation.integration_tolerance, float)
     recorded = scenario.to_dict()["integration"]
@@ -82,7 +82,7 @@ def test_the_keys_can_be_swept_in_a_study():
     cases = description.from_dict({"cases": [{"integration.substeps": 2}, {"integration.tolerance": 1e-3}]})
     assert [case.coordinates for case in cases.cases] == [
         {"integration.substeps": 2, "integration.tolerance": INTEGRATION_TOLERANCE},
-        {"integration.substeps": 1, "integration.tolerance": 1e-3}]
+        {"integration.substeps": "auto", "integration.tolerance": 1e-3}]
 
 
 # ----------------------------------------------------------------------------- bad values name the key
@@ -119,6 +119,7 @@ def test_unknown_keys_of_the_table_are_refused_naming_them():
     ({"friction": {"coulomb_smoothing": 0}, "integration": {"substeps": "auto"}}, "integration.substeps"),
     ({"friction": {"coulomb_smoothing": 0.0}, "integration": {"substeps": "auto", "tolerance": 1e-3}},
      "integration.substeps"),
+    ({"friction": {"coulomb_smoothing": 0}}, "friction.coulomb_smoothing"),  # "auto" is the default
 ])
 def test_auto_substeps_with_the_exact_sign_are_refused_naming_both_keys(settings, key):
     with pytest.raises(ScenarioError, match=rf"^{key}: ") as error:
@@ -154,5 +155,7 @@ def test_simulation_settings_refuse_bad_tolerances(value):
 def test_simulation_settings_refuse_auto_with_the_exact_sign():
     with pytest.raises(ValueError, match="needs coulomb_smoothing > 0"):
         SimulationSettings(coulomb_smoothing=0.0, substeps="auto")
-    assert SimulationSettings(coulomb_smoothing=0.0).fixed_schedule().tolist() == [1] * 2000
-    assert SimulationSettings(substeps="auto").fixed_schedule() is None
+    with pytest.raises(ValueError, match="needs coulomb_smoothing > 0"):
+        SimulationSettings(coulomb_smoothing=0.0)  # "auto" is the default
+    assert SimulationSettings(coulomb_smoothing=0.0, substeps=1).fixed_schedule().tolist() == [1] * 2000
+    assert SimulationSettings().fixed_schedule() is None

@@ -17,13 +17,16 @@ from uncertainty.simulation import lane_source, lanes
 from uncertainty.simulation.sensitivity import output_sensitivities, sensitivity_function
 from uncertainty.simulation.simulate import SimulationSettings, Simulator, _native_rollout
 
+#: One RK4 step per output interval, the scheme CasADi's roll-outs here take (and a run independent of its batch).
+ONE_STEP = SimulationSettings(substeps=1)
+
 FRICTION = [INDEX[name] for name in ("v1", "v2", "d1", "d2")]
 OTHERS = [INDEX[name] for name in ("m2_1", "m1_2", "l2_1", "r2_2", "I1_1", "xa_2")]
 
 
 @pytest.fixture(scope="module")
 def simulator(paper):
-    return Simulator(Circle(), paper)
+    return Simulator(Circle(), paper, settings=ONE_STEP)
 
 
 def friction_plants(paper, n, rng):
@@ -101,7 +104,7 @@ def test_lane_kernel_agrees_with_the_scalar_rollout(simulator, paper, variant):
 @pytest.mark.parametrize("variant", list(fivebar.VARIANTS))
 def test_exact_coulomb_sign_agrees_with_the_scalar_rollout(paper, variant):
     """eps = 0: the if_else of the smoothed sign takes its sign(v) branch (a select in the lanes)."""
-    simulator = Simulator(Circle(), paper, settings=SimulationSettings(coulomb_smoothing=0.0))
+    simulator = Simulator(Circle(), paper, settings=SimulationSettings(coulomb_smoothing=0.0, substeps=1))
     plants = PLANTS[variant](paper, 8, np.random.default_rng(19))
     states, outputs = lane_run(simulator, plants, variant)
     native_states, native_outputs = native_run(simulator, plants, variant)
@@ -157,8 +160,8 @@ def test_batches_threads_and_single_runs_give_the_same_bits(simulator, paper):
                         general_plants(paper, 14, rng)])[rng.permutation(37)]
     assert set(simulator.variant_rows(plants)) == set(fivebar.VARIANTS)
     states, outputs = simulator.outputs(plants)
-    two = Simulator(Circle(), paper, n_threads=2).outputs(plants)
-    one = Simulator(Circle(), paper, n_threads=1).outputs(plants[::-1])
+    two = Simulator(Circle(), paper, settings=ONE_STEP, n_threads=2).outputs(plants)
+    one = Simulator(Circle(), paper, settings=ONE_STEP, n_threads=1).outputs(plants[::-1])
     np.testing.assert_array_equal(two[0], states)
     np.testing.assert_array_equal(two[1], outputs)
     np.testing.assert_array_equal(one[0][::-1], states)

@@ -28,8 +28,9 @@ def test_readme_python_example_runs(capsys):
     assert f"e1 at t = 0.5 s lies in [{lower:.3e}, {upper:.3e}] rad ({result.n_simulations} simulations)" in printed
     assert lower < upper
 
-    # alpha = 1 is the nominal run, simulated on its own, and every alpha = 0 interval holds it.
-    nominal = uncertainty.Simulator.from_scenario(scenario).run(scenario.robot)
+    # alpha = 1 is the nominal run, simulated on its own (the analysis' RK4 schedule), and every alpha = 0
+    # interval holds it.
+    nominal = uncertainty.Simulator.from_scenario(scenario, substeps=result.substeps).run(scenario.robot)
     at_one = result.bound("e1", 1.0)
     np.testing.assert_array_equal(at_one[:, 0], at_one[:, 1])
     np.testing.assert_allclose(at_one[:, 0], nominal.e[:, 0], rtol=0, atol=1e-15)

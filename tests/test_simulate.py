@@ -11,12 +11,16 @@ from uncertainty.model.settings import ControllerSettings, SimulationSettings
 from uncertainty.model.trajectory import Circle, TrajectoryError, reference_function
 from uncertainty.simulation.simulate import Simulator
 
+#: One RK4 step per output interval: a run is then independent of its batch, bit for bit (with "auto" a
+#: batch shares one schedule, chosen on it; tests/test_integration_report.py).
+ONE_STEP = SimulationSettings(substeps=1)
+
 FRICTION = ("v1", "v2", "d1", "d2")
 
 
 @pytest.fixture(scope="module")
 def simulator(paper):
-    return Simulator(Circle(), paper)
+    return Simulator(Circle(), paper, settings=ONE_STEP)
 
 
 def friction_scaled(p, factors):
@@ -24,7 +28,8 @@ def friction_scaled(p, factors):
 
 
 def test_feedforward_with_exact_model_tracks_exactly(paper):
-    result = Simulator(Circle(), paper, ControllerSettings(acceleration_feedforward=True)).run()
+    """What is left is one 1-ms RK4 step's truncation error."""
+    result = Simulator(Circle(), paper, ControllerSettings(acceleration_feedforward=True), settings=ONE_STEP).run()
     assert np.abs(result.e).max() < 1e-9
 
 
@@ -66,7 +71,7 @@ def test_a_run_does_not_depend_on_its_batch(simulator, paper):
     shuffled = simulator.run_batch(plants[order[:7]])
     for j, i in enumerate(order[:7]):
         np.testing.assert_array_equal(shuffled.e[j], together.e[i])
-    serial = Simulator(Circle(), paper, n_threads=1).run_batch(plants[:5])
+    serial = Simulator(Circle(), paper, settings=ONE_STEP, n_threads=1).run_batch(plants[:5])
     np.testing.assert_array_equal(serial.e, together.e[:5])
 
 
@@ -94,7 +99,7 @@ def test_plant_geometry_sets_the_end_effector(simulator, paper):
 
 
 def test_exact_coulomb_sign_runs(paper):
-    result = Simulator(Circle(), paper, settings=SimulationSettings(coulomb_smoothing=0.0)).run()
+    result = Simulator(Circle(), paper, settings=SimulationSettings(coulomb_smoothing=0.0, substeps=1)).run()
     assert np.all(np.isfinite(result.e))
 
 

@@ -143,7 +143,8 @@ def test_run_lengths_and_refine():
 
 def test_a_fixed_schedule_reports_its_error_and_auto_meets_the_tolerance_on_one_run(scenario):
     plant = uncertainty.with_values(scenario.robot, {"v1": 105.0, "v2": 95.0, "d1": 52.5, "d2": 47.5})
-    fixed = uncertainty.Simulator.from_scenario(scenario).run(plant)
+    one = dataclasses.replace(scenario, simulation=dataclasses.replace(scenario.simulation, substeps=1))
+    fixed = uncertainty.Simulator.from_scenario(one).run(plant)
     assert fixed.integration.mode == "fixed" and fixed.integration.substeps.max() == 1
     assert fixed.integration.largest > fixed.integration.tolerance  # 1 ms is off by more than 2e-4 of the peak
     auto = dataclasses.replace(scenario, simulation=dataclasses.replace(scenario.simulation, substeps="auto"))

@@ -400,7 +400,9 @@ def test_an_injected_nan_in_a_state_or_a_sensitivity_is_found(simulator, monkeyp
 
 
 def quick_scenario_settings():
-    return {"trajectory": {"duration": 0.05}, "analysis": {"generations": 2, "polish": False}}
+    """A short analysis at one RK4 step (the injected NaNs count the search's roll-outs from its first)."""
+    return {"trajectory": {"duration": 0.05}, "analysis": {"generations": 2, "polish": False},
+            "integration": {"substeps": 1}}
 
 
 def test_an_analysis_with_an_injected_nan_stops_naming_the_plant(monkeypatch):
@@ -412,7 +414,8 @@ def test_an_analysis_with_an_injected_nan_stops_naming_the_plant(monkeypatch):
 
 def test_analyze_cli_with_an_injected_nan_writes_nothing(tmp_path, monkeypatch, capsys):
     scenario = tmp_path / "quick.toml"
-    scenario.write_text('[trajectory]\nduration = 0.05\n[analysis]\ngenerations = 2\npolish = false\n')
+    scenario.write_text('[trajectory]\nduration = 0.05\n[analysis]\ngenerations = 2\npolish = false\n'
+                        '[integration]\nsubsteps = 1\n')
     inject_nan(monkeypatch, row=0, instant=10, on_call=1)
     out = tmp_path / "out"
     assert cli.main(["analyze", str(scenario), "--out", str(out), "--no-progress"]) == 2

@@ -68,11 +68,12 @@ class SimulationSettings:
     singularity_margin : float
         Least admissible singularity measure along the reference (a sine).
     substeps : int or "auto"
-        RK4 steps per output interval: a whole number from 1 (one step of ``dt``,
-        the paper preset's reading and the default) to ``MAX_SUBSTEPS``, the same
-        in every interval, or ``"auto"``: chosen per interval from the measured
-        discretisation error (``uncertainty.simulation.step_control``).  Whatever
-        the choice, the discretisation error is estimated and reported.
+        RK4 steps per output interval: ``"auto"`` (the default), chosen per
+        interval from the measured discretisation error
+        (``uncertainty.simulation.step_control``), or a whole number from 1 (one
+        step of ``dt``, the scheme before substeps) to ``MAX_SUBSTEPS``, the same
+        in every interval.  Whatever the choice, the discretisation error is
+        estimated and reported.  ``"auto"`` needs ``coulomb_smoothing > 0``.
     integration_tolerance : float
         With ``"auto"``, the largest discretisation error allowed, as a fraction
         of each output's peak width (of a run's peak |e| for one run).
@@ -82,7 +83,7 @@ class SimulationSettings:
     dt: float = 1e-3
     coulomb_smoothing: float = 0.01
     singularity_margin: float = 0.1
-    substeps: object = 1
+    substeps: object = "auto"
     integration_tolerance: float = INTEGRATION_TOLERANCE
 
     def __post_init__(self):

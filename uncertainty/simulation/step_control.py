@@ -41,6 +41,10 @@ MAX_ROUNDS = 6
 MAX_REFINEMENTS = 8
 #: Intervals on either side of a refined one that get as many steps.
 SPREAD = 2
+#: The least scale (rad for e, m for P) a single run's error is measured against: a run that tracks to
+#: within a nanoradian (feed-forward on the exact model, where the exact |e| is 0 and what is left is
+#: the integrator's) is exact for any purpose, and its error relative to its own peak would never fall.
+RUN_SCALE_FLOOR = 1e-9
 
 
 @dataclasses.dataclass(frozen=True)
@@ -310,6 +314,8 @@ def choose(simulator, plants, measure, tolerance, start=None, local_target=None)
 def run_measure_with(xy_reference):
     """``measure`` for ``choose`` of single runs: e against the peak |e|, P against the peak |P - P_d|.
 
+    Each scale is at least ``RUN_SCALE_FLOOR``.
+
     Parameters
     ----------
     xy_reference : ndarray (n_instants, 2)
@@ -319,13 +325,12 @@ def run_measure_with(xy_reference):
 
     def measure(outputs, finer):
         e, e_finer = outputs[:, :, 0:2], finer[:, :, 0:2]
-        peak_e = float(np.max(np.abs(e)))
-        peak_p = float(np.max(np.hypot(*(outputs[:, :, 2:4] - xy_reference[None]).transpose(2, 0, 1))))
+        peak_e = max(float(np.max(np.abs(e))), RUN_SCALE_FLOOR)
+        peak_p = max(float(np.max(np.hypot(*(outputs[:, :, 2:4] - xy_reference[None]).transpose(2, 0, 1)))),
+                     RUN_SCALE_FLOOR)
         change_e = float(np.max(np.abs(e_finer - e)))
         change_p = float(np.max(np.hypot(*(finer[:, :, 2:4] - outputs[:, :, 2:4]).transpose(2, 0, 1))))
         scales = {"e": peak_e, "P": peak_p}
-        estimate = {"e": change_e / peak_e if peak_e > 0 else 0.0,
-                    "P": change_p / peak_p if peak_p > 0 else 0.0}
-        return estimate, scales, peak_e if peak_e > 0 else 1.0
+        return {"e": change_e / peak_e, "P": change_p / peak_p}, scales, peak_e
 
     return measure
