@@ -45,6 +45,10 @@ SPREAD = 2
 #: within a nanoradian (feed-forward on the exact model, where the exact |e| is 0 and what is left is
 #: the integrator's) is exact for any purpose, and its error relative to its own peak would never fall.
 RUN_SCALE_FLOOR = 1e-9
+#: The least local error (rad, weighted as ``state_weights``) an interval is refined for: below it the
+#: probe's difference is its own rounding (angles of order 1 rad carry 2e-16 of it a step), and a target
+#: under it would refine every interval to ``MAX_SUBSTEPS`` for nothing.
+LOCAL_ERROR_FLOOR = 1e-14
 
 
 @dataclasses.dataclass(frozen=True)
@@ -300,8 +304,9 @@ def choose(simulator, plants, measure, tolerance, start=None, local_target=None)
             break
         target *= min(0.5, tolerance / largest)
         weights = state_weights(simulator, angle_scale)[None, :, None]
+        floor = LOCAL_ERROR_FLOOR / angle_scale
         for _ in range(MAX_REFINEMENTS):
-            excess = np.max(np.abs(local_errors(current, plants)) * weights, axis=(0, 1)) / target
+            excess = np.max(np.abs(local_errors(current, plants)) * weights, axis=(0, 1)) / max(target, floor)
             excess[substeps >= MAX_SUBSTEPS] = 0.0
             if np.all(excess <= 1.0):
                 break
