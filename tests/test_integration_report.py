@@ -147,7 +147,8 @@ def test_a_run_that_tracks_exactly_is_measured_against_the_scale_floor():
 def test_a_run_that_tracks_exactly_meets_the_tolerance_without_refining_rounding():
     """Feed-forward on the exact model: what error is left is RK4's; "auto" meets the tolerance against the
     scale floor with local targets no finer than the probe's rounding (not 64 steps everywhere)."""
-    scenario = uncertainty.from_dict({"trajectory": {"duration": 0.3}, "controller": {"acceleration_feedforward": True}})
+    scenario = uncertainty.from_dict({"trajectory": {"duration": 0.3},
+                                      "controller": {"acceleration_feedforward": True}})
     run = uncertainty.Simulator.from_scenario(scenario).run()
     assert run.integration.mode == "auto" and run.integration.met
     assert np.abs(run.e).max() < 1e-12
