@@ -211,12 +211,64 @@ def separatrix_table(analyses):
     return table
 
 
+#: Instants (output index) of pick-and-place's bounds on the sticking separatrix (``separatrix_table``).
+SEPARATRIX_WINDOW = (105, 155)
+
+
+def shared_witnesses_table(analyses):
+    """Pick-and-place's analyses with the search's scatter taken out: every analysis' bounds recomputed as
+    the extremes over one shared set of points (the witnesses of all of them) run at each one's schedule.
+
+    Parameters
+    ----------
+    analyses : dict
+        ``{substeps: FuzzyResult}`` as ``separatrix_table``'s.
+    """
+    from uncertainty.model.parameters import INDEX
+    from uncertainty.search.envelope import output_values
+    scenario = uncertainty.load_scenario(EXAMPLES / "pick_and_place.toml")
+    names = list(scenario.require_uncertain())
+    points = np.concatenate([result.arguments.reshape(-1, len(names)) for result in analyses.values()])
+    points = np.unique(points[np.all(np.isfinite(points), axis=1)], axis=0)
+    plants = np.tile(scenario.robot, (len(points), 1))
+    plants[:, [INDEX[name] for name in names]] = points
+    fine = analyses[FINE]
+    boxes = fine.boxes
+    inside = [np.all((points >= box[:, 0]) & (points <= box[:, 1]), axis=1) for box in boxes]
+    shared = {}
+    for substeps, result in analyses.items():
+        simulator = uncertainty.Simulator.from_scenario(scenario, substeps=result.substeps)
+        values = output_values(simulator.outputs(plants)[1], result.outputs)
+        shared[substeps] = np.stack([np.stack([values[held].min(axis=0), values[held].max(axis=0)], axis=-1)
+                                     for held in inside], axis=1)  # (n_out, n_alpha, n_t, 2)
+    widths = np.max(fine.bounds[:, 0, :, 1] - fine.bounds[:, 0, :, 0], axis=1)[:, None, None, None]
+    outside = np.ones(fine.bounds.shape[2], dtype=bool)
+    outside[slice(*SEPARATRIX_WINDOW)] = False
+    table = Table(f"Pick-and-place: bounds over the {len(points)} witnesses of its analyses together, run at each "
+                  f"analysis' schedule, against {FINE} substeps' (a fraction of the peak width; target {TOLERANCE:g})",
+                  ("substeps", "largest difference", f"outside t = {SEPARATRIX_WINDOW[0]}-{SEPARATRIX_WINDOW[1]} ms",
+                   "the analysis' own bounds, largest difference"))
+    for substeps, result in analyses.items():
+        difference = np.abs(shared[substeps] - shared[FINE]) / widths
+        own = np.abs(result.bounds - fine.bounds) / widths
+        table.add_row(str(substeps), f"{difference.max():.1e}", f"{difference[:, :, outside].max():.1e}",
+                      f"{own.max():.1e}")
+    table.notes += [
+        "Over one set of points the search's scatter is gone (the analyses find different witnesses where the "
+        "landscape is flat or rugged); what is left is the integration's, and inside the window the last bits' "
+        "lottery of the separatrix (the previous table).  The points are the analyses' own: this measures the "
+        "integration, not the search.",
+        "Reproduce: .venv/bin/python -m bench integration"]
+    return table
+
+
 def run():
-    """The three tables: the runs', the analyses', the pick-and-place separatrix's.
+    """The four tables: the runs', the analyses', pick-and-place's separatrix and shared witnesses.
 
     Returns
     -------
     list of bench.Table
     """
     analyses = {}
-    return [runs_table(), analyses_table(keep=analyses), separatrix_table(analyses)]
+    return [runs_table(), analyses_table(keep=analyses), separatrix_table(analyses),
+            shared_witnesses_table(analyses)]
