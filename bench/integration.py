@@ -204,8 +204,8 @@ def separatrix_table(analyses):
         "Nearer the surface a run lingers longer at an unstable sticking motion and e1 keeps falling toward a "
         "limit, by smaller steps per factor 100 in the distance, down to the last doubles of v1, where the bits "
         "decide (the range over them); 16 and 64 substeps agree to the digits shown down to 1e-10 from the "
-        "surface, and the analyses' witnesses lie among those last doubles.  The bounds at these instants are infima over the "
-        "surface, below what a double reaches: analyses differ there by the lottery of the last bits "
+        "surface, and the analyses' witnesses lie among those last doubles.  The bounds at these instants are "
+        "infima over the surface, below what a double reaches: analyses differ there by the lottery of the last bits "
         "(about 2e-3 of the width), whatever their integration.",
         "Reproduce: .venv/bin/python -m bench integration"]
     return table
