@@ -468,8 +468,9 @@ def run():
     started = time.perf_counter()
     plants = plant_vectors(N_TRAJECTORIES)
     all_rows = np.arange(N_TRAJECTORIES)
-    simulator = Simulator(Circle(), paper_vector())
-    single = Simulator(Circle(), paper_vector(), n_threads=1)
+    one_step = SimulationSettings(substeps=1)  # the roll-outs compared are one RK4 step of 1 ms
+    simulator = Simulator(Circle(), paper_vector(), settings=one_step)
+    single = Simulator(Circle(), paper_vector(), settings=one_step, n_threads=1)
     if not simulator.friction_only(plants):
         raise RuntimeError("the benchmark plants should differ from the model in friction only")
 
@@ -486,7 +487,7 @@ def run():
     vm_s, vm_errors = time_casadi_vm(simulator, plants)
     ivp_s, ivp_errors, ivp_evaluations = time_solve_ivp(simulator, plants)
     loose_s, loose_errors, loose_evaluations = time_solve_ivp(simulator, plants, PYFUZZY_IVP_OPTIONS)
-    half_step = Simulator(Circle(), paper_vector(), settings=SimulationSettings(dt=HALF_STEP))
+    half_step = Simulator(Circle(), paper_vector(), settings=SimulationSettings(dt=HALF_STEP, substeps=1))
     half_step_errors = half_step.outputs(plants)[1][:, ::round(simulator.settings.dt / HALF_STEP), 0:2]
     sensitivities = [(label, names, time_sensitivities(simulator, plants[:N_SENSITIVITY], names))
                      for label, names in SENSITIVITY_CASES]

@@ -155,3 +155,19 @@ def test_a_fixed_schedule_reports_its_error_and_auto_meets_the_tolerance_on_one_
     finest = uncertainty.Simulator.from_scenario(scenario, substeps=np.full(scenario.simulation.n_steps, 64))
     exact = finest.outputs(plant[None])[1][0]
     assert np.abs(run.e - exact[:, 0:2]).max() <= run.integration.tolerance * np.abs(exact[:, 0:2]).max()
+
+
+def test_with_substeps_keeps_the_latest_schedules_and_they_run_as_built_afresh(scenario):
+    from uncertainty.simulation.simulate import DERIVED_KEPT
+    base = uncertainty.Simulator.from_scenario(scenario)
+    n = scenario.simulation.n_steps
+    schedules = [np.full(n, k) for k in range(1, DERIVED_KEPT + 2)]
+    first = base.with_substeps(schedules[0])
+    assert base.with_substeps(schedules[0].copy()) is first  # the same schedule, the same closed loop
+    plant = uncertainty.with_values(scenario.robot, {"v1": 104.0, "d2": 48.0})
+    fresh = uncertainty.Simulator.from_scenario(scenario, substeps=schedules[0])
+    np.testing.assert_array_equal(first.outputs(plant[None])[1], fresh.outputs(plant[None])[1])
+    for schedule in schedules[1:]:
+        base.with_substeps(schedule)
+    assert base.with_substeps(schedules[0]) is not first  # the oldest was let go
+    assert base.with_substeps(schedules[-1]) is base.with_substeps(schedules[-1])

@@ -11,6 +11,7 @@ them (no NaN or infinite number, ``uncertainty.model.validity.check_finite``).
 ``generated.fivebar.rk4_rollout`` for comparisons.
 """
 
+import collections
 import dataclasses
 import os
 from dataclasses import dataclass
@@ -87,6 +88,10 @@ class BatchResult:
         return SimulationResult(self.t, self.qa[i], self.dqa[i], self.qd, self.dqd, self.e[i], self.tau[i],
                                 self.xy[i], self.xy_reference, self.plants[i], self.integration)
 
+
+#: Closed loops of other schedules a ``Simulator`` keeps (``Simulator.with_substeps``): a run's and its
+#: doubling, and the few a choice of schedule tries.
+DERIVED_KEPT = 4
 
 #: Per roll-out variant, the plant parameters its step reads from the model instead (``Simulator.variant_rows``).
 _READ_FROM_MODEL = {name: np.array([parameter not in names for parameter in PARAMETERS])
@@ -216,6 +221,8 @@ class Simulator:
         self._shared = [np.asfortranarray(a, dtype=float) for a in
                         (self.initial_state, self.reference, self.model_parameters, self.control_vector,
                          np.array([[self.settings.dt]]))]
+        # The closed loops of other schedules built from this one (``with_substeps``), the latest few.
+        self._derived = collections.OrderedDict()
 
     @classmethod
     def from_scenario(cls, scenario, n_threads=None, substeps=None):
@@ -235,9 +242,24 @@ class Simulator:
                    substeps=substeps)
 
     def with_substeps(self, substeps):
-        """The same closed loop with another schedule of RK4 steps per output interval (n_steps,)."""
-        return Simulator(self.trajectory, self.model_parameters, self.controller, self.settings, self.n_threads,
-                         substeps)
+        """The same closed loop with another schedule of RK4 steps per output interval (n_steps,).
+
+        The latest ``DERIVED_KEPT`` are kept: sampling the reference at every stage time and checking
+        it costs some 80 ms on the preset, many times a run, and every ``run`` asks for the doubled
+        schedule of its estimate.
+        """
+        schedule = schedule_of(self.settings, substeps)
+        key = schedule.tobytes()
+        derived = self._derived.get(key)
+        if derived is None:
+            derived = Simulator(self.trajectory, self.model_parameters, self.controller, self.settings,
+                                self.n_threads, schedule)
+            self._derived[key] = derived
+            while len(self._derived) > DERIVED_KEPT:
+                self._derived.popitem(last=False)
+        else:
+            self._derived.move_to_end(key)
+        return derived
 
     @property
     def reference_outputs(self):
