@@ -125,11 +125,11 @@ def schedule_stage_times(dt, substeps):
     t_k + j dt / (2 substeps[k]), j = 0..2 substeps[k] - 1; with one step everywhere, k dt / 2 exactly as before.
     """
     substeps = np.asarray(substeps, dtype=np.int64)
+    if np.all(substeps == 1):  # bit for bit the one-step grid
+        return np.arange(2 * len(substeps) + 1) * (dt / 2)
     counts = 2 * substeps
     interval = np.repeat(np.arange(len(substeps)), counts)
     within = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
-    if np.all(substeps == 1):  # bit for bit the one-step grid
-        return np.arange(2 * len(substeps) + 1) * (dt / 2)
     times = interval * dt + within * (dt / np.repeat(counts, counts))
     return np.append(times, len(substeps) * dt)
 
@@ -326,7 +326,7 @@ class Simulator:
         return self._auto
 
     def integrated(self, plants):
-        """The simulator whose schedule ``run`` and ``run_batch`` use for ``plants``, and its report.
+        """The simulator whose schedule ``run`` and ``run_batch`` use for ``plants``, its report, and the runs.
 
         With ``substeps = "auto"`` (and no schedule given) the schedule is
         chosen on these runs (``step_control.choose``) to the settings'
@@ -335,19 +335,20 @@ class Simulator:
 
         Returns
         -------
-        (Simulator, uncertainty.simulation.step_control.IntegrationReport)
+        (Simulator, uncertainty.simulation.step_control.IntegrationReport, (ndarray, ndarray))
+            The last: the states and outputs of ``plants`` at that schedule (as ``outputs``).
         """
         measure = step_control.run_measure_with(self.xy_reference)
         tolerance = self.settings.integration_tolerance
         if self.auto:
-            substeps, report, _ = step_control.choose(self, plants, measure, tolerance)
-            return self.with_substeps(substeps), report
-        estimate, scales, _ = measure(self.outputs(plants)[1],
-                                      self.with_substeps(step_control.doubled(self.substeps)).outputs(plants)[1])
+            return step_control.choose(self, plants, measure, tolerance)
+        runs = self.outputs(plants)
+        finer = self.with_substeps(step_control.doubled(self.substeps))
+        estimate, scales, _ = measure(runs[1], finer.outputs(plants)[1])
         met = max(estimate.values()) <= tolerance
         return self, step_control.IntegrationReport(
             "fixed", self.substeps, tolerance, estimate, scales, met,
-            "" if met else "the substeps are fixed; more of them (or \"auto\") would reduce the error")
+            "" if met else "the substeps are fixed; more of them (or \"auto\") would reduce the error"), runs
 
     def run(self, plant=None):
         """One run; ``plant`` defaults to the model parameters.
@@ -364,8 +365,7 @@ class Simulator:
             whose roll-out produced a non-finite number (``NonFiniteError``).
         """
         plant = self.model_parameters if plant is None else as_parameter_vector(plant, "plant parameters")
-        simulator, report = self.integrated(plant[None])
-        states, outputs = simulator.outputs(plant[None])
+        simulator, report, (states, outputs) = self.integrated(plant[None])
         return dataclasses.replace(simulator._result(plant, states[0], outputs[0]), integration=report)
 
     def outputs(self, plants, horizons=None):
@@ -447,8 +447,7 @@ class Simulator:
         """Runs for every row of ``plants`` (n_samples x n_parameters), integrated as ``integrated`` says for
         all of them (one schedule); checked as in ``outputs``."""
         plants = np.atleast_2d(np.asarray(plants, dtype=float))
-        simulator, report = self.integrated(plants)
-        states, outputs = simulator.outputs(plants)
+        simulator, report, (states, outputs) = self.integrated(plants)
         reference = simulator.reference_outputs
         return BatchResult(self.times, states[:, :, 0:2], states[:, :, 2:4], outputs[:, :, 0:2],
                            outputs[:, :, 4:6], outputs[:, :, 2:4], reference[0:2].T,

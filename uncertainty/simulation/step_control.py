@@ -265,37 +265,34 @@ def refine_locally(simulator, plants, start, target, angle_scale, frozen=None):
     return substeps
 
 
-def choose(simulator, plants, measure, tolerance, start=None, local_target=None):
-    """The schedule whose error, by ``measure``, is within ``tolerance`` on ``plants``.
+def choose(simulator, plants, measure, tolerance):
+    """The schedule whose error, by ``measure``, is within ``tolerance`` on ``plants``, and their runs at it.
 
     Parameters
     ----------
     simulator : uncertainty.simulation.simulate.Simulator
+        Its schedule is the one refined.
     plants : ndarray (n, n_parameters)
     measure : callable
         ``measure(outputs, outputs_finer) -> (estimate dict, scales dict, angle scale)``: the error of
         each output as a fraction of its scale, given the outputs (n, n_instants, 6) of a schedule and
         of its doubling, and the angle (rad) that the local errors are compared with.
     tolerance : float
-    start : ndarray (n_steps,) of int, optional
-        The schedule to refine (default: the simulator's).
-    local_target : float, optional
-        The local target to start from, as a fraction of the angle scale (default
-        ``LOCAL_SHARE * tolerance``).
 
     Returns
     -------
-    (numpy.ndarray, IntegrationReport, float)
-        The schedule, its report (mode "auto") and the local target it ended with.
+    (Simulator, IntegrationReport, (ndarray, ndarray))
+        The simulator of the schedule, its report (mode "auto"), and the states and outputs of
+        ``plants`` at it (``Simulator.outputs``'), which measuring it ran.
     """
     plants = np.atleast_2d(np.asarray(plants, dtype=float))
-    substeps = np.asarray(simulator.substeps if start is None else start, dtype=np.int64).copy()
-    target = LOCAL_SHARE * tolerance if local_target is None else local_target
+    substeps = np.asarray(simulator.substeps, dtype=np.int64).copy()
+    target = LOCAL_SHARE * tolerance
     note = f"{MAX_ROUNDS} rounds of refinement did not reach it"
     for round_ in range(MAX_ROUNDS + 1):
         current = simulator.with_substeps(substeps)
-        estimate, scales, angle_scale = measure(current.outputs(plants)[1],
-                                                current.with_substeps(doubled(substeps)).outputs(plants)[1])
+        runs = current.outputs(plants)
+        estimate, scales, angle_scale = measure(runs[1], current.with_substeps(doubled(substeps)).outputs(plants)[1])
         largest = max(estimate.values())
         if largest <= tolerance or round_ == MAX_ROUNDS:
             break
@@ -305,15 +302,17 @@ def choose(simulator, plants, measure, tolerance, start=None, local_target=None)
         target *= min(0.5, tolerance / largest)
         weights = state_weights(simulator, angle_scale)[None, :, None]
         floor = LOCAL_ERROR_FLOOR / angle_scale
+        refined = current
         for _ in range(MAX_REFINEMENTS):
-            excess = np.max(np.abs(local_errors(current, plants)) * weights, axis=(0, 1)) / max(target, floor)
+            excess = np.max(np.abs(local_errors(refined, plants)) * weights, axis=(0, 1)) / max(target, floor)
             excess[substeps >= MAX_SUBSTEPS] = 0.0
             if np.all(excess <= 1.0):
                 break
             substeps = refine(substeps, excess)
-            current = simulator.with_substeps(substeps)
+            refined = simulator.with_substeps(substeps)
     met = largest <= tolerance
-    return substeps, IntegrationReport("auto", substeps, tolerance, estimate, scales, met, "" if met else note), target
+    return current, IntegrationReport("auto", current.substeps, tolerance, estimate, scales, met,
+                                      "" if met else note), runs
 
 
 def run_measure_with(xy_reference):
