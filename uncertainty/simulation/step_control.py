@@ -243,7 +243,8 @@ def refine_locally(simulator, plants, start, target, angle_scale, frozen=None):
     plants : ndarray (n, n_parameters)
     start : ndarray (n_steps,) of int
     target : float
-        The largest local error (rad, the states weighted by ``state_weights``).
+        The largest local error (rad, the states weighted by ``state_weights``); at least
+        ``LOCAL_ERROR_FLOOR``.
     angle_scale : float
         The angle (rad) the weights refer to.
     frozen : ndarray (n_steps,) of bool, optional
@@ -256,6 +257,7 @@ def refine_locally(simulator, plants, start, target, angle_scale, frozen=None):
     substeps = np.asarray(start, dtype=np.int64).copy()
     weights = state_weights(simulator, angle_scale)[None, :, None] * angle_scale
     frozen = np.zeros(len(substeps), dtype=bool) if frozen is None else np.asarray(frozen, dtype=bool)
+    target = max(target, LOCAL_ERROR_FLOOR)
     for _ in range(MAX_REFINEMENTS):
         excess = np.max(np.abs(local_errors(simulator.with_substeps(substeps), plants)) * weights, axis=(0, 1)) / target
         excess[frozen | (substeps >= MAX_SUBSTEPS)] = 0.0
@@ -300,16 +302,7 @@ def choose(simulator, plants, measure, tolerance):
             note = f"every interval has the most substeps ({MAX_SUBSTEPS})"
             break
         target *= min(0.5, tolerance / largest)
-        weights = state_weights(simulator, angle_scale)[None, :, None]
-        floor = LOCAL_ERROR_FLOOR / angle_scale
-        refined = current
-        for _ in range(MAX_REFINEMENTS):
-            excess = np.max(np.abs(local_errors(refined, plants)) * weights, axis=(0, 1)) / max(target, floor)
-            excess[substeps >= MAX_SUBSTEPS] = 0.0
-            if np.all(excess <= 1.0):
-                break
-            substeps = refine(substeps, excess)
-            refined = simulator.with_substeps(substeps)
+        substeps = refine_locally(simulator, plants, substeps, target * angle_scale, angle_scale)
     met = largest <= tolerance
     return current, IntegrationReport("auto", current.substeps, tolerance, estimate, scales, met,
                                       "" if met else note), runs
