@@ -9,7 +9,7 @@ from uncertainty.model.parameters import INDEX
 from uncertainty.model.scenario import preset
 from uncertainty.model.scenario_file import from_dict
 from uncertainty.search.analysis import fuzzy_parameters
-from uncertainty.search.polish import POLISH_FLAGS, BoundPolisher, selected_outputs
+from uncertainty.search.polish import POLISH_FLAGS, STALL_ITERATIONS, BoundPolisher, selected_outputs
 from uncertainty.search.seeds import corners
 from uncertainty.simulation.compiled import CFLAGS, compile_function
 from uncertainty.simulation.simulate import Simulator
@@ -78,3 +78,22 @@ def test_the_polish_library_computes_the_bits_of_the_default_build(tmp_path, mon
         assert np.isfinite(values[0]).all() and np.abs(jacobians[0]).max() > 0
         np.testing.assert_array_equal(values[0].view(np.uint64), values[1].view(np.uint64))
         np.testing.assert_array_equal(jacobians[0].view(np.uint64), jacobians[1].view(np.uint64))
+
+
+def test_a_polish_that_cannot_beat_its_start_stops_after_the_stall_iterations(setting):
+    """IPOPT's interior start leaves an incumbent on the box's bounds; a run that has not beaten it after
+    ``STALL_ITERATIONS`` iterates stops and offers no point, one that has converges as before."""
+    scenario, simulator, indices, box, polisher = setting
+    corner_points = corners(box)
+    e1 = simulate(scenario, simulator, indices, corner_points)[:, INSTANT, 0]
+    centre = box.mean(axis=1)
+    unbeatable = e1.max() + np.ptp(e1)  # above every value in the box (its extremes are corners here)
+    x, status = polisher.polish("e1", 1, INSTANT, box, centre, np.zeros(2), scale=5e-3, start_value=unbeatable)
+    assert (x, status) == (None, "stalled")
+    assert polisher._linear.stats()["iter_count"] == STALL_ITERATIONS - 1  # the callback sees iterate 0 too
+    e_centre = simulate(scenario, simulator, indices, centre[None])[0, INSTANT, 0]
+    x, status = polisher.polish("e1", 1, INSTANT, box, centre, np.zeros(2), scale=5e-3, start_value=e_centre)
+    assert status != "stalled"
+    np.testing.assert_allclose(x, corner_points[np.argmax(e1)], atol=1e-5)
+    x, status = polisher.polish("e_sum", -1, INSTANT, box, centre, np.ones(2), scale=5e-3, start_value=-1.0)
+    assert (x, status) == (None, "stalled")  # a minimum of e_sum below zero is out of reach

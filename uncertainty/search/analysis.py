@@ -204,9 +204,13 @@ def _polish(analysis, certifier, boxes, budget, progress):
         before_bounds = envelope.bounds.copy()
         before = before_bounds[o, a, k, side]
         x, _status = polisher.polish(analysis.outputs[o], 1 if side == 1 else -1, k, boxes[a], start, errors_at_start,
-                                     certifier.scale[o])
-        analysis.simulate(x[None])
+                                     certifier.scale[o], start_value=before)
         n_polished += 1
+        if x is None:  # IPOPT stalled below the incumbent: nothing to simulate
+            failures_in_a_row += 1
+            progress("IPOPT polish", n_polished, budget)
+            continue
+        analysis.simulate(x[None])
         after = envelope.bounds[o, a, k, side]
         if (side == 1 and after > before) or (side == 0 and after < before):
             n_improved += 1

@@ -28,6 +28,55 @@ IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                  "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-9,
                  "ipopt.acceptable_tol": 1e-7, "ipopt.acceptable_iter": 5, "ipopt.max_iter": 50,
                  "ipopt.mu_strategy": "adaptive"}
+#: IPOPT stops when this many iterations have passed and none of its iterates has beaten the start (the
+#: incumbent).  Its interior-point start is pushed off the box's bounds, where incumbents mostly sit, so a run
+#: that has not regained the incumbent by then has left its basin and converges, if at all, on a lower local
+#: optimum: on the paper preset with ``substeps = "auto"`` such a run took the whole ``max_iter`` (2.2 s)
+#: creeping from 0.3895 to 0.3895 of the width, below the incumbent's 0.4030.  Each iterate costs a roll-out.
+STALL_ITERATIONS = 10
+
+
+class StallStop(ca.Callback):
+    """IPOPT's iteration callback: stop after ``STALL_ITERATIONS`` iterations none of which beat the start.
+
+    ``start_objective`` is set before each solve (the objective IPOPT minimises, at the incumbent); the
+    callback sees every iterate's objective.  For the epigraph problem (t1 + t2 with t_i >= |e_i| only at
+    feasible iterates) an infeasible iterate may look better than it is, which only makes the stop later.
+    """
+
+    def __init__(self, name, n_x, n_g, n_p):
+        ca.Callback.__init__(self)
+        self._sizes = {"x": n_x, "f": 1, "g": n_g, "lam_x": n_x, "lam_g": n_g, "lam_p": n_p}
+        self.start_objective = np.inf
+        self.iterations = 0
+        self.best = np.inf
+        self.stalled = False
+        self.construct(name, {})
+
+    def reset(self, start_objective):
+        """Arm the callback for a solve from a start of objective ``start_objective``."""
+        self.start_objective, self.iterations, self.best, self.stalled = float(start_objective), 0, np.inf, False
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self._sizes[ca.nlpsol_out(i)], 1)
+
+    def eval(self, arg):
+        self.best = min(self.best, float(arg[1]))
+        self.iterations += 1
+        self.stalled = self.iterations >= STALL_ITERATIONS and not self.best < self.start_objective
+        return [1 if self.stalled else 0]
 
 
 def selected_outputs(simulator, base_plant, indices):
@@ -82,14 +131,16 @@ class BoundPolisher:
         w = ca.MX.sym("w", n_selected, 2)
         values = picked(lower + u * width, w) * inverse_scale
         parameters = ca.vertcat(ca.vec(w), lower, width, inverse_scale)
+        self._linear_stop = StallStop("polish_linear_stop", n_vars, 0, parameters.numel())
         self._linear = ca.nlpsol("polish_linear", "ipopt", {"x": u, "p": parameters, "f": -values[0]},
-                                 IPOPT_OPTIONS)
+                                 {**IPOPT_OPTIONS, "iteration_callback": self._linear_stop})
         t = ca.MX.sym("t", 2)
+        self._epigraph_stop = StallStop("polish_epigraph_stop", n_vars + 2, 4, parameters.numel())
         self._epigraph = ca.nlpsol(
             "polish_epigraph", "ipopt",
             {"x": ca.vertcat(u, t), "p": parameters, "f": t[0] + t[1],
              "g": ca.vertcat(t[0] - values[0], t[0] + values[0], t[1] - values[1], t[1] + values[1])},
-            IPOPT_OPTIONS)
+            {**IPOPT_OPTIONS, "iteration_callback": self._epigraph_stop})
 
     def _selection(self, pairs):
         """Selection matrix (n_rows * n_instants, 2) from {column: [(row, instant, weight), ...]}."""
@@ -105,7 +156,7 @@ class BoundPolisher:
         plant[self.indices] = x
         return plant
 
-    def polish(self, output, direction, instant, box, start, e_start, scale=1.0):
+    def polish(self, output, direction, instant, box, start, e_start, scale=1.0, start_value=None):
         """Run IPOPT from ``start``; return the candidate point and IPOPT's status.
 
         Parameters
@@ -120,11 +171,15 @@ class BoundPolisher:
             e1, e2 at ``start`` (for e_sum: the branch of a maximum, the start of the epigraph).
         scale : float
             Typical size of the output (its envelope width): IPOPT sees the output divided by it.
+        start_value : float, optional
+            The output at ``start`` (the bound being polished): IPOPT stops after ``STALL_ITERATIONS``
+            iterations none of which beat it (``StallStop``).  None: it runs to its own criteria.
 
         Returns
         -------
-        (numpy.ndarray, str)
-            The point, clipped to the box against IPOPT's bound relaxation, and the return status.
+        (numpy.ndarray or None, str)
+            The point, clipped to the box against IPOPT's bound relaxation, and IPOPT's return status; or
+            (None, "stalled") when ``StallStop`` ended the run (its iterate is no candidate for the bound).
         """
         lbx, ubx = box[:, 0], box[:, 1]
         width = np.where(ubx > lbx, ubx - lbx, 1.0)
@@ -133,11 +188,12 @@ class BoundPolisher:
         scaling = np.concatenate([lbx, width, [1.0 / scale]])
         if output == "e_sum" and direction < 0:
             weights = self._selection({0: [(0, instant, 1.0)], 1: [(1, instant, 1.0)]})
+            self._epigraph_stop.reset(np.inf if start_value is None else start_value / scale)
             solution = self._epigraph(x0=np.concatenate([start_unit, np.abs(e_start) / scale]),
                                       p=np.concatenate([weights, scaling]),
                                       lbx=np.concatenate([zero, [0.0, 0.0]]),
                                       ubx=np.concatenate([one, [np.inf, np.inf]]), lbg=0.0, ubg=np.inf)
-            status = self._epigraph.stats()["return_status"]
+            status = "stalled" if self._epigraph_stop.stalled else self._epigraph.stats()["return_status"]
             u = np.asarray(solution["x"]).ravel()[: len(self.indices)]
         else:
             if output == "e_sum":
@@ -146,7 +202,10 @@ class BoundPolisher:
             else:
                 entries = [(OUTPUT_ROWS[output], instant, 1.0)]
             weights = self._selection({0: [(row, k, direction * weight) for row, k, weight in entries]})
+            self._linear_stop.reset(np.inf if start_value is None else -direction * start_value / scale)
             solution = self._linear(x0=start_unit, p=np.concatenate([weights, scaling]), lbx=zero, ubx=one)
-            status = self._linear.stats()["return_status"]
+            status = "stalled" if self._linear_stop.stalled else self._linear.stats()["return_status"]
             u = np.asarray(solution["x"]).ravel()
+        if status == "stalled":
+            return None, status
         return np.clip(lbx + u * width, lbx, ubx), status
