@@ -1,6 +1,6 @@
 """Benchmark: the discretisation error of runs and analyses and what controlling it costs (``bench integration``).
 
-Two tables.
+Four tables.
 
 Runs: the runs of ``tests.continuous_reference.runs`` (the paper circle with the
 plant at a corner of the preset's box, the pick-and-place example, its line in a
@@ -24,9 +24,14 @@ jumps up (the plants on its near side linger at an unstable sticking motion,
 the longer the closer): e1 at 0.139, 0.144 and 0.145 s against the distance to
 that surface and over the last doubles next to it, at 16 and 64 substeps, next
 to the analyses' bounds.
+Shared witnesses: pick-and-place's bounds recomputed over one set of points (the
+witnesses of its three analyses) at each analysis' schedule, which takes the
+search's scatter out of the comparison.
+
 The analyses run one after the other in this process; every library the timed
 ones (1 and ``"auto"``) need is built (when the cache lacks it) by a first
-analysis of each that is not timed.
+analysis of each that is not timed, and then they run ``TIMED_REPEATS`` times
+each, interleaved; the ratio is of the fastest (the medians beside it).
 """
 
 import dataclasses
@@ -43,6 +48,9 @@ EXAMPLES = pathlib.Path(__file__).resolve().parent.parent / "examples"
 TOLERANCE = 2e-4
 #: The fixed fine schedule the analyses are compared with.
 FINE = 16
+#: Timed analyses of one substep and of "auto" per scenario, interleaved (1, auto, 1, auto, ...) so that a slow
+#: spell of the machine falls on both alike; the ratio is of the fastest of each (as ``timeit`` reports).
+TIMED_REPEATS = 3
 
 
 def with_substeps(scenario, substeps):
@@ -85,7 +93,7 @@ def analyses_table(names=None, keep=None):
     table = Table(f"Analyses: each bound against the same analysis at {FINE} substeps, as a fraction of the "
                   f"output's peak width (target {TOLERANCE:g})",
                   ("scenario", "substeps", "largest difference", "reported estimate", "mean substeps", "wall s",
-                   "x one substep"))
+                   "x one substep", "median wall s", "median x"))
     scenarios = {"paper preset": lambda: uncertainty.preset("paper"),
                  "pick_and_place": lambda: uncertainty.load_scenario(EXAMPLES / "pick_and_place.toml"),
                  "vertical_via_points": lambda: uncertainty.load_scenario(EXAMPLES / "vertical_via_points.toml")}
@@ -93,13 +101,21 @@ def analyses_table(names=None, keep=None):
         if names is not None and label not in names:
             continue
         scenario = make()
-        results = {}
-        for substeps in (1, "auto", FINE):
-            case = with_substeps(scenario, substeps)
-            if substeps != FINE:  # the two timed: libraries built and loaded first, not timed
-                uncertainty.analyze(case, progress=False)
-            start = time.perf_counter()
-            results[substeps] = (uncertainty.analyze(case, progress=False), time.perf_counter() - start)
+        results, times = {}, {1: [], "auto": []}
+        for substeps in times:  # libraries built and loaded first, not timed
+            uncertainty.analyze(with_substeps(scenario, substeps), progress=False)
+        for _ in range(TIMED_REPEATS):
+            for substeps in times:
+                start = time.perf_counter()
+                result = uncertainty.analyze(with_substeps(scenario, substeps), progress=False)
+                times[substeps].append(time.perf_counter() - start)
+                if substeps in results and not np.array_equal(result.bounds, results[substeps][0].bounds):
+                    raise AssertionError(f"{label}, substeps {substeps}: a repeat gave other bounds")
+                results[substeps] = (result, min(times[substeps]))
+        start = time.perf_counter()
+        fine_result = uncertainty.analyze(with_substeps(scenario, FINE), progress=False)
+        times[FINE] = [time.perf_counter() - start]
+        results[FINE] = (fine_result, times[FINE][0])
         if keep is not None and label == "pick_and_place":
             keep.update({substeps: result for substeps, (result, _) in results.items()})
         fine = results[FINE][0].bounds
@@ -109,8 +125,12 @@ def analyses_table(names=None, keep=None):
             table.add_row(label, str(substeps), f"{difference.max():.1e}",
                           f"{max(result.integration['error_estimate'].values()):.1e}",
                           f"{result.integration['substeps_mean']:.2f}", f"{seconds:.1f}",
-                          f"{seconds / results[1][1]:.2f}")
+                          f"{seconds / results[1][1]:.2f}", f"{np.median(times[substeps]):.1f}",
+                          f"{np.median(times[substeps]) / np.median(times[1]):.2f}")
     table.notes += [
+        f"wall s: the fastest of {TIMED_REPEATS} analyses of one substep and of auto, interleaved, after one of "
+        f"each that built and loaded the libraries (repeats give the same bounds bit for bit, or the benchmark "
+        f"fails); {FINE} substeps once; median: of the same repeats;",
         "largest difference: over every output, alpha-level, instant and side, |bound - bound at "
         f"{FINE} substeps| / the output's peak width at alpha = 0;",
         "reported estimate: what the analysis reports (meta.json integration.error_estimate, its largest): the "

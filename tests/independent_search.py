@@ -29,10 +29,14 @@ STARTS = 3
 BATCH = 512
 
 
-def outputs_of(raw):
-    """(n, n_t, 5): e1, e2, |e1| + |e2|, xp, yp from the roll-out's (e1, e2, xp, yp, tau1, tau2)."""
-    return np.stack([raw[..., 0], raw[..., 1], np.abs(raw[..., 0]) + np.abs(raw[..., 1]), raw[..., 2],
-                     raw[..., 3]], axis=-1)
+#: Column of each output in the roll-out's raw outputs (e1, e2, xp, yp, tau1, tau2); e_sum is |e1| + |e2|.
+RAW_COLUMNS = {"e1": 0, "e2": 1, "xp": 2, "yp": 3, "tau1": 4, "tau2": 5}
+
+
+def outputs_of(raw, names=OUTPUTS):
+    """(n, n_t, len(names)): the outputs ``names`` from the roll-out's (e1, e2, xp, yp, tau1, tau2)."""
+    return np.stack([np.abs(raw[..., 0]) + np.abs(raw[..., 1]) if name == "e_sum" else raw[..., RAW_COLUMNS[name]]
+                     for name in names], axis=-1)
 
 
 class Problem:
@@ -40,10 +44,12 @@ class Problem:
 
     ``substeps``: the RK4 steps of each output interval (the analysed result's
     schedule, which ``"auto"`` chose); default the scenario's fixed count.
+    ``outputs``: the outputs searched (default ``OUTPUTS``).
     """
 
-    def __init__(self, scenario, substeps=None):
+    def __init__(self, scenario, substeps=None, outputs=OUTPUTS):
         self.scenario = scenario
+        self.output_names = tuple(outputs)
         self.simulator = Simulator.from_scenario(scenario, substeps=substeps)
         numbers = scenario.fuzzy_numbers()
         self.names = tuple(numbers)
@@ -53,7 +59,7 @@ class Problem:
     def outputs(self, unit_points):
         plants = np.tile(self.scenario.robot, (len(unit_points), 1))
         plants[:, self.indices] = self.box[:, 0] + np.asarray(unit_points) * (self.box[:, 1] - self.box[:, 0])
-        return outputs_of(self.simulator.outputs(plants)[1])
+        return outputs_of(self.simulator.outputs(plants)[1], self.output_names)
 
 
 def grid_search(problem, points_per_variable=POINTS_PER_VARIABLE, starts=STARTS):
@@ -62,21 +68,21 @@ def grid_search(problem, points_per_variable=POINTS_PER_VARIABLE, starts=STARTS)
     Returns
     -------
     dict
-        ``max``, ``min``, ``edge_max``, ``edge_min`` (n_t, 5); ``best_max``,
-        ``best_min`` (starts, n_t, 5) grid indices of the best points, best first;
+        ``max``, ``min``, ``edge_max``, ``edge_min`` (n_t, n_outputs); ``best_max``,
+        ``best_min`` (starts, n_t, n_outputs) grid indices of the best points, best first;
         ``grid`` (n_grid, n_vars) unit points.
     """
     n = len(problem.names)
     levels = np.linspace(0.0, 1.0, points_per_variable)
     grid = np.array(list(itertools.product(levels, repeat=n)))
     on_edge = np.sum((grid == 0.0) | (grid == 1.0), axis=1) >= n - 1
-    n_t = len(problem.simulator.times)
-    found = {key: np.full((n_t, 5), np.inf if "min" in key else -np.inf)
+    n_t, n_out = len(problem.simulator.times), len(problem.output_names)
+    found = {key: np.full((n_t, n_out), np.inf if "min" in key else -np.inf)
              for key in ("max", "min", "edge_max", "edge_min")}
-    top = {side: (np.full((starts, n_t, 5), -np.inf), np.zeros((starts, n_t, 5), dtype=int))
+    top = {side: (np.full((starts, n_t, n_out), -np.inf), np.zeros((starts, n_t, n_out), dtype=int))
            for side in ("max", "min")}
     for start in range(0, len(grid), BATCH):
-        values = problem.outputs(grid[start:start + BATCH])  # (m, n_t, 5)
+        values = problem.outputs(grid[start:start + BATCH])  # (m, n_t, n_outputs)
         edge = values[on_edge[start:start + BATCH]]
         found["max"] = np.maximum(found["max"], values.max(axis=0))
         found["min"] = np.minimum(found["min"], values.min(axis=0))
@@ -170,7 +176,9 @@ def choose_instants(problem, grid, fixed_s, n_from_gaps):
     fixed = sorted({round(t / dt) for t in fixed_s} | {onset})
     peak = np.max(grid["max"] - grid["min"], axis=0)
     gaps = np.maximum((grid["max"] - grid["edge_max"]) / peak, (grid["edge_min"] - grid["min"]) / peak)
-    gaps[:, 2] = (grid["max"][:, 2] - grid["edge_max"][:, 2]) / peak[2]  # e_sum: its maxima only
+    if "e_sum" in problem.output_names:  # e_sum: its maxima only
+        o = problem.output_names.index("e_sum")
+        gaps[:, o] = (grid["max"][:, o] - grid["edge_max"][:, o]) / peak[o]
     gap = gaps.max(axis=1)
     chosen = list(fixed)
     for k in np.argsort(-gap, kind="stable"):
@@ -181,27 +189,28 @@ def choose_instants(problem, grid, fixed_s, n_from_gaps):
     return np.array(sorted(chosen)), onset, gap
 
 
-def search(scenario, result, fixed_s, n_from_gaps, max_evaluations=600):
+def search(scenario, result, fixed_s, n_from_gaps, max_evaluations=600, outputs=OUTPUTS):
     """The grid and the Nelder-Mead searches at the chosen instants; what ``bound_misses`` compares.
 
     ``fixed_s`` are instants in seconds, ``n_from_gaps`` how many are added where
     the grid's interior beats its edges by most, ``max_evaluations`` each
     Nelder-Mead search's budget.  The runs take the result's RK4 schedule
     (``result.substeps``): the search is of the same discretised model.
+    ``outputs`` are those searched (each among the result's).
 
     Returns
     -------
     dict
         ``result``, ``problem``, ``instants``, ``onset``, ``gap``; ``true_max``,
-        ``true_min`` (n_instants, 5) the best values found, ``argmax``,
-        ``argmin`` (n_instants, 5, n_vars) their unit points; ``grid``.
+        ``true_min`` (n_instants, n_outputs) the best values found, ``argmax``,
+        ``argmin`` (n_instants, n_outputs, n_vars) their unit points; ``grid``.
     """
-    problem = Problem(scenario, substeps=result.substeps)
+    problem = Problem(scenario, substeps=result.substeps, outputs=outputs)
     grid = grid_search(problem)
     instants, onset, gap = choose_instants(problem, grid, fixed_s, n_from_gaps)
     tasks = []
     for k in instants:
-        for o in range(5):
+        for o in range(len(problem.output_names)):
             for sign, side in ((1.0, "max"), (-1.0, "min")):
                 for s in range(STARTS):
                     tasks.append((grid["grid"][grid[f"best_{side}"][s, k, o]], int(k), o, sign))
@@ -235,7 +244,7 @@ def bound_misses(searched, tolerance, clearly_above_zero):
     print(f"\ninstants (s): {np.array2string(t, precision=3, separator=', ')}; the joint speeds reach the smoothing "
           f"velocity at t = {result.t[searched['onset']]:.3f} s; unit points in the order {', '.join(problem.names)}")
     misses = {}
-    for o, name in enumerate(OUTPUTS):
+    for o, name in enumerate(problem.output_names):
         bounds = result.bound(name, 0.0)
         peak = np.max(bounds[:, 1] - bounds[:, 0])
         informative = np.ones(len(instants), dtype=bool)
@@ -252,7 +261,8 @@ def bound_misses(searched, tolerance, clearly_above_zero):
                 continue
             j = int(np.argmax(miss))
             a = result.alpha_levels.index(0.0)
-            analysis_point = (result.arguments[o, a, instants[j], side] - problem.box[:, 0]) / width
+            analysis_point = (result.arguments[result.outputs.index(name), a, instants[j], side]
+                              - problem.box[:, 0]) / width
             print(f"{name:6s} {key}: missed by at most {miss[j]:+.2e} of the peak {peak:.3e} (t = {t[j]:.3f} s; "
                   f"search at {np.array2string(searched[f'arg{key}'][j, o], precision=4)}, analysis at "
                   f"{np.array2string(analysis_point, precision=4)}); {int(np.sum(miss > tolerance))} of "

@@ -22,6 +22,7 @@ FILES = """writes into DIR:
   fig8_joint_error.png      e1, e2 with their envelopes at every alpha-level (with outputs e1 and e2)
   fig8b_error_sum.png       e_sum = |e1| + |e2| (Eq. 24) with its envelopes (with output e_sum)
   fig9_end_effector.png     the end effector's envelope in the plane and in time (with outputs xp and yp)
+  fig9b_torques.png         the joint torques with their envelopes (with outputs tau1 or tau2)
   fig10_contributions.png   each fuzzy parameter's share of the alpha = 0 envelope width over time"""
 
 

@@ -18,8 +18,8 @@ from uncertainty.model import trajectory_settings
 from uncertainty.model.fuzzy_settings import parse_fuzzy_parameters
 from uncertainty.model.inputs import ScenarioError, read_input_file
 from uncertainty.model.parameters import INDEX, PARAMETERS
-from uncertainty.model.scenario import OUTPUTS, Scenario, percent, preset
-from uncertainty.model.settings import MAX_SUBSTEPS
+from uncertainty.model.scenario import Scenario, percent, preset
+from uncertainty.model.settings import KNOWN_OUTPUTS, MAX_SUBSTEPS
 from uncertainty.model.trajectories import TrajectorySettingError
 from uncertainty.model.trajectory import Circle
 
@@ -231,8 +231,8 @@ def _outputs(outputs):
     if not isinstance(outputs, list) or not outputs or not all(isinstance(o, str) for o in outputs):
         raise ScenarioError(f"analysis.outputs: expected a non-empty list of names, got {outputs!r}")
     for output in outputs:
-        if output not in OUTPUTS:
-            raise ScenarioError(f"analysis.outputs: unknown output {output!r}; known: {', '.join(OUTPUTS)}")
+        if output not in KNOWN_OUTPUTS:
+            raise ScenarioError(f"analysis.outputs: unknown output {output!r}; known: {', '.join(KNOWN_OUTPUTS)}")
     if len(set(outputs)) != len(outputs):
         raise ScenarioError(f"analysis.outputs: repeated output in {outputs!r}")
     return tuple(outputs)

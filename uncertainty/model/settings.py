@@ -7,8 +7,11 @@ import numpy as np
 
 #: Uncertified bounds polished by IPOPT at most, unless told otherwise (``fivebar analyze --polish-budget``).
 POLISH_BUDGET = 20
-#: The outputs an analysis can bound: the joint errors, their sum (Eq. 24) and the end effector's position.
+#: The outputs an analysis bounds unless told otherwise: the joint errors, their sum (Eq. 24) and the end
+#: effector's position.
 OUTPUTS = ("e1", "e2", "e_sum", "xp", "yp")
+#: Every output an analysis can bound: ``OUTPUTS`` and the controller's joint torques (N m).
+KNOWN_OUTPUTS = OUTPUTS + ("tau1", "tau2")
 
 
 @dataclass(frozen=True)

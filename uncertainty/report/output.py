@@ -244,4 +244,6 @@ def write_result(result, directory, magnification=None, figures=True):
         save_figure(result.plot_error_sum(), directory / "fig8b_error_sum.png")
     if {"xp", "yp"} <= set(result.outputs):
         save_figure(result.plot_end_effector(magnification=magnification), directory / "fig9_end_effector.png")
+    if {"tau1", "tau2"} & set(result.outputs):
+        save_figure(result.plot_torques(), directory / "fig9b_torques.png")
     save_figure(result.plot_contributions(), directory / "fig10_contributions.png")

@@ -442,6 +442,48 @@ def joint_error(t, envelopes, alpha_levels, axes=None, uncertain=(), fuzzy=None,
     return fig
 
 
+def joint_torques(t, envelopes, alpha_levels, axes=None, uncertain=(), fuzzy=None, nominal=None, motion_end=None,
+                  cmap=DEFAULT_COLORMAP):
+    """The controller's joint torques with their fuzzy envelopes at every alpha-level (Fig. 8's conventions).
+
+    Parameters
+    ----------
+    t : ndarray (n,)
+    envelopes : dict
+        ``{"tau1": bounds, ...}`` of the torques to draw (one panel each, in the order tau1, tau2), bounds of
+        shape (n_alpha, n, 2) (lower, upper), in N m.
+    alpha_levels : sequence of float
+    axes : sequence of Axes, optional
+        One per torque in ``envelopes``.
+    uncertain, fuzzy, nominal, motion_end, cmap
+        As :func:`joint_error` (``nominal`` in N m).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    names = [name for name in ("tau1", "tau2") if name in envelopes]
+    if not names:
+        raise KeyError("joint_torques: no torque (tau1, tau2) in the envelopes")
+    if axes is None:
+        fig, axes = plt.subplots(len(names), 1, figsize=(8.4, 3.2 * len(names) + 0.8), sharex=True,
+                                 layout="constrained", squeeze=False)
+        axes = axes[:, 0]
+    else:
+        fig = axes[0].figure
+    styles = _level_styles(alpha_levels, lambda k: [envelopes[name][k] for name in names], cmap,
+                           _common_dispersion(uncertain, fuzzy))
+    for ax, name in zip(axes, names):
+        _bands(ax, t, envelopes[name], styles, 1.0, None if nominal is None else nominal[name])
+        _mark_motion_end(ax, motion_end, t)
+        ax.set_ylabel(rf"$\tau_{name[-1]}$ (N m)")
+        _time_axis(ax, t)
+    _legend_outside(axes[0], title=_legend_title(uncertain))
+    axes[-1].set_xlabel("t (s)")
+    axes[0].set_title(_title("Joint torques", uncertain, fuzzy))
+    return fig
+
+
 def error_sum(t, bounds, alpha_levels, ax=None, uncertain=(), fuzzy=None, nominal=None, motion_end=None,
               cmap=DEFAULT_COLORMAP):
     """The sum of joint errors e_sum = |e1| + |e2| (Eq. 24) with its envelope at every alpha-level.

@@ -247,6 +247,15 @@ class FuzzyResult:
                                  nominal={o: self._nominal_of(o) for o in ("e1", "e2")}, cmap=cmap,
                                  **self._fuzzy_context())
 
+    def plot_torques(self, axes=None, cmap=plots.DEFAULT_COLORMAP):
+        """The joint torques' envelopes per alpha-level (needs output tau1 or tau2; one panel each)."""
+        names = [o for o in ("tau1", "tau2") if o in self.outputs]
+        if not names:
+            raise KeyError(f"outputs 'tau1', 'tau2' not in this result (outputs: {', '.join(self.outputs)})")
+        return plots.joint_torques(self.t, {o: self._bounds_of(o) for o in names}, self.alpha_levels, axes,
+                                   nominal={o: self._nominal_of(o) for o in names}, cmap=cmap,
+                                   **self._fuzzy_context())
+
     def plot_error_sum(self, ax=None, cmap=plots.DEFAULT_COLORMAP):
         """The envelope of e_sum = |e1| + |e2| (Eq. 24) per alpha-level (needs output e_sum)."""
         return plots.error_sum(self.t, self._bounds_of("e_sum"), self.alpha_levels, ax=ax,

@@ -196,7 +196,8 @@ def _polish(analysis, certifier, boxes, budget, progress):
         if not open_gains[o, a, side, k] > CERTIFY_TOLERANCE:
             break
         if polisher is None:
-            polisher = warm(lambda: BoundPolisher(analysis.simulator, analysis.scenario.robot, analysis.indices),
+            polisher = warm(lambda: BoundPolisher(analysis.simulator, analysis.scenario.robot, analysis.indices,
+                                                  analysis.outputs),
                             "the IPOPT polish", progress)
         tried[o, a, side, k] = True
         start = envelope.arguments[o, a, k, side].copy()
@@ -370,7 +371,8 @@ def _search(scenario, simulator, boxes, alpha_levels, indices, nominal, report, 
     rng = de.make_rng(scenario.analysis.seed)
     levels = [a for a in range(len(alpha_levels)) if np.any(boxes[a][:, 1] > boxes[a][:, 0])]
     with timer("compilation"):
-        warm_kernels(simulator, scenario.robot, indices, report, polish=scenario.analysis.polish and bool(levels))
+        warm_kernels(simulator, scenario.robot, indices, report, polish=scenario.analysis.polish and bool(levels),
+                     outputs=scenario.analysis.outputs)
     # The nominal point is the model's (robot's) value, which may lie anywhere in a number's support.
     lower_outputs = np.array([name != "e_sum" for name in scenario.analysis.outputs])
     with timer("seeds"):

@@ -8,7 +8,7 @@ by construction.
 
 import numpy as np
 
-OUTPUT_NAMES = ("e1", "e2", "e_sum", "xp", "yp")
+OUTPUT_NAMES = ("e1", "e2", "e_sum", "xp", "yp", "tau1", "tau2")
 
 
 def output_values(raw, names):
@@ -38,7 +38,7 @@ def output_values(raw, names):
 
 
 #: Row of each output in the roll-out's raw outputs (e_sum is made of rows 0 and 1).
-RAW_ROWS = {"e1": 0, "e2": 1, "xp": 2, "yp": 3}
+RAW_ROWS = {"e1": 0, "e2": 1, "xp": 2, "yp": 3, "tau1": 4, "tau2": 5}
 
 
 def output_gradients(names, errors, sensitivities):

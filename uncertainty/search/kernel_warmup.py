@@ -34,7 +34,7 @@ import numpy as np
 
 from generated import fivebar
 from uncertainty.search import native_segments
-from uncertainty.search.polish import POLISH_FLAGS, selected_outputs
+from uncertainty.search.polish import POLISH_FLAGS, polished_rows, selected_outputs
 from uncertainty.simulation import adjoint, lane_source, lanes
 from uncertainty.simulation.compiled import library_build
 from uncertainty.simulation.sensitivity import pass_widths
@@ -117,7 +117,7 @@ def core_left_free(sizes, workers):
     return min(loads) <= max(loads) / 2
 
 
-def warm_kernels(simulator, plant, indices, progress=None, polish=False):
+def warm_kernels(simulator, plant, indices, progress=None, polish=False, outputs=None):
     """Load or build the roll-out and sensitivity kernels an analysis of ``indices`` runs.
 
     Parameters
@@ -133,6 +133,8 @@ def warm_kernels(simulator, plant, indices, progress=None, polish=False):
         core free (`core_left_free`, on `compile_workers` cores), also build
         the library of the IPOPT polish (``uncertainty.search.polish.BoundPolisher``)
         beside them (not load it); else it is built when first needed.
+    outputs : sequence of str, optional
+        The analysis' outputs (with a torque, the polish's library selects the torques too).
     """
     kernels = kernel_sources(simulator, plant, indices)
     workers = compile_workers()
@@ -150,8 +152,8 @@ def warm_kernels(simulator, plant, indices, progress=None, polish=False):
             if not native_segments.built():  # the segment search's small loop (a fraction of a second)
                 builds.append(pool.submit(native_segments.prebuild))
             if polish and sizes and core_left_free(list(sizes.values()), workers):
-                _, job = library_build(selected_outputs(simulator, plant, indices), with_jacobian=True,
-                                       flags=POLISH_FLAGS)
+                _, job = library_build(selected_outputs(simulator, plant, indices, polished_rows(outputs)),
+                                       with_jacobian=True, flags=POLISH_FLAGS)
                 if job is not None:
                     builds.append(pool.submit(job))
             for build in builds:

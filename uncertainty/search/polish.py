@@ -23,7 +23,10 @@ from uncertainty.simulation.compiled import compile_function
 #: an evaluation of the objective and its gradient took 1.0 to 1.13 times as long.
 POLISH_FLAGS = ("-Og", "-fPIC", "-shared")
 #: Rows of the roll-out outputs that the polish can select.
-OUTPUT_ROWS = {"e1": 0, "e2": 1, "xp": 2, "yp": 3}
+OUTPUT_ROWS = {"e1": 0, "e2": 1, "xp": 2, "yp": 3, "tau1": 4, "tau2": 5}
+#: The rows a polish library differentiates: the first four (errors and position), or all six when the
+#: analysis bounds a torque (a larger library, built only then).
+TORQUE_ROWS = ("tau1", "tau2")
 IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                  "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-9,
                  "ipopt.acceptable_tol": 1e-7, "ipopt.acceptable_iter": 5, "ipopt.max_iter": 50,
@@ -79,12 +82,18 @@ class StallStop(ca.Callback):
         return [1 if self.stalled else 0]
 
 
-def selected_outputs(simulator, base_plant, indices):
+def polished_rows(outputs):
+    """How many rows of the roll-out's outputs a polish of ``outputs`` selects from: 6 with a torque, else 4."""
+    return len(OUTPUT_ROWS) if outputs is not None and set(outputs) & set(TORQUE_ROWS) else 4
+
+
+def selected_outputs(simulator, base_plant, indices, n_rows=4):
     """The roll-out the polish differentiates: (x, selection) -> selection^T vec(e1, e2, x_P, y_P over time).
 
     ``x`` are the values of the parameters ``indices`` (the others those of
-    ``base_plant``), ``selection`` (4 n_instants x 2) two weightings of the
-    outputs; its library (with its Jacobian) is what `BoundPolisher` compiles.
+    ``base_plant``), ``selection`` (n_rows n_instants x 2) two weightings of the
+    outputs (with ``n_rows = 6`` the torques too); its library (with its
+    Jacobian) is what `BoundPolisher` compiles.
     """
     indices = list(indices)
     base_plant = np.asarray(base_plant, dtype=float)
@@ -97,9 +106,10 @@ def selected_outputs(simulator, base_plant, indices):
     rollout = fivebar.rk4_rollout(n_steps, variant, simulator.substeps)
     _, y = rollout(simulator.initial_state, simulator.reference, plant, simulator.model_parameters,
                    simulator.control_vector, simulator.settings.dt)
-    selection = ca.MX.sym("selection", len(OUTPUT_ROWS) * (n_steps + 1), 2)
+    selection = ca.MX.sym("selection", n_rows * (n_steps + 1), 2)
     name = f"polish_outputs_{rollout.name().removeprefix('rk4_rollout_')}_{len(indices)}"
-    return ca.Function(name, [x, selection], [ca.mtimes(selection.T, ca.vec(y[0:len(OUTPUT_ROWS), :]))])
+    name += "" if n_rows == 4 else f"_rows{n_rows}"
+    return ca.Function(name, [x, selection], [ca.mtimes(selection.T, ca.vec(y[0:n_rows, :]))])
 
 
 class BoundPolisher:
@@ -112,15 +122,18 @@ class BoundPolisher:
         Values of the parameters that are not uncertain.
     indices : sequence of int
         Indices of the uncertain parameters (the optimisation variables).
+    outputs : sequence of str, optional
+        The outputs it will polish (``polished_rows``); default those without the torques.
     """
 
-    def __init__(self, simulator, base_plant, indices):
+    def __init__(self, simulator, base_plant, indices, outputs=None):
         self.indices = list(indices)
         self.base_plant = np.asarray(base_plant, dtype=float)
         self.n_instants = simulator.settings.n_steps + 1
-        n_selected = len(OUTPUT_ROWS) * self.n_instants
-        picked = compile_function(selected_outputs(simulator, self.base_plant, self.indices), with_jacobian=True,
-                                  flags=POLISH_FLAGS)
+        self.n_rows = polished_rows(outputs)
+        n_selected = self.n_rows * self.n_instants
+        picked = compile_function(selected_outputs(simulator, self.base_plant, self.indices, self.n_rows),
+                                  with_jacobian=True, flags=POLISH_FLAGS)
         # IPOPT works in the unit box u in [0, 1]^n (x = lower + u * width) on the
         # objective divided by the output's envelope width: unscaled, an objective
         # of 1e-3 rad under IPOPT's first barrier term (mu = 0.1) stays at the
@@ -144,10 +157,10 @@ class BoundPolisher:
 
     def _selection(self, pairs):
         """Selection matrix (n_rows * n_instants, 2) from {column: [(row, instant, weight), ...]}."""
-        w = np.zeros((len(OUTPUT_ROWS) * self.n_instants, 2))
+        w = np.zeros((self.n_rows * self.n_instants, 2))
         for column, entries in pairs.items():
             for row, instant, weight in entries:
-                w[instant * len(OUTPUT_ROWS) + row, column] = weight
+                w[instant * self.n_rows + row, column] = weight
         return w.ravel(order="F")
 
     def plant(self, x):
@@ -161,7 +174,8 @@ class BoundPolisher:
 
         Parameters
         ----------
-        output : {"e1", "e2", "xp", "yp", "e_sum"}
+        output : {"e1", "e2", "xp", "yp", "e_sum", "tau1", "tau2"}
+            A torque only if the polisher was built for its ``outputs``.
         direction : {1, -1}
             1 for the maximum, -1 for the minimum.
         instant : int
@@ -200,6 +214,9 @@ class BoundPolisher:
                 signs = np.where(np.asarray(e_start) >= 0, 1.0, -1.0)
                 entries = [(0, instant, signs[0]), (1, instant, signs[1])]
             else:
+                if OUTPUT_ROWS[output] >= self.n_rows:
+                    raise ValueError(f"output {output!r}: this polisher was built without the torques "
+                                     f"(BoundPolisher(..., outputs=...))")
                 entries = [(OUTPUT_ROWS[output], instant, 1.0)]
             weights = self._selection({0: [(row, k, direction * weight) for row, k, weight in entries]})
             self._linear_stop.reset(np.inf if start_value is None else -direction * start_value / scale)

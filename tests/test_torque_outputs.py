@@ -1,0 +1,110 @@
+"""Torque envelopes: ``tau1``, ``tau2`` (N m) as outputs of an analysis, on a short paper preset."""
+
+import json
+
+import numpy as np
+import pytest
+
+import uncertainty
+from uncertainty.cli import main as cli_main
+from uncertainty.model.fuzzy import alpha_cut_box
+from uncertainty.model.inputs import ScenarioError
+from uncertainty.model.parameters import INDEX
+from uncertainty.model.scenario_file import from_dict
+from uncertainty.search.analysis import fuzzy_parameters
+from uncertainty.search.envelope import output_values
+from uncertainty.search.polish import BoundPolisher
+from uncertainty.search.seeds import corners
+from uncertainty.simulation.simulate import Simulator
+
+OUTPUTS = ["e_sum", "tau1", "tau2"]
+SETTINGS = {"preset": "paper", "trajectory": {"duration": 0.4}, "analysis": {"outputs": OUTPUTS}}
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return from_dict(SETTINGS)
+
+
+@pytest.fixture(scope="module")
+def result(scenario):
+    return uncertainty.analyze(scenario, progress=False)
+
+
+def plants_of(scenario, points):
+    plants = np.tile(scenario.robot, (len(points), 1))
+    plants[:, [INDEX[name] for name in scenario.uncertain]] = points
+    return plants
+
+
+def test_the_torques_are_outputs_an_analysis_accepts_and_the_default_leaves_out():
+    assert "tau1" not in from_dict({"preset": "paper"}).analysis.outputs
+    assert from_dict(SETTINGS).analysis.outputs == tuple(OUTPUTS)
+    with pytest.raises(ScenarioError, match=r"analysis.outputs: unknown output 'tau3'.*tau1, tau2"):
+        from_dict({"preset": "paper", "analysis": {"outputs": ["tau3"]}})
+
+
+def test_alpha_one_is_the_nominal_run_s_torque(result, scenario):
+    run = Simulator.from_scenario(scenario, substeps=result.substeps).run(np.asarray(scenario.robot))
+    for name, column in (("tau1", 0), ("tau2", 1)):
+        bounds = result.bound(name, 1.0)
+        np.testing.assert_array_equal(bounds[:, 0], bounds[:, 1])
+        np.testing.assert_allclose(bounds[:, 0], run.tau[:, column], rtol=0, atol=1e-12)
+
+
+def test_torque_bounds_are_attained_by_their_arguments(result, scenario):
+    simulator = Simulator.from_scenario(scenario, substeps=result.substeps)
+    rng = np.random.default_rng(4)
+    for name in ("tau1", "tau2"):
+        o = result.outputs.index(name)
+        for _ in range(6):
+            a, k, side = rng.integers(len(result.alpha_levels) - 1), rng.integers(len(result.t)), rng.integers(2)
+            raw = simulator.outputs(plants_of(scenario, result.arguments[o, a, k, side][None]))[1]
+            assert output_values(raw, result.outputs)[0, o, k] == result.bounds[o, a, k, side]
+
+
+def test_no_corner_or_random_point_lies_outside_the_torque_bounds(result, scenario):
+    box = result.boxes[0]
+    rng = np.random.default_rng(11)
+    points = np.vstack([corners(box), box[:, 0] + rng.random((300, len(box))) * (box[:, 1] - box[:, 0])])
+    simulator = Simulator.from_scenario(scenario, substeps=result.substeps)
+    values = output_values(simulator.outputs(plants_of(scenario, points))[1], result.outputs)
+    for name in ("tau1", "tau2"):
+        o = result.outputs.index(name)
+        bounds = result.bound(name, 0.0)
+        peak = np.max(bounds[:, 1] - bounds[:, 0])
+        assert peak > 1.0  # N m: the friction's +-5 % moves the torque
+        assert np.all(values[:, o] <= bounds[:, 1] + 1e-12 * peak)
+        assert np.all(values[:, o] >= bounds[:, 0] - 1e-12 * peak)
+
+
+def test_the_polish_of_a_torque_bound_needs_a_polisher_built_for_it(scenario):
+    simulator = Simulator.from_scenario(from_dict({**SETTINGS, "trajectory": {"duration": 0.1},
+                                                   "integration": {"substeps": 1}}))
+    indices = [INDEX[name] for name in scenario.uncertain]
+    box = alpha_cut_box(fuzzy_parameters(scenario), 0.0)
+    centre = box.mean(axis=1)
+    without = BoundPolisher(simulator, scenario.robot, indices)
+    with pytest.raises(ValueError, match="output 'tau1': this polisher was built without the torques"):
+        without.polish("tau1", 1, 50, box, centre, np.zeros(2))
+    polisher = BoundPolisher(simulator, scenario.robot, indices, outputs=("tau1",))
+    start = simulator.outputs(plants_of(scenario, centre[None]))[1][0, 50, 4]
+    x, status = polisher.polish("tau1", 1, 50, box, centre, np.zeros(2), scale=1.0, start_value=start)
+    assert status != "stalled"
+    value = simulator.outputs(plants_of(scenario, x[None]))[1][0, 50, 4]
+    assert value > start
+    values = simulator.outputs(plants_of(scenario, corners(box)))[1][:, 50, 4]
+    assert value >= values.max() - 1e-9 * np.ptp(values)
+
+
+def test_the_cli_writes_the_torque_figure_and_bounds(tmp_path):
+    scenario_file = tmp_path / "torques.toml"
+    scenario_file.write_text('preset = "paper"\n[trajectory]\nduration = 0.2\n'
+                             '[analysis]\noutputs = ["e1", "e2", "tau1", "tau2"]\n')
+    out = tmp_path / "out"
+    assert cli_main(["analyze", str(scenario_file), "--out", str(out), "--no-progress"]) == 0
+    assert (out / "fig9b_torques.png").stat().st_size > 0
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["outputs"] == ["e1", "e2", "tau1", "tau2"] and meta["peak_envelope"]["tau1"]["0.0"] > 0
+    header = (out / "envelope.csv").read_text().splitlines()
+    assert any(line.startswith("tau2,0,") for line in header)
