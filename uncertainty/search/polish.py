@@ -24,23 +24,28 @@ from uncertainty.simulation.compiled import compile_function
 POLISH_FLAGS = ("-Og", "-fPIC", "-shared")
 #: Rows of the roll-out outputs that the polish can select.
 OUTPUT_ROWS = {"e1": 0, "e2": 1, "xp": 2, "yp": 3, "tau1": 4, "tau2": 5}
-#: The rows a polish library differentiates: the first four (errors and position), or all six when the
-#: analysis bounds a torque (a larger library, built only then).
+#: The outputs whose polish needs a library of all six rows; without them it differentiates the first four
+#: (errors and position), the smaller library (``polished_rows``).
 TORQUE_ROWS = ("tau1", "tau2")
 IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                  "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-9,
                  "ipopt.acceptable_tol": 1e-7, "ipopt.acceptable_iter": 5, "ipopt.max_iter": 50,
                  "ipopt.mu_strategy": "adaptive"}
-#: IPOPT stops when this many iterations have passed and none of its iterates has beaten the start (the
-#: incumbent).  Its interior-point start is pushed off the box's bounds, where incumbents mostly sit, so a run
-#: that has not regained the incumbent by then has left its basin and converges, if at all, on a lower local
-#: optimum: on the paper preset with ``substeps = "auto"`` such a run took the whole ``max_iter`` (2.2 s)
-#: creeping from 0.3895 to 0.3895 of the width, below the incumbent's 0.4030.  Each iterate costs a roll-out.
+#: IPOPT stops when this many iterates (its first, the pushed start, included) have passed and none of them
+#: has beaten the start (the incumbent).  Its interior-point start is pushed off the box's bounds, where
+#: incumbents mostly sit, so a run that has not regained the incumbent by then has left its basin and
+#: converges, if at all, on a lower local optimum: on the paper preset with ``substeps = "auto"`` such a run
+#: took the whole ``max_iter`` (2.2 s) creeping from 0.3895 to 0.3895 of the width, below the incumbent's
+#: 0.4030.  Each iterate costs a roll-out.
 STALL_ITERATIONS = 10
 
 
+#: Position of the objective among the iteration callback's inputs (``casadi.nlpsol_out()``).
+OBJECTIVE = ca.nlpsol_out().index("f")
+
+
 class StallStop(ca.Callback):
-    """IPOPT's iteration callback: stop after ``STALL_ITERATIONS`` iterations none of which beat the start.
+    """IPOPT's iteration callback: stop after ``STALL_ITERATIONS`` iterates none of which beat the start.
 
     ``start_objective`` is set before each solve (the objective IPOPT minimises, at the incumbent); the
     callback sees every iterate's objective.  For the epigraph problem (t1 + t2 with t_i >= |e_i| only at
@@ -76,7 +81,7 @@ class StallStop(ca.Callback):
         return ca.Sparsity.dense(self._sizes[ca.nlpsol_out(i)], 1)
 
     def eval(self, arg):
-        self.best = min(self.best, float(arg[1]))
+        self.best = min(self.best, float(arg[OBJECTIVE]))
         self.iterations += 1
         self.stalled = self.iterations >= STALL_ITERATIONS and not self.best < self.start_objective
         return [1 if self.stalled else 0]
