@@ -398,6 +398,28 @@ def run_joint_error(t, e, ax=None, motion_end=None, title="Joint tracking errors
     return fig
 
 
+def _joint_panels(t, envelopes, names, labels, scale, alpha_levels, axes, uncertain, fuzzy, nominal, motion_end,
+                  cmap, what, figsize):
+    """One panel per joint quantity in ``names`` (y labels ``labels``, values times ``scale``) with its
+    envelopes at every alpha-level, the legend beside the first and ``what`` in the title."""
+    if axes is None:
+        fig, axes = plt.subplots(len(names), 1, figsize=figsize, sharex=True, layout="constrained", squeeze=False)
+        axes = axes[:, 0]
+    else:
+        fig = axes[0].figure
+    styles = _level_styles(alpha_levels, lambda k: [envelopes[name][k] for name in names], cmap,
+                           _common_dispersion(uncertain, fuzzy))
+    for ax, name, label in zip(axes, names, labels):
+        _bands(ax, t, envelopes[name], styles, scale, None if nominal is None else nominal[name])
+        _mark_motion_end(ax, motion_end, t)
+        ax.set_ylabel(label)
+        _time_axis(ax, t)
+    _legend_outside(axes[0], title=_legend_title(uncertain))
+    axes[-1].set_xlabel("t (s)")
+    axes[0].set_title(_title(what, uncertain, fuzzy))
+    return fig
+
+
 def joint_error(t, envelopes, alpha_levels, axes=None, uncertain=(), fuzzy=None, nominal=None, motion_end=None,
                 cmap=DEFAULT_COLORMAP):
     """Fig. 8: joint errors with their fuzzy envelopes at every alpha-level.
@@ -425,21 +447,8 @@ def joint_error(t, envelopes, alpha_levels, axes=None, uncertain=(), fuzzy=None,
     -------
     matplotlib.figure.Figure
     """
-    if axes is None:
-        fig, axes = plt.subplots(2, 1, figsize=(8.4, 6.4), sharex=True, layout="constrained")
-    else:
-        fig = axes[0].figure
-    styles = _level_styles(alpha_levels, lambda k: [envelopes["e1"][k], envelopes["e2"][k]], cmap,
-                           _common_dispersion(uncertain, fuzzy))
-    for ax, name, label in zip(axes, ("e1", "e2"), (r"$e_1$", r"$e_2$")):
-        _bands(ax, t, envelopes[name], styles, 1e3, None if nominal is None else nominal[name])
-        _mark_motion_end(ax, motion_end, t)
-        ax.set_ylabel(f"{label} (mrad)")
-        _time_axis(ax, t)
-    _legend_outside(axes[0], title=_legend_title(uncertain))
-    axes[-1].set_xlabel("t (s)")
-    axes[0].set_title(_title("Joint tracking errors", uncertain, fuzzy))
-    return fig
+    return _joint_panels(t, envelopes, ("e1", "e2"), (r"$e_1$ (mrad)", r"$e_2$ (mrad)"), 1e3, alpha_levels, axes,
+                         uncertain, fuzzy, nominal, motion_end, cmap, "Joint tracking errors", (8.4, 6.4))
 
 
 def joint_torques(t, envelopes, alpha_levels, axes=None, uncertain=(), fuzzy=None, nominal=None, motion_end=None,
@@ -465,23 +474,9 @@ def joint_torques(t, envelopes, alpha_levels, axes=None, uncertain=(), fuzzy=Non
     names = [name for name in ("tau1", "tau2") if name in envelopes]
     if not names:
         raise KeyError("joint_torques: no torque (tau1, tau2) in the envelopes")
-    if axes is None:
-        fig, axes = plt.subplots(len(names), 1, figsize=(8.4, 3.2 * len(names) + 0.8), sharex=True,
-                                 layout="constrained", squeeze=False)
-        axes = axes[:, 0]
-    else:
-        fig = axes[0].figure
-    styles = _level_styles(alpha_levels, lambda k: [envelopes[name][k] for name in names], cmap,
-                           _common_dispersion(uncertain, fuzzy))
-    for ax, name in zip(axes, names):
-        _bands(ax, t, envelopes[name], styles, 1.0, None if nominal is None else nominal[name])
-        _mark_motion_end(ax, motion_end, t)
-        ax.set_ylabel(rf"$\tau_{name[-1]}$ (N m)")
-        _time_axis(ax, t)
-    _legend_outside(axes[0], title=_legend_title(uncertain))
-    axes[-1].set_xlabel("t (s)")
-    axes[0].set_title(_title("Joint torques", uncertain, fuzzy))
-    return fig
+    return _joint_panels(t, envelopes, names, [rf"$\tau_{name[-1]}$ (N m)" for name in names], 1.0, alpha_levels,
+                         axes, uncertain, fuzzy, nominal, motion_end, cmap, "Joint torques",
+                         (8.4, 3.2 * len(names) + 0.8))
 
 
 def error_sum(t, bounds, alpha_levels, ax=None, uncertain=(), fuzzy=None, nominal=None, motion_end=None,

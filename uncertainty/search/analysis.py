@@ -207,19 +207,14 @@ def _polish(analysis, certifier, boxes, budget, progress):
         x, _status = polisher.polish(analysis.outputs[o], 1 if side == 1 else -1, k, boxes[a], start, errors_at_start,
                                      certifier.scale[o], start_value=before)
         n_polished += 1
-        if x is None:  # IPOPT stalled below the incumbent: nothing to simulate
-            failures_in_a_row += 1
-            progress("IPOPT polish", n_polished, budget)
-            continue
-        analysis.simulate(x[None])
-        after = envelope.bounds[o, a, k, side]
-        if (side == 1 and after > before) or (side == 0 and after < before):
-            n_improved += 1
-            failures_in_a_row = 0
-        else:
-            failures_in_a_row += 1
-        changed = (envelope.bounds != before_bounds).transpose(0, 1, 3, 2)
-        certifier.refresh(changed)
+        improved = False
+        if x is not None:  # None: IPOPT stalled below the incumbent, nothing to simulate
+            analysis.simulate(x[None])
+            after = envelope.bounds[o, a, k, side]
+            improved = bool((side == 1 and after > before) or (side == 0 and after < before))
+            certifier.refresh((envelope.bounds != before_bounds).transpose(0, 1, 3, 2))
+        n_improved += int(improved)
+        failures_in_a_row = 0 if improved else failures_in_a_row + 1
         progress("IPOPT polish", n_polished, budget)
     return n_polished, n_improved
 

@@ -24,9 +24,10 @@ from uncertainty.simulation.compiled import compile_function
 POLISH_FLAGS = ("-Og", "-fPIC", "-shared")
 #: Rows of the roll-out outputs that the polish can select.
 OUTPUT_ROWS = {"e1": 0, "e2": 1, "xp": 2, "yp": 3, "tau1": 4, "tau2": 5}
-#: The outputs whose polish needs a library of all six rows; without them it differentiates the first four
-#: (errors and position), the smaller library (``polished_rows``).
+#: The outputs whose polish needs a library of all six rows; without them it differentiates the first
+#: ``ERROR_AND_POSITION_ROWS`` (errors and position), the smaller library (``polished_rows``).
 TORQUE_ROWS = ("tau1", "tau2")
+ERROR_AND_POSITION_ROWS = 4
 IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                  "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-9,
                  "ipopt.acceptable_tol": 1e-7, "ipopt.acceptable_iter": 5, "ipopt.max_iter": 50,
@@ -89,11 +90,12 @@ class StallStop(ca.Callback):
 
 def polished_rows(outputs):
     """How many rows of the roll-out's outputs a polish of ``outputs`` selects from: 6 with a torque, else 4."""
-    return len(OUTPUT_ROWS) if outputs is not None and set(outputs) & set(TORQUE_ROWS) else 4
+    with_torques = outputs is not None and set(outputs) & set(TORQUE_ROWS)
+    return len(OUTPUT_ROWS) if with_torques else ERROR_AND_POSITION_ROWS
 
 
-def selected_outputs(simulator, base_plant, indices, n_rows=4):
-    """The roll-out the polish differentiates: (x, selection) -> selection^T vec(e1, e2, x_P, y_P over time).
+def selected_outputs(simulator, base_plant, indices, n_rows=ERROR_AND_POSITION_ROWS):
+    """The roll-out the polish differentiates: (x, selection) -> selection^T vec(the first n_rows outputs).
 
     ``x`` are the values of the parameters ``indices`` (the others those of
     ``base_plant``), ``selection`` (n_rows n_instants x 2) two weightings of the
@@ -113,7 +115,7 @@ def selected_outputs(simulator, base_plant, indices, n_rows=4):
                    simulator.control_vector, simulator.settings.dt)
     selection = ca.MX.sym("selection", n_rows * (n_steps + 1), 2)
     name = f"polish_outputs_{rollout.name().removeprefix('rk4_rollout_')}_{len(indices)}"
-    name += "" if n_rows == 4 else f"_rows{n_rows}"
+    name += "" if n_rows == ERROR_AND_POSITION_ROWS else f"_rows{n_rows}"
     return ca.Function(name, [x, selection], [ca.mtimes(selection.T, ca.vec(y[0:n_rows, :]))])
 
 
