@@ -17,6 +17,7 @@ import sympy as sp
 from sympy.printing.pycode import PythonCodePrinter
 
 from derive import closed_loop as ctl
+from derive import control_laws as laws
 from derive import dynamics as dyn
 from derive import kinematics as kin
 from derive.parameters import DESCRIPTIONS, PAPER, PARAMETERS, SYMBOLS, UNITS, coulomb_smoothing
@@ -39,6 +40,8 @@ class CasadiPrinter(PythonCodePrinter):
     def _print_Function(self, expr):
         if expr.func.__name__ == "coulomb_sign":
             return "_coulomb_sign(%s)" % ", ".join(self._print(a) for a in expr.args)
+        if expr.func.__name__ == "saturation":
+            return "_saturation(%s)" % self._print(expr.args[0])
         return super()._print_Function(expr)
 
 
@@ -170,18 +173,63 @@ def blocks():
          [ctl.control_torque()]),
         ("pid_gains", "k_P, k_D, k_I from xi and omega_r (poles of (s + w)(s^2 + 2 xi w s + w^2)).",
          [("omega_r", [ctl.omega_r]), ("xi", [ctl.xi])], [sp.Matrix(ctl.pid_gains())]),
+    ] + law_blocks()
+
+
+def law_blocks():
+    """The blocks of the control laws past computed torque (``derive.control_laws``)."""
+    trig = kin.in_trig_symbols
+    cq, sq = list(kin.cos_q), list(kin.sin_q)
+    params = list(SYMBOLS.values())
+    errors = [("e", list(ctl.error)), ("de", list(ctl.error_rate)), ("ie", list(ctl.error_integral))]
+    gains = [("gains", [ctl.k_p, ctl.k_d, ctl.k_i])]
+    passivity = [("mass_model", list(ctl.mass_model)), ("christoffel", list(laws.christoffel)),
+                 ("gravity_model", list(ctl.gravity_model)), ("friction_model", list(ctl.friction_model)),
+                 ("e", list(ctl.error)), ("de", list(ctl.error_rate)), ("ddqd", list(ctl.reference_acceleration)),
+                 ("passivity_gains", [laws.slope, laws.damping])]
+    return [
+        ("reduced_velocity_terms", "Q = C_t dqa = Psi^T (M [0; gamma] + C dq), gamma = (dJ/dt) dqa.",
+         [("cq", cq), ("sq", sq), ("dq", list(kin.dq)), ("jac", list(dyn.J)), ("gamma", list(dyn.gamma)),
+          ("coupling", list(dyn.coupling)), ("p", params)],
+         [dyn.reduced_velocity_terms(coupling_symbol=True).applyfunc(trig)]),
+        ("feedforward_torque", "The model's inverse dynamics along the reference with the PID scaled by M^(theta_d).",
+         [("mass_reference", list(laws.mass_reference)), ("bias_reference", list(laws.bias_reference)),
+          ("friction_reference", list(laws.friction_reference))] + errors
+         + [("ddqd", list(ctl.reference_acceleration))] + gains,
+         [laws.feedforward_torque()]),
+        ("pid_torque", "Decentralised joint PID D (K_P e + K_D e' + K_I z) + G^ + f^.",
+         [("joint_inertia", list(laws.joint_inertia)), ("gravity_model", list(ctl.gravity_model)),
+          ("friction_model", list(ctl.friction_model))] + errors + gains,
+         [laws.pid_torque()]),
+        ("passivity_reference", "theta_r' = theta_d' + lambda e and s = e' + lambda e (Slotine-Li).",
+         [("dqd", list(laws.reference_velocity)), ("e", list(ctl.error)), ("de", list(ctl.error_rate)),
+          ("slope", [laws.slope])],
+         list(laws.passivity_reference())),
+        ("christoffel_product", "C^(theta, theta') theta_r' from Q(theta' + theta_r') and Q(theta' - theta_r').",
+         [("q_sum", list(laws.velocity_terms_sum)), ("q_difference", list(laws.velocity_terms_difference))],
+         [laws.christoffel_product()]),
+        ("passivity_torque", "Slotine-Li: M^ theta_r'' + C^ theta_r' + G^ + f^ + K M^ s.",
+         passivity, [laws.passivity_torque()]),
+        ("sliding_mode_torque", "Slotine-Li plus k_s sat(s / phi) per joint.",
+         passivity + [("switching", list(laws.switching_gain) + [laws.boundary_layer])],
+         [laws.sliding_mode_torque()]),
     ]
 
 
 EXPRESSIONS_PRELUDE = '''"""CSE'd expressions of the five-bar model, printed from derive/ by sympy."""
 
-from casadi import (acos, atan2, blockcat, cos, fmax, if_else, sign, sin,  # noqa: F401
+from casadi import (acos, atan2, blockcat, cos, fmax, fmin, if_else, sign, sin,  # noqa: F401
                     sqrt, tanh, vertcat)
 
 
 def _coulomb_sign(velocity, eps):
     """tanh(velocity / eps) for eps > 0, sign(velocity) for eps = 0."""
     return if_else(eps > 0, tanh(velocity / fmax(eps, 1e-300)), sign(velocity))
+
+
+def _saturation(value):
+    """value clipped to [-1, 1]."""
+    return fmin(fmax(value, -1), 1)
 '''
 
 

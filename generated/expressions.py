@@ -1,13 +1,18 @@
 # Written by `make derive` from derive/; do not edit by hand.
 """CSE'd expressions of the five-bar model, printed from derive/ by sympy."""
 
-from casadi import (acos, atan2, blockcat, cos, fmax, if_else, sign, sin,  # noqa: F401
+from casadi import (acos, atan2, blockcat, cos, fmax, fmin, if_else, sign, sin,  # noqa: F401
                     sqrt, tanh, vertcat)
 
 
 def _coulomb_sign(velocity, eps):
     """tanh(velocity / eps) for eps > 0, sign(velocity) for eps = 0."""
     return if_else(eps > 0, tanh(velocity / fmax(eps, 1e-300)), sign(velocity))
+
+
+def _saturation(value):
+    """value clipped to [-1, 1]."""
+    return fmin(fmax(value, -1), 1)
 
 
 def forward_kinematics(qa, p):
@@ -514,3 +519,166 @@ def pid_gains(omega_r, xi):
     xi = xi[0]
     x0 = 2*xi + 1
     return vertcat(omega_r**2*x0, omega_r*x0, omega_r**3)
+
+
+def reduced_velocity_terms(cq, sq, dq, jac, gamma, coupling, p):
+    """Q = C_t dqa = Psi^T (M [0; gamma] + C dq), gamma = (dJ/dt) dqa."""
+    c_qa1 = cq[0]
+    c_qa2 = cq[1]
+    c_qp1 = cq[2]
+    c_qp2 = cq[3]
+    s_qa1 = sq[0]
+    s_qa2 = sq[1]
+    s_qp1 = sq[2]
+    s_qp2 = sq[3]
+    dqa1 = dq[0]
+    dqa2 = dq[1]
+    dqp1 = dq[2]
+    dqp2 = dq[3]
+    J11 = jac[0]
+    J12 = jac[1]
+    J21 = jac[2]
+    J22 = jac[3]
+    gamma1 = gamma[0]
+    gamma2 = gamma[1]
+    gamma_c = coupling[0]
+    l1_2 = p[1]
+    l2_1 = p[2]
+    m2_1 = p[6]
+    m2_2 = p[7]
+    r2_1 = p[10]
+    r2_2 = p[11]
+    I2_1 = p[14]
+    I2_2 = p[15]
+    m_payload = p[22]
+    x0 = gamma_c*(-c_qa1*s_qp1 + c_qp1*s_qa1)
+    x1 = l1_2*m2_2*r2_2
+    x2 = x1*(-c_qa2*s_qp2 + c_qp2*s_qa2)
+    x3 = -dqa2**2*x2 + gamma2*(I2_2 + m2_2*r2_2**2)
+    x4 = -dqa1**2*x0 + gamma1*(I2_1 + l2_1**2*m_payload + m2_1*r2_1**2)
+    return vertcat(J11*x4 + J21*x3 + dqp1**2*x0 + gamma1*gamma_c*(c_qa1*c_qp1 + s_qa1*s_qp1), J12*x4 + J22*x3 + dqp2**2*x2 + gamma2*x1*(c_qa2*c_qp2 + s_qa2*s_qp2))
+
+
+def feedforward_torque(mass_reference, bias_reference, friction_reference, e, de, ie, ddqd, gains):
+    """The model's inverse dynamics along the reference with the PID scaled by M^(theta_d)."""
+    Mr11 = mass_reference[0]
+    Mr12 = mass_reference[1]
+    Mr21 = mass_reference[2]
+    Mr22 = mass_reference[3]
+    hr1 = bias_reference[0]
+    hr2 = bias_reference[1]
+    fr1 = friction_reference[0]
+    fr2 = friction_reference[1]
+    e1 = e[0]
+    e2 = e[1]
+    de1 = de[0]
+    de2 = de[1]
+    ie1 = ie[0]
+    ie2 = ie[1]
+    ddqd1 = ddqd[0]
+    ddqd2 = ddqd[1]
+    k_p = gains[0]
+    k_d = gains[1]
+    k_i = gains[2]
+    x0 = ddqd1 + de1*k_d + e1*k_p + ie1*k_i
+    x1 = ddqd2 + de2*k_d + e2*k_p + ie2*k_i
+    return vertcat(Mr11*x0 + Mr12*x1 + fr1 + hr1, Mr21*x0 + Mr22*x1 + fr2 + hr2)
+
+
+def pid_torque(joint_inertia, gravity_model, friction_model, e, de, ie, gains):
+    """Decentralised joint PID D (K_P e + K_D e' + K_I z) + G^ + f^."""
+    D1 = joint_inertia[0]
+    D2 = joint_inertia[1]
+    Gh1 = gravity_model[0]
+    Gh2 = gravity_model[1]
+    fh1 = friction_model[0]
+    fh2 = friction_model[1]
+    e1 = e[0]
+    e2 = e[1]
+    de1 = de[0]
+    de2 = de[1]
+    ie1 = ie[0]
+    ie2 = ie[1]
+    k_p = gains[0]
+    k_d = gains[1]
+    k_i = gains[2]
+    return vertcat(D1*(de1*k_d + e1*k_p + ie1*k_i) + Gh1 + fh1, D2*(de2*k_d + e2*k_p + ie2*k_i) + Gh2 + fh2)
+
+
+def passivity_reference(dqd, e, de, slope):
+    """theta_r' = theta_d' + lambda e and s = e' + lambda e (Slotine-Li)."""
+    dqd1 = dqd[0]
+    dqd2 = dqd[1]
+    e1 = e[0]
+    e2 = e[1]
+    de1 = de[0]
+    de2 = de[1]
+    lambda_s = slope[0]
+    x0 = e1*lambda_s
+    x1 = e2*lambda_s
+    return (vertcat(dqd1 + x0, dqd2 + x1), vertcat(de1 + x0, de2 + x1))
+
+
+def christoffel_product(q_sum, q_difference):
+    """C^(theta, theta') theta_r' from Q(theta' + theta_r') and Q(theta' - theta_r')."""
+    Qp1 = q_sum[0]
+    Qp2 = q_sum[1]
+    Qm1 = q_difference[0]
+    Qm2 = q_difference[1]
+    return vertcat(-1/4*Qm1 + (1/4)*Qp1, -1/4*Qm2 + (1/4)*Qp2)
+
+
+def passivity_torque(mass_model, christoffel, gravity_model, friction_model, e, de, ddqd, passivity_gains):
+    """Slotine-Li: M^ theta_r'' + C^ theta_r' + G^ + f^ + K M^ s."""
+    Mh11 = mass_model[0]
+    Mh12 = mass_model[1]
+    Mh21 = mass_model[2]
+    Mh22 = mass_model[3]
+    c1 = christoffel[0]
+    c2 = christoffel[1]
+    Gh1 = gravity_model[0]
+    Gh2 = gravity_model[1]
+    fh1 = friction_model[0]
+    fh2 = friction_model[1]
+    e1 = e[0]
+    e2 = e[1]
+    de1 = de[0]
+    de2 = de[1]
+    ddqd1 = ddqd[0]
+    ddqd2 = ddqd[1]
+    lambda_s = passivity_gains[0]
+    k_s_damping = passivity_gains[1]
+    x0 = ddqd1 + de1*lambda_s + k_s_damping*(de1 + e1*lambda_s)
+    x1 = ddqd2 + de2*lambda_s + k_s_damping*(de2 + e2*lambda_s)
+    return vertcat(Gh1 + Mh11*x0 + Mh12*x1 + c1 + fh1, Gh2 + Mh21*x0 + Mh22*x1 + c2 + fh2)
+
+
+def sliding_mode_torque(mass_model, christoffel, gravity_model, friction_model, e, de, ddqd, passivity_gains, switching):
+    """Slotine-Li plus k_s sat(s / phi) per joint."""
+    Mh11 = mass_model[0]
+    Mh12 = mass_model[1]
+    Mh21 = mass_model[2]
+    Mh22 = mass_model[3]
+    c1 = christoffel[0]
+    c2 = christoffel[1]
+    Gh1 = gravity_model[0]
+    Gh2 = gravity_model[1]
+    fh1 = friction_model[0]
+    fh2 = friction_model[1]
+    e1 = e[0]
+    e2 = e[1]
+    de1 = de[0]
+    de2 = de[1]
+    ddqd1 = ddqd[0]
+    ddqd2 = ddqd[1]
+    lambda_s = passivity_gains[0]
+    k_s_damping = passivity_gains[1]
+    k_s1 = switching[0]
+    k_s2 = switching[1]
+    phi = switching[2]
+    x0 = 1/phi
+    x1 = de1 + e1*lambda_s
+    x2 = ddqd1 + de1*lambda_s + k_s_damping*x1
+    x3 = de2 + e2*lambda_s
+    x4 = ddqd2 + de2*lambda_s + k_s_damping*x3
+    return vertcat(Gh1 + Mh11*x2 + Mh12*x4 + c1 + fh1 + k_s1*_saturation(x0*x1), Gh2 + Mh21*x2 + Mh22*x4 + c2 + fh2 + k_s2*_saturation(x0*x3))

@@ -12,17 +12,22 @@ arrays (results convert with ``numpy.asarray``) and with CasADi symbols.
 
 Closed-loop state x = (qa1, qa2, dqa1, dqa2, ie1, ie2), ie the integral of the
 joint error e = qd - qa.  Reference r = (qd1, qd2, dqd1, dqd2, ddqd1, ddqd2).
-Settings s = (k_p, k_d, k_i, feedforward, eps).
+Settings s as ``SETTINGS``: (k_p, k_d, k_i, feedforward, eps) of Eqs. 15-17, then the keys of the other
+control laws (``KINDS``, ``law_torque``), read only by the laws that use them.
 """
 
+import functools
 import hashlib
+from collections.abc import Mapping
 from types import MappingProxyType
 
 import casadi as ca
 
 from generated import expressions as ex
 from generated.table import (  # noqa: F401 (the contract's names, read from here)
+    DEFAULT_LAW,
     DESCRIPTIONS,
+    KINDS,
     N_PARAMETERS,
     OUTPUTS,
     PAPER,
@@ -32,6 +37,8 @@ from generated.table import (  # noqa: F401 (the contract's names, read from her
     STATE,
     TABLE_I,
     UNITS,
+    law_name,
+    parse_law,
 )
 
 
@@ -137,7 +144,7 @@ def friction_only_derivative(x, r, p_plant, p_model, s):
     """
     qa, dqa, ie = x[0:2], x[2:4], x[4:6]
     mass_t, _ = reduced_terms(qa, dqa, p_model)
-    p_friction = ca.vertcat(*[p_plant[i] if i in FRICTION_INDICES else p_model[i] for i in range(N_PARAMETERS)])
+    p_friction = plant_friction_parameters(p_plant, p_model)
     mismatch = ex.active_friction(dqa, p_model, s[4]) - ex.active_friction(dqa, p_friction, s[4])
     e, de = r[0:2] - qa, r[2:4] - dqa
     w = s[0] * e + s[1] * de + s[2] * ie + s[3] * r[4:6]
@@ -147,6 +154,29 @@ def friction_only_derivative(x, r, p_plant, p_model, s):
 
 PAYLOAD = FRICTION + ("m_payload",)
 PAYLOAD_INDICES = tuple(PARAMETERS.index(name) for name in PAYLOAD)
+
+
+def point_mass_terms(cq, sq, dq, jac, hp, p_model):
+    """J_P = dP/dtheta_a, a_0 = (dJ_P/dt) theta_a' and g: the payload's share of the reduced dynamics.
+
+    A point mass m at P adds m J_P^T (J_P theta_a'' + a_0 - g) to M_t theta_a'' + C_t theta_a' + G_t
+    (see ``payload_derivative``).
+    """
+    # theta_p'' at theta_a'' = 0 (gamma of reduced_terms): the passive joints' share of a_0.
+    gamma = solve2(hp, -ex.constraint_bias(cq, sq, dq, p_model))
+    # P = A_1 + l1_1 (cos qa1, sin qa1) + l2_1 (cos qp1, sin qp1) along chain 1; q = (qa1, qa2, qp1, qp2).
+    proximal, distal = p_model[PARAMETERS.index("l1_1")], p_model[PARAMETERS.index("l2_1")]
+    across_a, across_p = ca.vertcat(-sq[0], cq[0]), ca.vertcat(-sq[2], cq[2])
+    jac_p = ca.horzcat(proximal * across_a + distal * jac[0, 0] * across_p, distal * jac[0, 1] * across_p)
+    rate_p = (-proximal * dq[0] ** 2 * ca.vertcat(cq[0], sq[0]) - distal * dq[2] ** 2 * ca.vertcat(cq[2], sq[2])
+              + distal * gamma[0] * across_p)
+    gravity = ca.vertcat(p_model[PARAMETERS.index("g_x")], p_model[PARAMETERS.index("g_y")])
+    return jac_p, rate_p, gravity
+
+
+def plant_friction_parameters(p_plant, p_model):
+    """The model's parameter vector with the plant's friction (v1 v2 d1 d2)."""
+    return ca.vertcat(*[p_plant[i] if i in FRICTION_INDICES else p_model[i] for i in range(N_PARAMETERS)])
 
 
 def payload_derivative(x, r, p_plant, p_model, s):
@@ -167,16 +197,8 @@ def payload_derivative(x, r, p_plant, p_model, s):
     qa, dqa, ie = x[0:2], x[2:4], x[4:6]
     mass_t, _ = reduced_terms(qa, dqa, p_model)
     cq, sq, dq, jac, hp, _ = closed_chain(qa, dqa, p_model)
-    # theta_p'' at theta_a'' = 0 (gamma of reduced_terms): the passive joints' share of a_0.
-    gamma = solve2(hp, -ex.constraint_bias(cq, sq, dq, p_model))
-    # P = A_1 + l1_1 (cos qa1, sin qa1) + l2_1 (cos qp1, sin qp1) along chain 1; q = (qa1, qa2, qp1, qp2).
-    proximal, distal = p_model[PARAMETERS.index("l1_1")], p_model[PARAMETERS.index("l2_1")]
-    across_a, across_p = ca.vertcat(-sq[0], cq[0]), ca.vertcat(-sq[2], cq[2])
-    jac_p = ca.horzcat(proximal * across_a + distal * jac[0, 0] * across_p, distal * jac[0, 1] * across_p)
-    rate_p = (-proximal * dq[0] ** 2 * ca.vertcat(cq[0], sq[0]) - distal * dq[2] ** 2 * ca.vertcat(cq[2], sq[2])
-              + distal * gamma[0] * across_p)
-    gravity = ca.vertcat(p_model[PARAMETERS.index("g_x")], p_model[PARAMETERS.index("g_y")])
-    p_friction = ca.vertcat(*[p_plant[i] if i in FRICTION_INDICES else p_model[i] for i in range(N_PARAMETERS)])
+    jac_p, rate_p, gravity = point_mass_terms(cq, sq, dq, jac, hp, p_model)
+    p_friction = plant_friction_parameters(p_plant, p_model)
     mismatch = ex.active_friction(dqa, p_model, s[4]) - ex.active_friction(dqa, p_friction, s[4])
     e, de = r[0:2] - qa, r[2:4] - dqa
     w = s[0] * e + s[1] * de + s[2] * ie + s[3] * r[4:6]
@@ -196,7 +218,7 @@ _q, _dq = ca.SX.sym("q", 4), ca.SX.sym("dq", 4)
 _xy = ca.SX.sym("xy", 2)
 _p, _p_model = ca.SX.sym("p", N_PARAMETERS), ca.SX.sym("p_model", N_PARAMETERS)
 _eps = ca.SX.sym("eps")
-_x, _r, _s = ca.SX.sym("x", 6), ca.SX.sym("r", 6), ca.SX.sym("s", 5)
+_x, _r, _s = ca.SX.sym("x", 6), ca.SX.sym("r", 6), ca.SX.sym("s", len(SETTINGS))
 _dt = ca.SX.sym("dt")
 _cse = {"cse": True}
 
@@ -278,15 +300,221 @@ rk4_step_payload = ca.Function(
     "rk4_step_payload", [_x, _r3, _p, _p_model, _s, _dt],
     [_rk4(payload_derivative, _x, _r3[0:6], _r3[6:12], _r3[12:18], _p, _p_model, _s, _dt)],
     ["x", "r3", "p_plant", "p_model", "s", "dt"], ["x_next"], _cse)
-#: The RK4 step of each variant (``VARIANTS``).
+#: The RK4 step and derivative of computed torque's variants (``VARIANTS``); `law_step` and
+#: `law_derivative` give those of any law.
 RK4_STEPS = MappingProxyType({"friction": rk4_step_friction_only, "payload": rk4_step_payload, "general": rk4_step})
 DERIVATIVES = MappingProxyType({"friction": friction_only_derivative, "payload": payload_derivative,
                                 "general": closed_loop_derivative})
 
 
-def _check_variant(variant):
+# ---------------------------------------------------------------------------------------------------------------
+# Control laws past computed torque (derive/control_laws.py).  A law is a controller kind and the compensations
+# it drops: "passivity", "pid-nogravity", "computed_torque-nofriction".  A roll-out variant of a law other than
+# computed torque with both compensations is named "<law>/<variant>" ("passivity/friction").
+
+N_SETTINGS = len(SETTINGS)
+_SETTING = {name: index for index, name in enumerate(SETTINGS)}
+
+
+def variant_name(law, variant="general"):
+    """The roll-out variant ``variant`` of ``VARIANTS`` under ``law``: "friction", or "passivity/friction"."""
+    parse_law(law)
     if variant not in VARIANTS:
         raise ValueError(f"variant must be one of {', '.join(map(repr, VARIANTS))}, got {variant!r}")
+    return variant if law == DEFAULT_LAW else f"{law}/{variant}"
+
+
+def split_variant(variant):
+    """(law, base variant of ``VARIANTS``) of a roll-out variant's name (`variant_name`)."""
+    law, _, base = str(variant).rpartition("/")
+    law = law or DEFAULT_LAW
+    if base not in VARIANTS or (law == DEFAULT_LAW and "/" in str(variant)):
+        raise ValueError(f"variant must be one of {', '.join(map(repr, VARIANTS))}, optionally after a law "
+                         f"and '/' ('passivity/friction'), got {variant!r}")
+    parse_law(law)
+    return law, base
+
+
+def variant_parameters(variant):
+    """The parameters in which a plant may differ from the model under ``variant`` (those of its base)."""
+    return VARIANTS[split_variant(variant)[1]]
+
+
+def function_suffix(variant):
+    """The part of a function's or library's name that says its variant ("" for computed torque's general)."""
+    law, base = split_variant(variant)
+    parts = ([] if law == DEFAULT_LAW else [law.replace("-", "_")]) + ([] if base == "general" else [base])
+    return "".join(f"_{part}" for part in parts)
+
+
+class ModelSide:
+    """The model's reduced dynamics at one state, each quantity formed on first use.
+
+    Parameters
+    ----------
+    qa, dqa : casadi.SX or casadi.MX
+        Active joint angles and rates.
+    p : casadi.SX or casadi.MX
+        The parameter vector (the model's for a controller, a plant's for its dynamics).
+    """
+
+    def __init__(self, qa, dqa, p):
+        self.qa, self.dqa, self.p = qa, dqa, p
+        self.cq, self.sq, self.dq, self.jac, self.hp, self.xy = closed_chain(qa, dqa, p)
+        self._jac_rows, self._coupling = ca.vec(self.jac.T), ex.payload_chain_constants(p)
+        self._mass = self._bias = self._gravity = None
+
+    @property
+    def mass(self):
+        """M_t (Eq. 14)."""
+        if self._mass is None:
+            self._mass = ex.reduced_mass(self.cq, self.sq, self._jac_rows, self._coupling, self.p)
+        return self._mass
+
+    @property
+    def bias(self):
+        """C_t theta_a' + G_t at the state's rates."""
+        if self._bias is None:
+            gamma = solve2(self.hp, -ex.constraint_bias(self.cq, self.sq, self.dq, self.p))
+            self._bias = ex.reduced_bias_terms(self.cq, self.sq, self.dq, self._jac_rows, gamma, self._coupling, self.p)
+        return self._bias
+
+    @property
+    def gravity(self):
+        """G_t."""
+        if self._gravity is None:
+            self._gravity = ex.reduced_gravity(self.cq, self.sq, self._jac_rows, self.p)
+        return self._gravity
+
+    def velocity_terms(self, rates):
+        """Q(v) = C_t(theta, v) v at the state's angles and active rates v."""
+        dq = ca.vertcat(rates, ca.mtimes(self.jac, rates))
+        gamma = solve2(self.hp, -ex.constraint_bias(self.cq, self.sq, dq, self.p))
+        return ex.reduced_velocity_terms(self.cq, self.sq, dq, self._jac_rows, gamma, self._coupling, self.p)
+
+    def christoffel_product(self, rates):
+        """C^(theta, theta') v with C^ the Christoffel matrix of M_t (derive/control_laws.py)."""
+        return ex.christoffel_product(self.velocity_terms(self.dqa + rates), self.velocity_terms(self.dqa - rates))
+
+
+def law_torque(law, x, r, model, s):
+    """The torque of ``law`` at state x and reference r, with the model's dynamics ``model`` (`ModelSide`).
+
+    Settings s as ``SETTINGS``: k_p k_d k_i feedforward coulomb_smoothing, then lambda and k_damping
+    (passivity, sliding mode), k_s1 k_s2 phi (sliding mode) and D1 D2 (pid).
+    """
+    kind, friction_compensation, gravity_compensation = parse_law(law)
+    qa, dqa, ie = x[0:2], x[2:4], x[4:6]
+    e, de = r[0:2] - qa, r[2:4] - dqa
+    eps, gains, none = s[_SETTING["coulomb_smoothing"]], s[0:3], ca.DM.zeros(2)
+    friction = ex.active_friction(dqa, model.p, eps) if friction_compensation else none
+    if kind == "computed_torque":
+        return ex.control_torque(ca.vec(model.mass.T), ca.DM.zeros(4), none, friction + model.bias,
+                                 e, de, ie, r[4:6], dqa, s[0:4])
+    if kind == "feedforward":
+        along = ModelSide(r[0:2], r[2:4], model.p)
+        friction_along = ex.active_friction(r[2:4], model.p, eps) if friction_compensation else none
+        return ex.feedforward_torque(ca.vec(along.mass.T), along.bias, friction_along, e, de, ie, r[4:6], gains)
+    if kind == "pid":
+        inertia = s[_SETTING["D1"]:_SETTING["D2"] + 1]
+        return ex.pid_torque(inertia, model.gravity if gravity_compensation else none, friction, e, de, ie, gains)
+    passivity_gains = s[_SETTING["lambda"]:_SETTING["k_damping"] + 1]
+    reference_rates, _ = ex.passivity_reference(r[2:4], e, de, s[_SETTING["lambda"]])
+    arguments = (ca.vec(model.mass.T), model.christoffel_product(reference_rates), model.gravity, friction,
+                 e, de, r[4:6], passivity_gains)
+    if kind == "passivity":
+        return ex.passivity_torque(*arguments)
+    return ex.sliding_mode_torque(*arguments, s[_SETTING["k_s1"]:_SETTING["phi"] + 1])
+
+
+def law_derivative(variant):
+    """dx/dt of the closed loop under a variant's law: ``(x, r, p_plant, p_model, s) -> dx``.
+
+    The law's torque is formed with the model's dynamics at the measured state; the plant's
+    accelerations by the variant: "general" from the plant's own dynamics, "friction" and "payload"
+    from the model's (the plant equals it but for friction, and for the payload's point mass).
+    """
+    law, base = split_variant(variant)
+    if law == DEFAULT_LAW:
+        return DERIVATIVES[base]
+
+    def derivative(x, r, p_plant, p_model, s):
+        qa, dqa = x[0:2], x[2:4]
+        model = ModelSide(qa, dqa, p_model)
+        tau = law_torque(law, x, r, model, s)
+        eps = s[_SETTING["coulomb_smoothing"]]
+        if base == "general":
+            ddqa = accelerations(qa, dqa, tau, p_plant, eps)
+        else:
+            mass, bias = model.mass, model.bias
+            if base == "payload":
+                jac_p, rate_p, gravity = point_mass_terms(model.cq, model.sq, model.dq, model.jac, model.hp, p_model)
+                dm = p_plant[PARAMETERS.index("m_payload")] - p_model[PARAMETERS.index("m_payload")]
+                mass = mass + dm * ca.mtimes(jac_p.T, jac_p)
+                bias = bias + dm * ca.mtimes(jac_p.T, rate_p - gravity)
+            friction = ex.active_friction(dqa, plant_friction_parameters(p_plant, p_model), eps)
+            ddqa = solve2(mass, tau - bias - friction)
+        return ca.vertcat(dqa, ddqa, r[0:2] - qa)
+
+    return derivative
+
+
+class _PerVariant(Mapping):
+    """A mapping of variant names to functions built on first use (``"passivity/friction"`` -> its step)."""
+
+    def __init__(self, build, built, check):
+        self._build, self._built, self._check = build, dict(built), check
+
+    def __getitem__(self, key):
+        if key not in self._built:
+            try:
+                self._check(key)
+            except ValueError as error:
+                raise KeyError(str(error)) from None
+            self._built[key] = self._build(key)
+        return self._built[key]
+
+    def __iter__(self):
+        return iter(tuple(self._built))
+
+    def __len__(self):
+        return len(self._built)
+
+
+def _variant_step(variant):
+    derivative, suffix = law_derivative(variant), function_suffix(variant)
+    x, r3, p, p_model, s, dt = (ca.SX.sym(n, k) for n, k in (("x", 6), ("r3", 18), ("p_plant", N_PARAMETERS),
+                                                               ("p_model", N_PARAMETERS), ("s", N_SETTINGS),
+                                                               ("dt", 1)))
+    return ca.Function(f"rk4_step{suffix}", [x, r3, p, p_model, s, dt],
+                       [_rk4(derivative, x, r3[0:6], r3[6:12], r3[12:18], p, p_model, s, dt)],
+                       ["x", "r3", "p_plant", "p_model", "s", "dt"], ["x_next"], _cse)
+
+
+@functools.lru_cache(maxsize=None)
+def _law_functions(law):
+    derivative = law_derivative(variant_name(law))
+    x, r, p, p_model, s = (ca.SX.sym(n, k) for n, k in (("x", 6), ("r", 6), ("p_plant", N_PARAMETERS),
+                                                         ("p_model", N_PARAMETERS), ("s", N_SETTINGS)))
+    suffix = function_suffix(variant_name(law))
+    tau = law_torque(law, x, r, ModelSide(x[0:2], x[2:4], p_model), s)
+    loop = ca.Function(f"closed_loop{suffix}", [x, r, p, p_model, s], [derivative(x, r, p, p_model, s)],
+                       ["x", "r", "p_plant", "p_model", "s"], ["dx"], _cse)
+    outputs = ca.Function(f"closed_loop_outputs{suffix}", [x, r, p, p_model, s],
+                          [ca.vertcat(r[0:2] - x[0:2], passive_state(x[0:2], x[2:4], p)[5], tau)],
+                          ["x", "r", "p_plant", "p_model", "s"], ["y"], _cse)
+    return loop, outputs
+
+
+#: The RK4 step of every variant of every law, built on first use: ``LAW_STEPS["passivity/friction"]``.
+LAW_STEPS = _PerVariant(_variant_step, RK4_STEPS, split_variant)
+#: Per law, its closed loop ``(x, r, p_plant, p_model, s) -> dx`` and its outputs (e1 e2 xp yp tau1 tau2).
+LAW_CLOSED_LOOPS = _PerVariant(lambda law: _law_functions(law)[0], {DEFAULT_LAW: closed_loop}, parse_law)
+LAW_OUTPUTS = _PerVariant(lambda law: _law_functions(law)[1], {DEFAULT_LAW: closed_loop_outputs}, parse_law)
+
+
+def _check_variant(variant):
+    split_variant(variant)
 
 
 def rk4_rollout(n_steps, variant="general", substeps=None):
@@ -297,7 +525,8 @@ def rk4_rollout(n_steps, variant="general", substeps=None):
     n_steps : int
         Number of output intervals; the roll-out reports ``n_steps + 1`` instants.
     variant : str
-        A key of ``VARIANTS``: "friction" (``friction_only_derivative``) and
+        A roll-out variant (`variant_name`): a key of ``VARIANTS``, after a law and "/" for
+        a law other than computed torque.  "friction" (``friction_only_derivative``) and
         "payload" (``payload_derivative``) are valid only for plants that equal
         the model but for the variant's parameters (the other plant entries are
         not read); "general" takes any plant.
@@ -320,18 +549,19 @@ def rk4_rollout(n_steps, variant="general", substeps=None):
     if len(substeps) != n_steps or min(substeps) < 1:
         raise ValueError(f"substeps must be {n_steps} whole numbers >= 1, got {substeps!r}")
     n_fine = sum(substeps)
+    outputs = LAW_OUTPUTS[split_variant(variant)[0]]
     x0, p_plant = ca.MX.sym("x0", 6), ca.MX.sym("p_plant", N_PARAMETERS)
-    p_model, s, dt = ca.MX.sym("p_model", N_PARAMETERS), ca.MX.sym("s", 5), ca.MX.sym("dt")
+    p_model, s, dt = ca.MX.sym("p_model", N_PARAMETERS), ca.MX.sym("s", N_SETTINGS), ca.MX.sym("dt")
     r = ca.MX.sym("r", 6, 2 * n_fine + 1)
     stages = ca.vertcat(r[:, 0:2 * n_fine:2], r[:, 1:2 * n_fine:2], r[:, 2:2 * n_fine + 1:2])
     one_step = all(n == 1 for n in substeps)
     # Runs of intervals with the same count: one mapaccum of steps dt / n each, its states at the intervals'
     # ends taken by a regular slice (no index lists: the polish's library stays as small as one step's).
     if one_step:
-        steps = RK4_STEPS[variant].mapaccum("rk4_steps", n_steps)
+        steps = LAW_STEPS[variant].mapaccum("rk4_steps", n_steps)
         x_all = ca.horzcat(x0, steps(x0, stages, p_plant, p_model, s, dt))
-        y_all = closed_loop_outputs.map(n_steps + 1)(x_all, r[:, 0:2 * n_steps + 1:2], p_plant, p_model, s)
-        name = f"rk4_rollout_{'' if variant == 'general' else variant + '_'}{n_steps}"
+        y_all = outputs.map(n_steps + 1)(x_all, r[:, 0:2 * n_steps + 1:2], p_plant, p_model, s)
+        name = f"rk4_rollout{function_suffix(variant)}_{n_steps}"
         return ca.Function(name, [x0, r, p_plant, p_model, s, dt], [x_all, y_all],
                            ["x0", "r", "p_plant", "p_model", "s", "dt"], ["x", "y"])
     runs = []
@@ -342,15 +572,15 @@ def rk4_rollout(n_steps, variant="general", substeps=None):
             runs.append([n, 1])
     x, first, states, references = x0, 0, [x0], [r[:, 0]]
     for n, m in runs:
-        steps = RK4_STEPS[variant].mapaccum(f"rk4_steps_{n}x{m}", n * m)
+        steps = LAW_STEPS[variant].mapaccum(f"rk4_steps_{n}x{m}", n * m)
         x_run = steps(x, stages[:, first:first + n * m], p_plant, p_model, s, dt / n if n > 1 else dt)
         states.append(x_run[:, n - 1::n])
         references.append(r[:, 2 * (first + n):2 * (first + n * m) + 1:2 * n])
         x, first = x_run[:, -1], first + n * m
     x_all = ca.horzcat(*states)
-    y_all = closed_loop_outputs.map(n_steps + 1)(x_all, ca.horzcat(*references), p_plant, p_model, s)
+    y_all = outputs.map(n_steps + 1)(x_all, ca.horzcat(*references), p_plant, p_model, s)
     schedule = hashlib.sha256(repr(substeps).encode()).hexdigest()[:12]
-    name = f"rk4_rollout_{'' if variant == 'general' else variant + '_'}{n_steps}_s{schedule}"
+    name = f"rk4_rollout{function_suffix(variant)}_{n_steps}_s{schedule}"
     return ca.Function(name, [x0, r, p_plant, p_model, s, dt], [x_all, y_all],
                        ["x0", "r", "p_plant", "p_model", "s", "dt"], ["x", "y"])
 
@@ -382,22 +612,22 @@ def rk4_sensitivity_rollout(n_steps, n_directions, variant="general"):
         raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
     _check_variant(variant)
     n_steps, m = int(n_steps), int(n_directions)
-    derivative = DERIVATIVES[variant]
+    derivative, outputs = law_derivative(variant), LAW_OUTPUTS[split_variant(variant)[0]]
     x, sens, r3 = ca.SX.sym("x", 6), ca.SX.sym("S", 6, m), ca.SX.sym("r3", 18)
     p, p_model, s, dt = (ca.SX.sym("p_plant", N_PARAMETERS), ca.SX.sym("p_model", N_PARAMETERS),
-                         ca.SX.sym("s", 5), ca.SX.sym("dt"))
+                         ca.SX.sym("s", N_SETTINGS), ca.SX.sym("dt"))
     directions = ca.SX.sym("directions", N_PARAMETERS, m)
     x_next = _rk4(derivative, x, r3[0:6], r3[6:12], r3[12:18], p, p_model, s, dt)
     sens_next = ca.jtimes(x_next, x, sens) + ca.jtimes(x_next, p, directions)
     step = ca.Function("rk4_sensitivity_step", [x, sens, r3, p, p_model, s, dt, directions], [x_next, sens_next],
                        _cse)
     r = ca.SX.sym("r", 6)
-    y = closed_loop_outputs(x, r, p, p_model, s)
+    y = outputs(x, r, p, p_model, s)
     dy = ca.jtimes(y, x, sens) + ca.jtimes(y, p, directions)
     output = ca.Function("rk4_sensitivity_output", [x, sens, r, p, p_model, s, directions], [y, ca.vec(dy)], _cse)
 
     x0, p_plant_mx = ca.MX.sym("x0", 6), ca.MX.sym("p_plant", N_PARAMETERS)
-    p_model_mx, s_mx, dt_mx = ca.MX.sym("p_model", N_PARAMETERS), ca.MX.sym("s", 5), ca.MX.sym("dt")
+    p_model_mx, s_mx, dt_mx = ca.MX.sym("p_model", N_PARAMETERS), ca.MX.sym("s", N_SETTINGS), ca.MX.sym("dt")
     directions_mx = ca.MX.sym("directions", N_PARAMETERS, m)
     r_all = ca.MX.sym("r", 6, 2 * n_steps + 1)
     stages = ca.vertcat(r_all[:, 0:2 * n_steps:2], r_all[:, 1:2 * n_steps:2], r_all[:, 2:2 * n_steps + 1:2])
@@ -407,7 +637,7 @@ def rk4_sensitivity_rollout(n_steps, n_directions, variant="general"):
     s_all = ca.horzcat(ca.MX.zeros(6, m), s_traj)
     y_all, dy_all = output.map(n_steps + 1)(x_all, s_all, r_all[:, 0:2 * n_steps + 1:2], p_plant_mx, p_model_mx,
                                             s_mx, directions_mx)
-    name = f"rk4_sensitivity_{'' if variant == 'general' else variant + '_'}{n_steps}_{m}"
+    name = f"rk4_sensitivity{function_suffix(variant)}_{n_steps}_{m}"
     return ca.Function(name, [x0, r_all, p_plant_mx, p_model_mx, s_mx, dt_mx, directions_mx], [y_all, dy_all],
                        ["x0", "r", "p_plant", "p_model", "s", "dt", "directions"], ["y", "dy"])
 
@@ -425,7 +655,7 @@ def batched_rollout(rollout, n_batch, parallelization="serial", n_threads=1):
                        {"max_num_threads": n_threads} if parallelization == "thread" else {})
 
 
-def cvodes_integrator(t_grid, abstol=1e-12, reltol=1e-10):
+def cvodes_integrator(t_grid, abstol=1e-12, reltol=1e-10, law=DEFAULT_LAW):
     """Adaptive CVODES integrator of the closed loop, for verification.
 
     The reference enters through a time-dependent parameter: the caller's
@@ -438,6 +668,8 @@ def cvodes_integrator(t_grid, abstol=1e-12, reltol=1e-10):
         Output times (the first is the start time).
     abstol, reltol : float
         CVODES tolerances.
+    law : str
+        The control law (`law_name`).
 
     Returns
     -------
@@ -450,10 +682,10 @@ def cvodes_integrator(t_grid, abstol=1e-12, reltol=1e-10):
     def make(reference):
         x, t = ca.MX.sym("x", 6), ca.MX.sym("t")
         p_plant, p_model, s = (ca.MX.sym(n, k) for n, k in
-                               (("p_plant", N_PARAMETERS), ("p_model", N_PARAMETERS), ("s", 5)))
+                               (("p_plant", N_PARAMETERS), ("p_model", N_PARAMETERS), ("s", N_SETTINGS)))
         params = ca.vertcat(p_plant, p_model, s)
         dae = {"x": x, "t": t, "p": params,
-               "ode": closed_loop(x, reference(t), p_plant, p_model, s)}
+               "ode": LAW_CLOSED_LOOPS[law](x, reference(t), p_plant, p_model, s)}
         opts = {"abstol": abstol, "reltol": reltol, "max_num_steps": 200000}
         integrator = ca.integrator("closed_loop_cvodes", "cvodes", dae, t_grid[0], t_grid[1:], opts)
         x0 = ca.MX.sym("x0", 6)

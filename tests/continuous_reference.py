@@ -18,8 +18,13 @@ What is independent of the project and what is shared:
   k_I = omega_r^3 computed here from the scenario's omega_r and xi, M^ and
   h^ = C_t^ theta_a' + G_t^ the reduced model of the same multiplier formulation
   at the MODEL parameters (`reduced_terms`), and the friction compensation
-  f^ = v^ theta_a' + d^ tanh(theta_a' / eps).  The plant runs on ITS parameters
-  (payload and gravity included).
+  f^ = v^ theta_a' + d^ tanh(theta_a' / eps).  The other kinds (feed-forward
+  computed torque, joint PID, Slotine-Li passivity, sliding mode) and the
+  compensation switches are written here from their equations too
+  (`law_torque`); the passivity laws' Christoffel matrix of M^(theta_a) is
+  formed from complex-step derivatives of the independent M_t along the
+  chain's tangents (`christoffel_matrix`), exact to rounding.  The plant runs
+  on ITS parameters (payload and gravity included).
 - **Integration** (independent): ``scipy.integrate.solve_ivp`` with an implicit
   method (Radau by default), rtol 1e-10 and a tight atol, the state
   (theta_a, theta_a', int e dt) reported at the output instants through
@@ -47,6 +52,7 @@ and at the fine steps against this reference, as fractions of the peak |e|,
 and the reference's CPU time.
 """
 
+import cmath
 import dataclasses
 import math
 import time
@@ -70,6 +76,21 @@ LENGTHS = ("l1_1", "l1_2", "l2_1", "l2_2")
 
 # --- The independent dynamics (Eq. 7, the loop closure, the payload, gravity, multipliers) ---------------------
 
+def _cos(angle):
+    """cos of a scalar: ``math.cos`` for a real one (the results as ever), ``cmath.cos`` for the complex step."""
+    return cmath.cos(angle) if isinstance(angle, complex) else math.cos(angle)
+
+
+def _sin(angle):
+    """sin of a scalar: ``math.sin`` for a real one, ``cmath.sin`` for the complex step."""
+    return cmath.sin(angle) if isinstance(angle, complex) else math.sin(angle)
+
+
+def _dtype(*arrays):
+    """complex when any of ``arrays`` is (a complex-step evaluation), else float."""
+    return complex if any(np.iscomplexobj(a) for a in arrays) else float
+
+
 def mass_matrix_eq7(q, p):
     """The 4x4 M of Eq. 7, typed from the paper (numpy).
 
@@ -84,7 +105,7 @@ def mass_matrix_eq7(q, p):
     -------
     numpy.ndarray (4, 4)
     """
-    m = np.zeros((4, 4))
+    m = np.zeros((4, 4), dtype=_dtype(q))
     for i in range(2):
         c = i + 1
         l1, m1, m2 = p[INDEX[f"l1_{c}"]], p[INDEX[f"m1_{c}"]], p[INDEX[f"m2_{c}"]]
@@ -93,7 +114,7 @@ def mass_matrix_eq7(q, p):
         beta = p[INDEX[f"I2_{c}"]] + m2 * r2 ** 2
         gamma = m2 * l1 * r2
         m[i, i], m[i + 2, i + 2] = alpha, beta
-        m[i, i + 2] = m[i + 2, i] = gamma * math.cos(q[i] - q[i + 2])
+        m[i, i + 2] = m[i + 2, i] = gamma * _cos(q[i] - q[i + 2])
     return m
 
 
@@ -134,8 +155,8 @@ def constraint_jacobian(q, p):
     numpy.ndarray (2, 4)
     """
     l11, l12, l21, l22 = (p[INDEX[n]] for n in LENGTHS)
-    s0, s1, s2, s3 = (math.sin(angle) for angle in q)
-    c0, c1, c2, c3 = (math.cos(angle) for angle in q)
+    s0, s1, s2, s3 = (_sin(angle) for angle in q)
+    c0, c1, c2, c3 = (_cos(angle) for angle in q)
     return np.array([[-l11 * s0, l12 * s1, -l21 * s2, l22 * s3],
                      [l11 * c0, -l12 * c1, l21 * c2, -l22 * c3]])
 
@@ -159,13 +180,13 @@ def constraint_bias(q, dq, p):
 
 
 def unit(angle):
-    """(cos, sin) of the scalar ``angle``."""
-    return np.array([math.cos(angle), math.sin(angle)])
+    """(cos, sin) of the scalar ``angle`` (real, or complex for the complex step)."""
+    return np.array([_cos(angle), _sin(angle)])
 
 
 def unit_rate(angle):
-    """d/dangle of unit(angle) (scalar ``angle``)."""
-    return np.array([-math.sin(angle), math.cos(angle)])
+    """d/dangle of unit(angle) (scalar ``angle``, real or complex)."""
+    return np.array([-_sin(angle), _cos(angle)])
 
 
 def body_points(q, p, payload_chain):
@@ -218,7 +239,7 @@ def payload_terms(q, dq, p, payload_chain):
     l1, l2, m = p[INDEX[f"l1_{c}"]], p[INDEX[f"l2_{c}"]], p[INDEX["m_payload"]]
     if m == 0:
         return np.zeros((4, 4)), np.zeros(4)
-    jac = np.zeros((2, 4))
+    jac = np.zeros((2, 4), dtype=_dtype(q))
     jac[:, i], jac[:, i + 2] = l1 * unit_rate(q[i]), l2 * unit_rate(q[i + 2])
     centripetal = -l1 * unit(q[i]) * dq[i] ** 2 - l2 * unit(q[i + 2]) * dq[i + 2] ** 2
     return m * jac.T @ jac, m * jac.T @ centripetal
@@ -361,11 +382,299 @@ def closed_chain_state(qa, dqa, p):
     return q, np.concatenate([dqa, dqp]), xy
 
 
+def reduced_mass(q, p, payload_chain=PAYLOAD_CHAIN):
+    """M_t of the active joints at any q, real or complex (the complex step of `mass_derivatives`).
+
+    The mass part of `reduced_terms`' elimination (the same 6x6 system with no
+    velocity or gravity force): tau = M_t ddqa when the multipliers hold the
+    chain closed.  Defined off the closed chain too, where the system is
+    regular; along the chain it is M^(theta_a).
+
+    Parameters
+    ----------
+    q : numpy.ndarray (4,), float or complex
+    p : numpy.ndarray
+    payload_chain : {1, 2}
+
+    Returns
+    -------
+    numpy.ndarray (2, 2), of q's type
+    """
+    payload_mass, _ = payload_terms(q, np.zeros(4), p, payload_chain)
+    m = mass_matrix_eq7(q, p) + payload_mass
+    a = constraint_jacobian(q, p)
+    system = np.zeros((6, 6), dtype=_dtype(q))
+    system[:4, 0:2], system[:4, 2:4], system[4:, 0:2] = m[:, 2:], a.T, a[:, 2:]
+    system[0, 4] = system[1, 5] = -1.0
+    return np.linalg.solve(system, np.vstack([-m[:, :2], -a[:, :2]]))[4:6]
+
+
+def chain_tangents(q, p):
+    """Psi = d(theta_a, theta_p)/d theta_a (4x2) along the closed chain: [I; -(dh/dtheta_p)^-1 dh/dtheta_a].
+
+    Parameters
+    ----------
+    q : numpy.ndarray (4,)
+        A consistent configuration.
+    p : numpy.ndarray
+
+    Returns
+    -------
+    numpy.ndarray (4, 2)
+    """
+    a = constraint_jacobian(q, p)
+    return np.vstack([np.eye(2), -np.linalg.solve(a[:, 2:], a[:, :2])])
+
+
+#: The complex step (rad): its truncation error is of order step^2, with no cancellation.
+COMPLEX_STEP = 1e-20
+
+
+def mass_derivative(q, direction, p, payload_chain=PAYLOAD_CHAIN):
+    """The derivative of M_t(q) along ``direction`` (4,) by the complex step Im M_t(q + i h d) / h.
+
+    Along a tangent of the closed chain (a column of `chain_tangents`, or
+    theta' itself) it is the derivative of M^(theta_a) through the chain.
+
+    Parameters
+    ----------
+    q, direction : numpy.ndarray (4,)
+    p : numpy.ndarray
+    payload_chain : {1, 2}
+
+    Returns
+    -------
+    numpy.ndarray (2, 2)
+    """
+    return np.imag(reduced_mass(q + 1j * COMPLEX_STEP * np.asarray(direction, dtype=float), p,
+                                payload_chain)) / COMPLEX_STEP
+
+
+def mass_rate(qa, dqa, p, payload_chain=PAYLOAD_CHAIN):
+    """dM^/dt at (theta_a, theta_a'): one complex step along the chain's rate theta' (not through Gamma).
+
+    Parameters
+    ----------
+    qa, dqa : numpy.ndarray (2,)
+    p : numpy.ndarray
+    payload_chain : {1, 2}
+
+    Returns
+    -------
+    numpy.ndarray (2, 2)
+    """
+    q, dq, _ = closed_chain_state(qa, dqa, p)
+    return mass_derivative(q, dq, p, payload_chain)
+
+
+def christoffel_matrix(qa, dqa, p, payload_chain=PAYLOAD_CHAIN):
+    """C^_ij = sum_k Gamma_ijk theta'_k, Gamma_ijk = (dM_ij/dq_k + dM_ik/dq_j - dM_jk/dq_i) / 2, of M^(theta_a).
+
+    q are the two active angles; dM/dq_k is the complex-step derivative of M_t
+    along the chain's tangent of theta_a,k.
+
+    Parameters
+    ----------
+    qa, dqa : numpy.ndarray (2,)
+    p : numpy.ndarray
+    payload_chain : {1, 2}
+
+    Returns
+    -------
+    numpy.ndarray (2, 2)
+    """
+    q, _, _ = closed_chain_state(qa, dqa, p)
+    tangents = chain_tangents(q, p)
+    dm = [mass_derivative(q, tangents[:, k], p, payload_chain) for k in range(2)]  # dm[k][i, j] = dM_ij/dq_k
+    c = np.zeros((2, 2))
+    for i in range(2):
+        for j in range(2):
+            c[i, j] = sum((dm[k][i, j] + dm[j][i, k] - dm[i][j, k]) * dqa[k] for k in range(2)) / 2
+    return c
+
+
 # --- The closed loop ----------------------------------------------------------------------------------------------
 
 def pid_gains(omega_r, xi):
     """(k_P, k_D, k_I) = ((1 + 2 xi) omega_r^2, (1 + 2 xi) omega_r, omega_r^3) (Sec. II-D, docs/model.md)."""
     return (1 + 2 * xi) * omega_r ** 2, (1 + 2 * xi) * omega_r, omega_r ** 3
+
+
+#: The controller kinds of the reference, computed torque (Eqs. 15-17) first.
+KINDS = ("computed_torque", "feedforward", "pid", "passivity", "sliding_mode")
+
+
+def law_parts(law):
+    """(kind, friction compensation, gravity compensation) of a law's name: "pid-nofriction-nogravity".
+
+    Parameters
+    ----------
+    law : str
+        A kind of ``KINDS``, then "-nofriction", then "-nogravity" (pid only).
+
+    Returns
+    -------
+    (str, bool, bool)
+    """
+    kind, *dropped = law.split("-")
+    friction, gravity = "nofriction" not in dropped, "nogravity" not in dropped
+    expected = kind + ("" if friction else "-nofriction") + ("" if gravity else "-nogravity")
+    if kind not in KINDS or expected != law or (not gravity and kind != "pid"):
+        raise ValueError(f"not a control law: {law!r}")
+    return kind, friction, gravity
+
+
+def controller_law(controller):
+    """The law's name of a ``ControllerSettings`` (its kind and the compensations it drops)."""
+    kind = getattr(controller, "kind", "computed_torque")
+    friction = getattr(controller, "friction_compensation", True)
+    gravity = getattr(controller, "gravity_compensation", True)
+    return kind + ("" if friction else "-nofriction") + ("" if gravity else "-nogravity")
+
+
+def model_inertia(qd, model, payload_chain=PAYLOAD_CHAIN):
+    """diag M^(theta_d) (2,): the joint PID's D at the first reference point, by the independent M^."""
+    q, dq, _ = closed_chain_state(np.asarray(qd, dtype=float), np.zeros(2), model)
+    return np.diag(reduced_terms(q, dq, model, payload_chain)[0]).copy()
+
+
+def controller_settings(controller, coulomb_smoothing, qd_start, model, payload_chain=PAYLOAD_CHAIN):
+    """The settings every law reads, by name, from a ``ControllerSettings`` (computed here).
+
+    Parameters
+    ----------
+    controller : uncertainty.model.settings.ControllerSettings
+    coulomb_smoothing : float
+        eps (rad/s).
+    qd_start : numpy.ndarray (2,)
+        theta_d(0), where the PID's D = diag M^ is taken.
+    model : numpy.ndarray
+    payload_chain : {1, 2}
+
+    Returns
+    -------
+    dict
+        k_p, k_d, k_i (`pid_gains`), feedforward (1.0 or 0.0), coulomb_smoothing, lambda = omega_r,
+        k_damping = 2 xi omega_r, k_s1, k_s2, phi, D1, D2.
+    """
+    omega_r, xi = controller.omega_r, controller.xi
+    k_p, k_d, k_i = pid_gains(omega_r, xi)
+    gain = getattr(controller, "switching_gain", (10.0, 10.0))
+    k_s = tuple(gain) if isinstance(gain, (tuple, list)) else (gain, gain)
+    inertia = model_inertia(qd_start, model, payload_chain)
+    return {"k_p": k_p, "k_d": k_d, "k_i": k_i,
+            "feedforward": float(getattr(controller, "acceleration_feedforward", False)),
+            "coulomb_smoothing": float(coulomb_smoothing), "lambda": float(omega_r),
+            "k_damping": 2 * xi * omega_r, "k_s1": float(k_s[0]), "k_s2": float(k_s[1]),
+            "phi": float(getattr(controller, "boundary_layer", 0.5)), "D1": inertia[0], "D2": inertia[1]}
+
+
+def model_gravity(q, p, payload_chain=PAYLOAD_CHAIN):
+    """G^ of the active joints at a consistent q: `reduced_terms`' h_t at rest."""
+    return reduced_terms(q, np.zeros(4), p, payload_chain)[1]
+
+
+def law_torque(law, x, reference, model, settings, payload_chain=PAYLOAD_CHAIN):
+    """The torque of a control law, written from its equations (docs/controllers.md) at the model's parameters.
+
+    With e = theta_d - theta_a, e' its rate, z = int e dt, M^, h^ = C_t^ theta_a' + G^ and
+    f^(v) = v^ v + d^ tanh(v / eps) the model's (`reduced_terms`, `active_friction`):
+
+    - computed_torque: M^(theta) w + h^(theta, theta') + f^(theta'), w = [theta_d''] + K_P e + K_D e' + K_I z;
+    - feedforward: M^(theta_d) (theta_d'' + K_P e + K_D e' + K_I z) + h^(theta_d, theta_d') + f^(theta_d');
+    - pid: D (K_P e + K_D e' + K_I z) + G^(theta) + f^(theta'), D = diag(D1, D2);
+    - passivity: M^ theta_r'' + C^ theta_r' + G^ + f^(theta') + K M^ s, theta_r' = theta_d' + lambda e,
+      theta_r'' = theta_d'' + lambda e', s = e' + lambda e, C^ the Christoffel matrix (`christoffel_matrix`);
+    - sliding_mode: passivity + k_s,i sat(s_i / phi), sat the clip to [-1, 1].
+
+    "-nofriction" drops f^, "-nogravity" (pid) G^.
+
+    Parameters
+    ----------
+    law : str
+        A law's name (`law_parts`).
+    x : numpy.ndarray (6,)
+        (qa, dqa, ie).
+    reference : tuple of numpy.ndarray or numpy.ndarray (6,)
+        (qd, dqd, ddqd).
+    model : numpy.ndarray
+        The model's parameters (payload and gravity included).
+    settings : mapping
+        By name: k_p, k_d, k_i, feedforward, coulomb_smoothing, lambda, k_damping, k_s1, k_s2, phi, D1, D2
+        (a law reads its own).
+    payload_chain : {1, 2}
+
+    Returns
+    -------
+    numpy.ndarray (2,)
+    """
+    kind, friction_compensation, gravity_compensation = law_parts(law)
+    x = np.asarray(x, dtype=float)
+    qa, dqa, ie = x[0:2], x[2:4], x[4:6]
+    if isinstance(reference, tuple):
+        qd, dqd, ddqd = reference
+    else:
+        reference = np.asarray(reference, dtype=float)
+        qd, dqd, ddqd = reference[0:2], reference[2:4], reference[4:6]
+    k_p, k_d, k_i = settings["k_p"], settings["k_d"], settings["k_i"]
+    eps = settings["coulomb_smoothing"]
+    e, de = qd - qa, dqd - dqa
+    if kind == "computed_torque":
+        w = k_p * e + k_d * de + k_i * ie + (ddqd if settings["feedforward"] else 0.0)
+        q, dq, _ = closed_chain_state(qa, dqa, model)
+        mass_t, bias = reduced_terms(q, dq, model, payload_chain)
+        tau = mass_t @ w + bias
+        friction_rate = dqa
+    elif kind == "feedforward":
+        q, dq, _ = closed_chain_state(qd, dqd, model)
+        mass_t, bias = reduced_terms(q, dq, model, payload_chain)
+        tau = mass_t @ (ddqd + k_p * e + k_d * de + k_i * ie) + bias
+        friction_rate = dqd
+    elif kind == "pid":
+        tau = np.array([settings["D1"], settings["D2"]]) * (k_p * e + k_d * de + k_i * ie)
+        if gravity_compensation:
+            q, _, _ = closed_chain_state(qa, dqa, model)
+            tau = tau + model_gravity(q, model, payload_chain)
+        friction_rate = dqa
+    else:  # passivity, sliding_mode
+        lam, k_damping = settings["lambda"], settings["k_damping"]
+        dqr, ddqr, s = dqd + lam * e, ddqd + lam * de, de + lam * e
+        q, dq, _ = closed_chain_state(qa, dqa, model)
+        mass_t, _ = reduced_terms(q, dq, model, payload_chain)
+        coriolis = christoffel_matrix(qa, dqa, model, payload_chain)
+        tau = mass_t @ ddqr + coriolis @ dqr + model_gravity(q, model, payload_chain) + k_damping * (mass_t @ s)
+        if kind == "sliding_mode":
+            tau = tau + np.array([settings["k_s1"], settings["k_s2"]]) * np.clip(s / settings["phi"], -1.0, 1.0)
+        friction_rate = dqa
+    if friction_compensation:
+        tau = tau + active_friction(friction_rate, model, eps)
+    return tau
+
+
+def closed_loop_derivative(law, x, reference, plant, model, settings, payload_chain=PAYLOAD_CHAIN, torque=None):
+    """dx/dt of (qa, dqa, ie): the plant's multiplier dynamics under `law_torque` at the model.
+
+    Parameters
+    ----------
+    law, x, reference, model, settings, payload_chain
+        As for `law_torque`.
+    plant : numpy.ndarray
+        The plant's parameters; its friction uses the settings' coulomb_smoothing.
+    torque : numpy.ndarray (2,), optional
+        `law_torque` at these arguments, when already evaluated.
+
+    Returns
+    -------
+    numpy.ndarray (6,)
+        (dqa, ddqa, qd - qa).
+    """
+    x = np.asarray(x, dtype=float)
+    qa, dqa = x[0:2], x[2:4]
+    qd = reference[0] if isinstance(reference, tuple) else np.asarray(reference, dtype=float)[0:2]
+    tau = law_torque(law, x, reference, model, settings, payload_chain) if torque is None else torque
+    q, dq, _ = closed_chain_state(qa, dqa, plant)
+    ddq = lagrange_multiplier_accelerations(q, dq, tau, plant, settings["coulomb_smoothing"], payload_chain)
+    return np.concatenate([dqa, ddq[:2], qd - qa])
 
 
 def breakpoints(trajectory, duration):
@@ -403,8 +712,8 @@ class ContinuousClosedLoop:
     Parameters
     ----------
     scenario : uncertainty.model.scenario.Scenario
-        Its robot is the controller's model; its trajectory, controller and
-        Coulomb smoothing are used.
+        Its robot is the controller's model; its trajectory, controller (any
+        kind, `law_torque`) and Coulomb smoothing are used.
     plant : array_like (n_parameters,)
         The plant's parameters (payload and gravity included).
     payload_chain : {1, 2}
@@ -413,17 +722,19 @@ class ContinuousClosedLoop:
 
     def __init__(self, scenario, plant, payload_chain=PAYLOAD_CHAIN):
         from uncertainty.model.trajectory import reference_function
-        kind = getattr(scenario.controller, "kind", "computed_torque")
-        if kind != "computed_torque":
-            raise ValueError(f"the continuous reference has the computed-torque controller only, not {kind!r}")
         self.scenario = scenario
         self.model = np.array(scenario.robot, dtype=float)
         self.plant = np.array(plant, dtype=float)
         self.payload_chain = payload_chain
         self.eps = float(scenario.simulation.coulomb_smoothing)
         self.gains = pid_gains(scenario.controller.omega_r, scenario.controller.xi)
-        self.feedforward = bool(scenario.controller.acceleration_feedforward)
+        self.feedforward = bool(getattr(scenario.controller, "acceleration_feedforward", False))
         self._reference = reference_function(scenario.trajectory, self.model)
+        #: The control law's name (`law_parts`) and its settings by name (`controller_settings`).
+        self.law = controller_law(scenario.controller)
+        law_parts(self.law)
+        self.settings = controller_settings(scenario.controller, self.eps, self.reference(0.0)[0], self.model,
+                                            payload_chain)
         #: Number of right-hand side evaluations so far.
         self.n_evaluations = 0
 
@@ -438,7 +749,7 @@ class ContinuousClosedLoop:
         return np.concatenate([qd, dqd, np.zeros(2)])
 
     def control_torque(self, t, x, reference=None):
-        """tau = M^ w + h^ + f^ (Eq. 15) with the PID outer loop (Eqs. 16-17) at the model's parameters.
+        """The controller's torque (`law_torque`): for computed torque tau = M^ w + h^ + f^ (Eqs. 15-17).
 
         Parameters
         ----------
@@ -452,24 +763,14 @@ class ContinuousClosedLoop:
         -------
         numpy.ndarray (2,)
         """
-        qa, dqa, ie = x[0:2], x[2:4], x[4:6]
-        qd, dqd, ddqd = self.reference(t) if reference is None else reference
-        k_p, k_d, k_i = self.gains
-        w = k_p * (qd - qa) + k_d * (dqd - dqa) + k_i * ie + (ddqd if self.feedforward else 0.0)
-        q, dq, _ = closed_chain_state(qa, dqa, self.model)
-        mass_t, bias = reduced_terms(q, dq, self.model, self.payload_chain)
-        return mass_t @ w + bias + active_friction(dqa, self.model, self.eps)
+        reference = self.reference(t) if reference is None else reference
+        return law_torque(self.law, x, reference, self.model, self.settings, self.payload_chain)
 
     def derivative(self, t, x):
         """dx/dt of (qa, dqa, ie): the plant's multiplier dynamics under the controller's torque."""
         self.n_evaluations += 1
-        qa, dqa = x[0:2], x[2:4]
-        reference = self.reference(t)
-        tau = self.control_torque(t, x, reference)
-        q, dq, _ = closed_chain_state(qa, dqa, self.plant)
-        ddq = lagrange_multiplier_accelerations(q, dq, tau, self.plant, self.eps, self.payload_chain)
-        qd = reference[0]
-        return np.concatenate([dqa, ddq[:2], qd - qa])
+        return closed_loop_derivative(self.law, x, self.reference(t), self.plant, self.model, self.settings,
+                                      self.payload_chain)
 
     def outputs(self, t, x):
         """(e, P of the plant, tau) at one instant."""

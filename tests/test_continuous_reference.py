@@ -110,7 +110,7 @@ def test_the_reference_closed_loop_is_the_generated_one_at_random_states(paper, 
         if not np.all(np.isfinite(r)):
             continue  # the circle leaves this model's workspace
         n_states += 1
-        s = np.array([*loop.gains, float(feedforward), loop.eps])
+        s = np.array([loop.settings[name] for name in fivebar.SETTINGS])
         generated = np.asarray(fivebar.closed_loop(x, r, plant, model, s)).ravel()
         worst["dx"] = max(worst["dx"], np.abs(loop.derivative(t, x) - generated).max() / np.abs(generated).max())
         e, xy, tau = loop.outputs(t, x)

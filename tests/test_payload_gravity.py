@@ -239,8 +239,10 @@ def test_the_payload_derivative_is_the_closed_loop_s(paper):
     model's own payload it computes ``friction_only_derivative``'s numbers.
     """
     states, rng = random_states(paper, 1000, 20261217)
-    settings = np.array([2500.0, 100.0, 5000.0, 1.0, 0.01])
-    symbols = [ca.SX.sym(name, n) for name, n in (("x", 6), ("r", 6), ("p_plant", 25), ("p_model", 25), ("s", 5))]
+    computed_torque = {"k_p": 2500.0, "k_d": 100.0, "k_i": 5000.0, "feedforward": 1.0, "coulomb_smoothing": 0.01}
+    settings = np.array([computed_torque.get(name, 0.0) for name in fivebar.SETTINGS])  # the other laws' unread
+    symbols = [ca.SX.sym(name, n) for name, n in (("x", 6), ("r", 6), ("p_plant", 25), ("p_model", 25),
+                                                  ("s", fivebar.N_SETTINGS))]
     payload_derivative, friction_only_derivative = (
         ca.Function(f"{name}_function", symbols, [derivative(*symbols)])
         for name, derivative in (("payload", fivebar.payload_derivative),

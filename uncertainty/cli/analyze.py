@@ -43,6 +43,12 @@ def add_parser(commands):
     parser.set_defaults(run=run)
 
 
+def controller_line(controller):
+    """The control law and its keys (meta.json's ``settings.controller``), as one line of text."""
+    keys = ", ".join(f"{key} {value}" for key, value in controller.items() if key != "kind")
+    return f"controller: {controller.get('kind', 'computed_torque')} ({keys})"
+
+
 def summary_table(result):
     """Peak envelope width per output and alpha-level, simulations and wall time, as text."""
     peaks = result.peak_envelope()
@@ -89,6 +95,7 @@ def run(args):
         print("peak envelope width (upper - lower) per output and alpha-level:")
         print(summary_table(result))
         print(result.contribution_table())
+        print(controller_line(result.settings["controller"]))
         if result.integration:
             print(integration_lines(result.integration))
         print(f"wrote {args.out}")

@@ -55,6 +55,7 @@ def simulate(args):
     if not args.quiet:
         print(f"max |e1| = {summary['max_abs_e1']:.4e} rad, max |e2| = {summary['max_abs_e2']:.4e} rad; "
               f"wrote {args.out}")
+        print(analysis_cli.controller_line(scenario.controller.describe()))
         print(result.integration.summary())
     return 0
 

@@ -158,8 +158,7 @@ class Scenario:
         return {
             "robot": dict(zip(PARAMETERS, np.asarray(self.robot).tolist())),
             "trajectory": self.trajectory.describe(),
-            "controller": {"omega_r": self.controller.omega_r, "xi": self.controller.xi,
-                           "acceleration_feedforward": self.controller.acceleration_feedforward},
+            "controller": self.controller.describe(),
             "simulation": {"duration": self.simulation.duration, "dt": self.simulation.dt,
                            "coulomb_smoothing": self.simulation.coulomb_smoothing,
                            "singularity_margin": self.simulation.singularity_margin},

@@ -19,12 +19,18 @@ from uncertainty.model.fuzzy_settings import parse_fuzzy_parameters
 from uncertainty.model.inputs import ScenarioError, read_input_file
 from uncertainty.model.parameters import INDEX, PARAMETERS
 from uncertainty.model.scenario import Scenario, percent, preset
-from uncertainty.model.settings import KNOWN_OUTPUTS, MAX_SUBSTEPS
+from uncertainty.model.settings import (
+    COMMON_CONTROLLER_KEYS,
+    KIND_KEYS,
+    KNOWN_OUTPUTS,
+    MAX_SUBSTEPS,
+    ControllerSettings,
+)
 from uncertainty.model.trajectories import TrajectorySettingError
 from uncertainty.model.trajectory import Circle
 
 TOP_LEVEL = ("preset", "robot", "trajectory", "controller", "friction", "integration", "fuzzy", "analysis")
-CONTROLLER_KEYS = ("omega_r", "xi", "acceleration_feedforward")
+CONTROLLER_KEYS = COMMON_CONTROLLER_KEYS + tuple(key for keys in KIND_KEYS.values() for key in keys)
 FRICTION_KEYS = ("v", "d", "coulomb_smoothing")
 INTEGRATION_KEYS = ("substeps", "tolerance")
 FUZZY_KEYS = ("alpha_levels", "dispersion", "parameters")
@@ -182,16 +188,37 @@ def _simulation(trajectory_table, friction, integration, base):
 
 
 def _controller(table, base):
-    """``[controller]``: the closed-loop pole, damping and acceleration feed-forward."""
-    table = _table("controller", table, CONTROLLER_KEYS)
-    changes = {}
-    for key in ("omega_r", "xi"):
+    """``[controller]``: the kind, its pole and damping, the compensations and the kind's own keys."""
+    if not isinstance(table, dict):
+        raise ScenarioError(f"controller: expected a table, got {type(table).__name__} {table!r}")
+    kind = table.get("kind", base.controller.kind)
+    if not isinstance(kind, str) or kind not in KIND_KEYS:
+        raise ScenarioError(f"controller.kind: unknown kind {kind!r}; known: {', '.join(KIND_KEYS)}")
+    allowed = COMMON_CONTROLLER_KEYS + KIND_KEYS[kind]
+    for key in sorted(set(table) - set(allowed)):
+        owner = next((name for name, keys in KIND_KEYS.items() if key in keys), None)
+        if owner is None:
+            raise ScenarioError(f"controller.{key}: unknown key; allowed: {', '.join(sorted(allowed))}")
+        raise ScenarioError(f"controller.{key}: a key of the {owner!r} kind, not of {kind!r} "
+                            f"(its keys: {', '.join(allowed)})")
+    # The common keys carry over from the base; a kind's own keys too, unless the kind changes (their defaults).
+    current = base.controller
+    values = {key: getattr(current, key)
+              for key in COMMON_CONTROLLER_KEYS[1:] + (KIND_KEYS[kind] if kind == current.kind else ())}
+    for key in ("omega_r", "xi", "boundary_layer"):
         if key in table:
-            changes[key] = _number(f"controller.{key}", table[key], positive=True)
-    if "acceleration_feedforward" in table:
-        changes["acceleration_feedforward"] = _boolean("controller.acceleration_feedforward",
-                                                       table["acceleration_feedforward"])
-    return replace(base.controller, **changes)
+            values[key] = _number(f"controller.{key}", table[key], positive=True)
+    for key in ("acceleration_feedforward", "friction_compensation", "gravity_compensation"):
+        if key in table:
+            values[key] = _boolean(f"controller.{key}", table[key])
+    if "switching_gain" in table:
+        gain = table["switching_gain"]
+        gains = gain if isinstance(gain, list) else [gain]
+        if len(gains) not in (1, 2):
+            raise ScenarioError(f"controller.switching_gain: one number (both joints) or two, got {gain!r}")
+        gains = [_number(f"controller.switching_gain[{i}]", g, positive=True) for i, g in enumerate(gains)]
+        values["switching_gain"] = tuple(gains * (3 - len(gains)))
+    return ControllerSettings(kind=kind, **values)
 
 
 def _alpha_levels(fuzzy, base):

@@ -1,9 +1,11 @@
 """Settings of a scenario: the controller's gains, the time grid with its numerical choices, the analysis' search."""
 
 import math
-from dataclasses import dataclass
+from dataclasses import MISSING, dataclass
 
 import numpy as np
+
+from generated import table
 
 #: Uncertified bounds polished by IPOPT at most, unless told otherwise (``fivebar analyze --polish-budget``).
 POLISH_BUDGET = 20
@@ -14,39 +16,109 @@ OUTPUTS = ("e1", "e2", "e_sum", "xp", "yp")
 KNOWN_OUTPUTS = OUTPUTS + ("tau1", "tau2")
 
 
+#: Keys every controller kind reads.
+COMMON_CONTROLLER_KEYS = ("kind", "omega_r", "xi", "friction_compensation")
+#: The keys of each kind besides ``COMMON_CONTROLLER_KEYS``.
+KIND_KEYS = {"computed_torque": ("acceleration_feedforward",), "feedforward": (), "pid": ("gravity_compensation",),
+             "passivity": (), "sliding_mode": ("switching_gain", "boundary_layer")}
+#: The default switching gain k_s (N m, per joint) and boundary layer phi (rad/s) of ``sliding_mode``.
+SWITCHING_GAIN = 10.0
+BOUNDARY_LAYER = 0.5
+
+
+def _positive(name, value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        raise ValueError(f"controller {name} must be a positive number, got {value!r}")
+    return float(value)
+
+
 @dataclass(frozen=True)
 class ControllerSettings:
-    """Computed torque + PID (Eqs. 15-17).
+    """The control law and its gains: computed torque + PID (Eqs. 15-17) or one of the other kinds.
 
     Parameters
     ----------
+    kind : str
+        One of ``generated.table.KINDS`` (docs/controllers.md): "computed_torque" (Eqs. 15-17, the
+        paper's), "feedforward", "pid", "passivity" (Slotine-Li), "sliding_mode".
     omega_r : float
-        Closed-loop pole (rad/s).
+        Closed-loop pole (rad/s); the PID gains (K_P, K_D, K_I) and, for the passivity laws, lambda = omega_r.
     xi : float
-        Damping of the second-order factor.
+        Damping of the second-order factor; the passivity laws' K = 2 xi omega_r.
     acceleration_feedforward : bool
-        Add theta_a^d'' to w_c (False: Eq. 17 as printed, the paper preset).
+        ``computed_torque``: add theta_a^d'' to w_c (False: Eq. 17 as printed, the paper preset).
+    friction_compensation : bool
+        Whether the law adds the model's friction f^ (every kind).
+    gravity_compensation : bool
+        ``pid``: whether the law adds the model's G^(theta).
+    switching_gain : float or (float, float)
+        ``sliding_mode``: k_s (N m), one value for both joints or one per joint.
+    boundary_layer : float
+        ``sliding_mode``: phi (rad/s) of sat(s / phi).
+
+    Raises
+    ------
+    ValueError
+        For an unknown kind, a non-positive gain, or a key of another kind set away from its default.
     """
 
+    kind: str = "computed_torque"
     omega_r: float = 70.0
     xi: float = 1.0
     acceleration_feedforward: bool = False
+    friction_compensation: bool = True
+    gravity_compensation: bool = True
+    switching_gain: tuple = (SWITCHING_GAIN, SWITCHING_GAIN)
+    boundary_layer: float = BOUNDARY_LAYER
 
     def __post_init__(self):
-        for name in ("omega_r", "xi"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-                    or value <= 0:
-                raise ValueError(f"controller {name} must be a positive number, got {value!r}")
-        if not isinstance(self.acceleration_feedforward, bool):
-            raise TypeError(f"controller acceleration_feedforward must be true or false, "
-                            f"got {self.acceleration_feedforward!r}")
+        if self.kind not in KIND_KEYS:
+            raise ValueError(f"controller kind must be one of {', '.join(map(repr, KIND_KEYS))}, got {self.kind!r}")
+        for name in ("omega_r", "xi", "boundary_layer"):
+            _positive(name, getattr(self, name))
+        for name in ("acceleration_feedforward", "friction_compensation", "gravity_compensation"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"controller {name} must be true or false, got {getattr(self, name)!r}")
+        gain = self.switching_gain
+        gains = tuple(gain) if isinstance(gain, (tuple, list)) else (gain, gain)
+        if len(gains) != 2:
+            raise ValueError(f"controller switching_gain must be one number or two, got {gain!r}")
+        object.__setattr__(self, "switching_gain", tuple(_positive("switching_gain", g) for g in gains))
+        defaults = ControllerSettings.__dataclass_fields__
+        for kind, keys in KIND_KEYS.items():
+            for key in keys:
+                if kind != self.kind and getattr(self, key) != _default(defaults[key]):
+                    raise ValueError(f"controller {key} is a key of the {kind!r} kind, not of {self.kind!r}")
+
+    @property
+    def compensates_measured_friction(self):
+        """Whether the law cancels the model's friction at the measured velocity (then only the plant's
+        difference from the model acts near v = 0; otherwise the plant's whole Coulomb friction)."""
+        return self.friction_compensation and self.kind != "feedforward"
+
+    @property
+    def law(self):
+        """The name of the control law the roll-outs run (``generated.table.law_name``)."""
+        return table.law_name(self.kind, self.friction_compensation, self.gravity_compensation)
 
     def gains(self):
         """(k_P, k_D, k_I) from omega_r and xi."""
         from generated import fivebar  # CasADi: loaded when a closed loop is built, not when settings are read
 
         return tuple(float(g) for g in np.asarray(fivebar.pid_gains(self.omega_r, self.xi)).ravel())
+
+    def keys(self):
+        """The keys this kind reads, in the order of ``[controller]``: the common ones, then the kind's."""
+        return COMMON_CONTROLLER_KEYS + KIND_KEYS[self.kind]
+
+    def describe(self):
+        """The kind's keys and values (for meta.json and a study's coordinates)."""
+        return {key: (list(getattr(self, key)) if key == "switching_gain" else getattr(self, key))
+                for key in self.keys()}
+
+
+def _default(field):
+    return field.default_factory() if field.default_factory is not MISSING else field.default
 
 
 #: The most RK4 substeps per output interval (``SimulationSettings.substeps``, and what ``"auto"`` may choose).

@@ -5,8 +5,9 @@ rules, on the runs of the nominal plant, the corners of the widest box and point
 drawn inside it (``representative_points``):
 
 - **stiffness**: where a joint velocity may come near zero and the plants' Coulomb
-  friction differs from the model's, enough steps that lambda h of the
-  compensation's mismatch is at most ``STIFF_LAMBDA_H``
+  friction differs from what the law cancels at the measured velocity (the model's, or
+  nothing for the feed-forward law and without friction compensation), enough steps
+  that lambda h of that uncompensated friction is at most ``STIFF_LAMBDA_H``
   (``uncertainty.simulation.step_control.stiffness_floor``).  There the runs are
   sensitive to the smallest change (the loop's negative damping near v = 0 makes
   them stick or slip), so their own error says little about the bounds', the
@@ -27,7 +28,6 @@ come from the analysis' seed.
 
 import numpy as np
 
-from uncertainty.model.parameters import PARAMETERS
 from uncertainty.search.envelope import output_values
 from uncertainty.simulation import step_control
 
@@ -90,8 +90,7 @@ def plan(simulator, plants, tolerance):
     """
     plants = np.atleast_2d(plants)
     states, raw = simulator.outputs(plants)
-    coulomb = [PARAMETERS.index(name) for name in ("d1", "d2")]
-    mismatch = np.max(np.abs(plants[:, coulomb] - simulator.model_parameters[coulomb]), axis=0)
+    mismatch = np.max(simulator.uncompensated_coulomb(plants), axis=0)
     stiff = step_control.stiffness_floor(simulator, states, mismatch, STIFF_LAMBDA_H)
     errors = output_values(raw, ("e1", "e2"))
     angle = float(np.min(np.max(errors.max(axis=0) - errors.min(axis=0), axis=1)))

@@ -89,7 +89,8 @@ def kernel_sources(simulator, plant, indices):
     nominal = np.asarray(plant)[None]
     variant = str(simulator.variant_rows(nominal, indices)[0])
     used = {str(simulator.variant_rows(nominal)[0]), variant}
-    variants = [name for name in reversed(fivebar.VARIANTS) if name in used]  # the costliest first
+    order = list(fivebar.VARIANTS)
+    variants = sorted(used, key=lambda name: -order.index(fivebar.split_variant(name)[1]))  # the costliest first
     kernels = [(f"the sensitivity kernel ({width} directions)",
                 functools.partial(lane_source.sensitivity_sources, width, variant),
                 functools.partial(lanes.sensitivity_kernel, width, variant))

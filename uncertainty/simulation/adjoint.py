@@ -60,7 +60,7 @@ def adjoint_functions(n_seeds=N_SEEDS, variant="general"):
     """The vector-Jacobian products of the RK4 step of ``variant`` and of the outputs.
 
     With a variant other than "general" the step reads only the variant's
-    plant parameters (``generated.fivebar.VARIANTS``): the gradient with
+    plant parameters (``generated.fivebar.variant_parameters``): the gradient with
     respect to the others is zero, not the plant's.
 
     Returns
@@ -74,8 +74,9 @@ def adjoint_functions(n_seeds=N_SEEDS, variant="general"):
     x, r3, r, p, p_model, s, dt, _ = lane_source.kernel_symbols(0)
     lam, w = ca.SX.sym("lam", 6, n_seeds), ca.SX.sym("w", 6, n_seeds)
     both = ca.vertcat(x, p)
-    back = ca.jtimes(fivebar.RK4_STEPS[variant](x, r3, p, p_model, s, dt), both, lam, True)
-    out = ca.jtimes(fivebar.closed_loop_outputs(x, r, p, p_model, s), both, w, True)
+    law, _ = fivebar.split_variant(variant)
+    back = ca.jtimes(fivebar.LAW_STEPS[variant](x, r3, p, p_model, s, dt), both, lam, True)
+    out = ca.jtimes(fivebar.LAW_OUTPUTS[law](x, r, p, p_model, s), both, w, True)
     options = {"cse": True}
     return (ca.Function("lanes_step_adjoint", [x, r3, p, p_model, s, dt, lam],
                         [ca.densify(back[0:6, :]), ca.densify(back[6:, :])], options),
@@ -152,7 +153,7 @@ class AdjointKernel:
                 ("targets", targets, (n_runs,), "C", np.int64), ("states", states, (n_runs, 6, n_instants), "C", None),
                 ("r", r, (6, 2 * int(substeps.sum()) + 1), "F", None),
                 ("plants", plants, (n_runs, n_parameters), "C", None),
-                ("p_model", p_model, (n_parameters,), "F", None), ("s", s, (5,), "F", None),
+                ("p_model", p_model, (n_parameters,), "F", None), ("s", s, (fivebar.N_SETTINGS,), "F", None),
                 ("dt", dt, (1,), "F", None), ("seeds", seeds, (n_runs, self.n_seeds, 6), "C", None),
                 ("out_grad", out_grad, (n_runs, self.n_seeds, n_parameters), "C", None)):
             good = isinstance(array, np.ndarray) and array.dtype == (dtype or np.float64) \

@@ -139,7 +139,7 @@ def kernel_symbols(n_directions):
     """The kernels' symbolic inputs: x, r3, r, p_plant, p_model, s, dt and directions (n_parameters x n_directions)."""
     x, r3, r = ca.SX.sym("x", 6), ca.SX.sym("r3", 18), ca.SX.sym("r", 6)
     p, p_model = ca.SX.sym("p_plant", fivebar.N_PARAMETERS), ca.SX.sym("p_model", fivebar.N_PARAMETERS)
-    s, dt = ca.SX.sym("s", 5), ca.SX.sym("dt")
+    s, dt = ca.SX.sym("s", fivebar.N_SETTINGS), ca.SX.sym("dt")
     directions = ca.SX.sym("directions", fivebar.N_PARAMETERS, n_directions)
     return x, r3, r, p, p_model, s, dt, directions
 
@@ -150,7 +150,7 @@ def rollout_functions(variant):
     Parameters
     ----------
     variant : str
-        Step with ``generated.fivebar.RK4_STEPS[variant]``.
+        Step with ``generated.fivebar.LAW_STEPS[variant]``, outputs of its law.
 
     Returns
     -------
@@ -160,8 +160,8 @@ def rollout_functions(variant):
         ``directions`` (n_parameters x 0) kept for the driver's common signature.
     """
     x, r3, r, p, p_model, s, dt, directions = kernel_symbols(0)
-    x_next = fivebar.RK4_STEPS[variant](x, r3, p, p_model, s, dt)
-    y = fivebar.closed_loop_outputs(x, r, p, p_model, s)
+    x_next = fivebar.LAW_STEPS[variant](x, r3, p, p_model, s, dt)
+    y = fivebar.LAW_OUTPUTS[fivebar.split_variant(variant)[0]](x, r, p, p_model, s)
     options = {"cse": True}
     return (ca.Function("lanes_step", [x, r3, p, p_model, s, dt, directions], [ca.densify(x_next)], options),
             ca.Function("lanes_output", [x, r, p, p_model, s, directions], [ca.densify(y)], options))
@@ -184,9 +184,9 @@ def sensitivity_functions(n_directions, variant):
     m = int(n_directions)
     x, r3, r, p, p_model, s, dt, directions = kernel_symbols(m)
     sens = ca.SX.sym("S", 6, m)
-    x_next = fivebar.RK4_STEPS[variant](x, r3, p, p_model, s, dt)
+    x_next = fivebar.LAW_STEPS[variant](x, r3, p, p_model, s, dt)
     sens_next = ca.jtimes(x_next, x, sens) + ca.jtimes(x_next, p, directions)
-    y = fivebar.closed_loop_outputs(x, r, p, p_model, s)
+    y = fivebar.LAW_OUTPUTS[fivebar.split_variant(variant)[0]](x, r, p, p_model, s)
     dy = ca.jtimes(y, x, sens) + ca.jtimes(y, p, directions)
     state = ca.vertcat(x, ca.vec(sens))
     options = {"cse": True}
@@ -283,10 +283,8 @@ def stored_source(name, generate):
 
 
 def variant_suffix(variant):
-    """The part of a library's name that says its roll-out variant ("" for the general one)."""
-    if variant not in fivebar.VARIANTS:
-        raise ValueError(f"variant must be one of {', '.join(map(repr, fivebar.VARIANTS))}, got {variant!r}")
-    return "" if variant == "general" else f"_{variant}"
+    """The part of a library's name that says its roll-out variant ("" for computed torque's general one)."""
+    return fivebar.function_suffix(variant)
 
 
 @functools.lru_cache(maxsize=4)
@@ -309,7 +307,7 @@ def kernel_widths(n_directions, variant):
     >>> kernel_widths(4, "general"), kernel_widths(3, "general"), kernel_widths(4, "payload")
     ([2, 2], [2, 1], [4])
     """
-    n, most = int(n_directions), KERNEL_DIRECTIONS[variant]
+    n, most = int(n_directions), KERNEL_DIRECTIONS[fivebar.split_variant(variant)[1]]
     return [most] * (n // most) + ([n % most] if n % most else [])
 
 

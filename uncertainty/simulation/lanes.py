@@ -61,10 +61,13 @@ from uncertainty.simulation.lane_source import (
 #: without AVX-512's masked instructions GCC will not if-convert a branch of CasADi's selects that holds a
 #: division ("could trap"), so AVX2 machines got no vector code; it only lets both sides of a select be
 #: computed (no value changes).  -z defs: a SIMD variant missing from this glibc fails the build (and falls
-#: back), not the loading.
-VECTOR_FLAGS = ("-O1", "--param=lra-max-considered-reload-pseudos=100", "-march=native", "-mprefer-vector-width=512",
-                "-fopenmp-simd", "-fno-math-errno", "-fno-trapping-math", "-ffp-contract=off", "-fno-builtin-sin",
-                "-fno-builtin-cos", "-DFIVEBAR_SIMD_MATH", "-fPIC", "-shared", "-Wl,-z,defs")
+#: back), not the loading.  -fno-tree-loop-im: GCC 12 will not vectorise a select whose condition and value
+#: are both lane-invariant once loop-invariant motion has moved them apart (the feed-forward law's friction
+#: at the reference velocity); the loop runs once per block of W lanes, so there is nothing to hoist.
+VECTOR_FLAGS = ("-O1", "-fno-tree-loop-im", "--param=lra-max-considered-reload-pseudos=100", "-march=native",
+                "-mprefer-vector-width=512", "-fopenmp-simd", "-fno-math-errno", "-fno-trapping-math",
+                "-ffp-contract=off", "-fno-builtin-sin", "-fno-builtin-cos", "-DFIVEBAR_SIMD_MATH", "-fPIC", "-shared",
+                "-Wl,-z,defs")
 VECTOR_LIBRARIES = ("-lmvec", "-lm")
 #: Fallback: the same source as portable code calling the scalar math of libm.
 PORTABLE_FLAGS = ("-O3", "-fopenmp-simd", "-fno-math-errno", "-ffp-contract=off", "-fPIC", "-shared")
@@ -296,7 +299,7 @@ class LaneKernel:
             Reference at the RK4 stage times of the F = sum(substeps) steps.
         plants : ndarray (n_rows, n_parameters), C order
         p_model : ndarray (n_parameters,)
-        s : ndarray (5,)
+        s : ndarray (N_SETTINGS,)
         dt : ndarray (1,) or (1, 1)
         directions : ndarray (n_parameters, n_directions), Fortran order, or None when there are none
         out_states : ndarray (n_rows, 6, n + 1) or None
@@ -395,7 +398,7 @@ def checked_arrays(name, n_outputs, n_directions, rows, x0, r, plants, p_model, 
     for label, array, shape, order in (
             ("x0", x0, (6,), "F"), ("r", r, (6, 2 * n_fine + 1), "F"),
             ("plants", plants, (n_rows, n_parameters), "C"), ("p_model", p_model, (n_parameters,), "F"),
-            ("s", s, (5,), "F"), ("dt", dt, (1,), "F"),
+            ("s", s, (fivebar.N_SETTINGS,), "F"), ("dt", dt, (1,), "F"),
             ("directions", directions, (n_parameters, n_directions), "F"),
             ("out_states", out_states, (n_rows, 6, n_instants), "C"),
             ("out_y1", out_y1, (n_rows, n_outputs[0], n_instants), "C"),
@@ -426,10 +429,10 @@ def variant_groups(variants):
     (str, numpy.ndarray)
         The variant and its rows (never empty).
     """
-    for variant in fivebar.VARIANTS:
-        rows = np.flatnonzero(variants == variant)
-        if rows.size:
-            yield variant, rows
+    variants = np.asarray(variants)
+    order = list(fivebar.VARIANTS)
+    for variant in sorted(set(variants.tolist()), key=lambda name: order.index(fivebar.split_variant(name)[1])):
+        yield variant, np.flatnonzero(variants == variant)
 
 
 def horizon_blocks(rows, horizons):

@@ -163,6 +163,37 @@ def default_threads():
         return max(1, os.cpu_count() or 1)
 
 
+def settings_vector(controller, coulomb_smoothing, reference_start, model_parameters):
+    """The settings vector s of the generated closed loops (``generated.fivebar.SETTINGS``).
+
+    Every entry is filled whatever the kind (a law reads only its own): the PID gains, the
+    acceleration feed-forward switch and eps; lambda = omega_r and k_damping = 2 xi omega_r of the
+    passivity laws; k_s and phi of sliding mode; D = diag(M^(theta_d(0))) of the joint PID, the
+    model's inertia at the first reference point.
+
+    Parameters
+    ----------
+    controller : uncertainty.model.settings.ControllerSettings
+    coulomb_smoothing : float
+    reference_start : numpy.ndarray (6,)
+        The reference (qd, dqd, ddqd) at t = 0.
+    model_parameters : numpy.ndarray (n_parameters,)
+
+    Returns
+    -------
+    numpy.ndarray (len(SETTINGS),)
+    """
+    k_p, k_d, k_i = controller.gains()
+    mass, _ = fivebar.reduced_dynamics(reference_start[0:2], np.zeros(2), model_parameters)
+    inertia = np.diag(np.asarray(mass))
+    values = {"k_p": k_p, "k_d": k_d, "k_i": k_i, "feedforward": float(controller.acceleration_feedforward),
+              "coulomb_smoothing": coulomb_smoothing, "lambda": controller.omega_r,
+              "k_damping": 2 * controller.xi * controller.omega_r, "k_s1": controller.switching_gain[0],
+              "k_s2": controller.switching_gain[1], "phi": controller.boundary_layer,
+              "D1": inertia[0], "D2": inertia[1]}
+    return np.array([float(values[name]) for name in fivebar.SETTINGS])
+
+
 class Simulator:
     """The closed loop of one study: trajectory, model (controller) parameters, grid.
 
@@ -213,9 +244,10 @@ class Simulator:
         self.reference, self.xy_reference_stages = sample_reference(
             trajectory, self.model_parameters, self.stage_times, self.settings.singularity_margin)
         self.times = self.settings.times
-        k_p, k_d, k_i = self.controller.gains()
-        self.control_vector = np.array([k_p, k_d, k_i, float(self.controller.acceleration_feedforward),
-                                        self.settings.coulomb_smoothing])
+        #: The control law the roll-outs run (``generated.fivebar.law_name``).
+        self.law = self.controller.law
+        self.control_vector = settings_vector(self.controller, self.settings.coulomb_smoothing,
+                                              self.reference[:, 0], self.model_parameters)
         self.initial_state = np.concatenate([self.reference[0:4, 0], np.zeros(2)])
         # Inputs shared by every run, laid out once as the compiled code reads them.
         self._shared = [np.asfortranarray(a, dtype=float) for a in
@@ -282,10 +314,10 @@ class Simulator:
 
     def friction_only_rows(self, plants):
         """Per plant (row of ``plants``), whether it equals the model but for friction."""
-        return self.variant_rows(plants) == "friction"
+        return self.variant_rows(plants) == fivebar.variant_name(self.law, "friction")
 
     def variant_rows(self, plants, indices=()):
-        """Per plant, the cheapest roll-out variant of ``generated.fivebar.VARIANTS`` that runs it exactly.
+        """Per plant, the cheapest roll-out variant (``generated.fivebar.variant_name``) that runs it exactly.
 
         A variant runs a plant that equals the model outside the variant's
         parameters.  With ``indices`` (parameters differentiated with respect
@@ -302,7 +334,21 @@ class Simulator:
         result = np.full(len(plants), "general", dtype=object)
         for name in reversed(fivebar.VARIANTS):  # cheapest last: it wins
             result[~np.any(differs[:, _READ_FROM_MODEL[name]], axis=1)] = name
+        if self.law != fivebar.DEFAULT_LAW:
+            result = np.array([fivebar.variant_name(self.law, name) for name in result], dtype=object)
         return result.astype(str)
+
+    def uncompensated_coulomb(self, plants):
+        """Per plant (n, 2), the Coulomb friction (N m) the law leaves acting at the measured joint velocities.
+
+        |d - d_hat| where the law cancels the model's friction at the measured velocity
+        (``ControllerSettings.compensates_measured_friction``), else the plant's whole |d|: the stiffness
+        of tanh(v / eps) near v = 0 that ``uncertainty.simulation.step_control.stiffness_floor`` bounds.
+        """
+        coulomb = [PARAMETERS.index(name) for name in ("d1", "d2")]
+        plants = np.atleast_2d(plants)
+        compensated = self.model_parameters[coulomb] if self.controller.compensates_measured_friction else 0.0
+        return np.abs(plants[:, coulomb] - compensated)
 
     def check_plants(self, plants):
         """Refuse the first plant that is not physically admissible (``uncertainty.model.validity.check_plants``).
