@@ -1,0 +1,120 @@
+"""The pick-and-place example's bounds under other control laws against an independent search (slow).
+
+The example (five fuzzy parameters: the payload, triangular [0.4, 0.5, 0.7] kg,
+and the four friction coefficients, +-5 %; a rest-to-rest line that ends at
+t = 1 s and a rest phase after it), with the controller kind "passivity"
+(Slotine-Li) or "pid" (joint PID with gravity and friction compensation) in
+place of computed torque, at the default ``[integration] substeps = "auto"``.
+Every output is bounded, the joint torques ``tau1``, ``tau2`` (N m) included.
+
+At 20 instants, chosen as ``tests/test_exactness_pick_and_place.py`` chooses
+them (11 fixed ones, the instant the joint speeds reach the Coulomb smoothing
+velocity, and the 8 where the grid's interior beats its own points on the box
+edges by most), ``independent_search``'s 7^5 grid and bounded Nelder-Mead from
+its three best points per problem (sharing nothing with the analysis but the
+simulator, on the analysis' RK4 schedule) must not beat any bound by more than
+1e-3 of the output's peak envelope width; nor may any of the grid's 16,807
+points at any of the 1501 instants.  A minimum of e_sum is compared only where
+the search finds it clearly above 0 (by more than 1e-2 of the peak).  No
+instant is excluded, the torques' included.
+"""
+
+import dataclasses
+import pathlib
+import time
+
+import numpy as np
+import pytest
+from independent_search import bound_misses, search
+
+import uncertainty
+from uncertainty.model.scenario_file import load
+from uncertainty.model.settings import ControllerSettings
+
+pytestmark = pytest.mark.slow
+
+EXAMPLE = pathlib.Path(__file__).resolve().parent.parent / "examples" / "pick_and_place.toml"
+KINDS = ("passivity", "pid")
+OUTPUTS = ("e1", "e2", "e_sum", "xp", "yp", "tau1", "tau2")
+N_FROM_GAPS = 8
+#: Fixed instants (s) besides the one where the joint speeds reach the smoothing velocity (the pick-and-place
+#: test's).  The motion ends at 1.0 s; the analysis' duration is 1.5 s.
+FIXED_S = (0.002, 0.010, 0.060, 0.500, 0.950, 0.990, 1.000, 1.020, 1.100, 1.300, 1.500)
+#: A minimum of e_sum carries information where the search finds it above this fraction of the peak.
+CLEARLY_ABOVE_ZERO = 1e-2
+TOLERANCE = 1e-3
+
+
+def scenario_of(kind):
+    """The pick-and-place example under the controller ``kind`` (its default gains), every output bounded."""
+    scenario = load(EXAMPLE)
+    return dataclasses.replace(scenario, controller=ControllerSettings(kind=kind),
+                               analysis=dataclasses.replace(scenario.analysis, outputs=OUTPUTS))
+
+
+#: The joint PID's bounds are not exact (measured: the search beats them by up to 2.1e-3 of the peak on e1, e2,
+#: x_P, y_P and tau2 where the outputs are smooth, and by 4.6e-2 on tau1 at the velocity reversal of 0.065 s):
+#: 10,231 of its 42,028 bounds stay uncertified and the polish, which takes the largest first-order gains
+#: first, spends its budget on incumbents at switching surfaces (20 polishes at a budget of 40, none improved).
+#: A known defect, kept visible: strict, so that the test reports when it is fixed.
+PID_NOT_EXACT = pytest.mark.xfail(strict=True, reason="pid bounds miss smooth worse points (up to 2.1e-3 of the "
+                                  "peak; 4.6e-2 on tau1 at a velocity reversal): the polish does not reach them")
+
+
+@pytest.fixture(scope="module", params=KINDS)
+def searched(request):
+    scenario = scenario_of(request.param)
+    assert scenario.simulation.substeps == "auto"
+    start = time.perf_counter()
+    result = uncertainty.analyze(scenario, progress=False)
+    analysed = time.perf_counter()
+    assert result.integration["mode"] == "auto"
+    found = search(scenario, result, FIXED_S, N_FROM_GAPS, outputs=OUTPUTS)
+    searched_s = time.perf_counter() - analysed
+    print(f"\n{request.param}: the analysis took {analysed - start:.1f} s, the independent search {searched_s:.1f} s "
+          f"(substeps {int(result.substeps.min())} to {int(result.substeps.max())})")
+    return {**found, "kind": request.param}
+
+
+def test_the_search_box_is_the_analysis_alpha_0_box(searched):
+    result, problem = searched["result"], searched["problem"]
+    assert result.uncertain == problem.names == ("v1", "v2", "d1", "d2", "m_payload")
+    assert result.outputs == OUTPUTS == problem.output_names
+    assert searched["scenario"].controller.kind == searched["kind"]
+    assert len(searched["instants"]) == len(FIXED_S) + 1 + N_FROM_GAPS
+    np.testing.assert_array_equal(result.boxes[0], problem.box)
+
+
+def test_every_bound_agrees_with_the_independent_search(searched, request):
+    if searched["kind"] == "pid":
+        request.applymarker(PID_NOT_EXACT)
+    print(f"\n{searched['kind']}:", end="")
+    misses = bound_misses(searched, TOLERANCE, CLEARLY_ABOVE_ZERO)
+    assert {name for name, _ in misses} == set(OUTPUTS)
+    failures = [f"{name} {key}: beyond the analysis by {miss.max():.2e} of the peak"
+                for (name, key), miss in misses.items() if miss.max() > TOLERANCE]
+    assert not failures, f"{searched['kind']}: " + "; ".join(failures)
+
+
+def test_the_grid_beats_no_bound_at_any_instant(searched, request):
+    """The 16,807 grid points, at every one of the 1501 instants, lie within the bounds to TOLERANCE of the peak."""
+    if searched["kind"] == "pid":
+        request.applymarker(PID_NOT_EXACT)
+    result, grid = searched["result"], searched["grid"]
+    print(f"\n{searched['kind']}:")
+    worst = {}
+    for o, name in enumerate(OUTPUTS):
+        bounds = result.bound(name, 0.0)
+        peak = np.max(bounds[:, 1] - bounds[:, 0])
+        above = (grid["max"][:, o] - bounds[:, 1]) / peak
+        below = (bounds[:, 0] - grid["min"][:, o]) / peak
+        if name == "e_sum":
+            below = np.where(grid["min"][:, o] > CLEARLY_ABOVE_ZERO * peak, below, -np.inf)
+        print(f"{name:6s} grid beyond the upper bound by at most {above.max():+.2e} of the peak {peak:.3e} "
+              f"(t = {result.t[np.argmax(above)]:.3f} s, {int(np.sum(above > TOLERANCE))} instants beyond "
+              f"{TOLERANCE:g}), below the lower by {below.max():+.2e} (t = {result.t[np.argmax(below)]:.3f} s, "
+              f"{int(np.sum(below > TOLERANCE))} instants)")
+        worst[name] = max(above.max(), below.max())
+    failures = [f"{name}: a grid point beyond the analysis' bounds by {miss:.2e} of the peak"
+                for name, miss in worst.items() if miss > TOLERANCE]
+    assert not failures, f"{searched['kind']}: " + "; ".join(failures)
