@@ -1,7 +1,9 @@
-"""The scenario files of ``examples/``: each loads, says what the README says, and one holds gravity exactly.
+"""The files of ``examples/``: each loads, says what the README says, and one holds gravity exactly.
 
-The ``study_*.toml`` files are studies for ``fivebar study``, not scenarios,
-and are left to their own tests.
+The study files (those with a ``[sweep]`` or ``[[cases]]``) are for ``fivebar
+study``, not scenarios: here they are loaded and their README lines checked
+(tests/test_study.py runs shorter studies of the same kinds), and
+``controllers.toml`` is run whole by a slow test that checks the numbers of the docs.
 """
 
 import dataclasses
@@ -17,23 +19,45 @@ import pytest  # noqa: E402
 from matplotlib.path import Path  # noqa: E402
 from matplotlib.text import Annotation  # noqa: E402
 
+from generated.table import KINDS  # noqa: E402
 from tests.fixed_step import one_substep  # noqa: E402
 from tests.test_lanes import lane_run  # noqa: E402
 from uncertainty.model.parameters import INDEX, with_values  # noqa: E402
 from uncertainty.model.scenario import preset  # noqa: E402
 from uncertainty.model.scenario_file import from_dict, load
+from uncertainty.model.settings import ControllerSettings
 from uncertainty.report import plots  # noqa: E402
 from uncertainty.simulation.simulate import Simulator
+from uncertainty.studies import description as descriptions
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 EXAMPLES = ROOT / "examples"
-SCENARIO_FILES = sorted(path for path in EXAMPLES.glob("*.toml") if not path.name.startswith("study"))
+
+
+def is_study(path):
+    """Whether a TOML file of examples/ is a study (a [sweep] or [[cases]]) rather than a scenario."""
+    return bool({"sweep", "cases"} & set(tomllib.loads(path.read_text())))
+
+
+SCENARIO_FILES = sorted(path for path in EXAMPLES.glob("*.toml") if not is_study(path))
+STUDY_FILES = sorted(path for path in EXAMPLES.glob("*.toml") if is_study(path))
 MASSES = ("m1_1", "m1_2", "m2_1", "m2_2")
 
 
 def test_the_examples_are_there():
     assert {path.name for path in SCENARIO_FILES} >= {"pick_and_place.toml", "vertical_via_points.toml",
                                                       "paper.toml"}
+    assert {path.name for path in STUDY_FILES} >= {"study_omega_friction.toml", "controllers.toml"}
+
+
+@pytest.mark.parametrize("path", STUDY_FILES, ids=lambda path: path.name)
+def test_every_example_study_loads_and_the_readme_shows_how_to_run_it(path):
+    study = descriptions.load(path)
+    assert len(study) >= 2
+    assert path.read_text().startswith("#"), f"{path.name}: starts with a comment header saying what it is"
+    readme = (ROOT / "README.md").read_text()
+    section = readme.split("## Examples", 1)[1].split("\n## ", 1)[0]
+    assert f"fivebar study examples/{path.name} --out results/" in section
 
 
 @pytest.mark.parametrize("path", SCENARIO_FILES, ids=lambda path: path.name)
@@ -72,6 +96,57 @@ def test_the_pick_and_place_example_is_the_issue_s_question():
     assert path["kind"] == "line" and path["profile"] == "quintic"
     assert path["motion_time"] < scenario.simulation.duration  # a rest phase after the move
     assert scenario.alpha_levels == (0.0, 0.5, 1.0) and len(scenario.analysis.outputs) == 5
+
+
+#: The controllers study's peak widths at alpha = 0 as README.md and docs/examples.md give them:
+#: e_sum (mrad), tau1 and tau2 (N m).
+CONTROLLER_PEAK_WIDTHS = {"computed_torque": (6.49, 134, 146), "pid": (5.52, 156, 130), "passivity": (12.2, 128, 139),
+                          "sliding_mode": (5.33, 112, 115)}
+
+
+def test_the_controllers_example_is_the_pick_and_place_move_under_each_kind():
+    path = EXAMPLES / "controllers.toml"
+    study = descriptions.load(path)
+    base = load(EXAMPLES / "pick_and_place.toml")
+    assert study.base_file == str(EXAMPLES / "pick_and_place.toml")
+    kinds = [case.scenario.controller.kind for case in study.cases]
+    assert kinds == list(CONTROLLER_PEAK_WIDTHS) == [kind for kind in KINDS if kind != "feedforward"]
+    assert '"feedforward" is left out' in path.read_text()  # and says why, with the measured cost
+    for case, kind in zip(study.cases, kinds):
+        # Nothing but the law and the outputs differs from the example: its payload, friction and move.
+        expected = dataclasses.replace(base, controller=ControllerSettings(kind=kind),
+                                       analysis=dataclasses.replace(base.analysis, outputs=("e_sum", "tau1", "tau2")))
+        assert descriptions.scenario_digest(case.scenario) == descriptions.scenario_digest(expected)
+        assert case.scenario.uncertain == ("v1", "v2", "d1", "d2", "m_payload")
+
+
+def test_the_docs_give_the_controllers_study_s_numbers():
+    readme, examples = (ROOT / "README.md").read_text(), (ROOT / "docs" / "examples.md").read_text()
+    for kind, (e_sum, tau1, tau2) in CONTROLLER_PEAK_WIDTHS.items():
+        assert f"| `{kind}` | {e_sum:g} |" in examples and f"| {tau1:g} | {tau2:g} |" in examples, kind
+    assert "at most 5.33 mrad wide (PID 5.52, computed\ntorque 6.49, passivity 12.2)" in readme
+    assert "at most 112 / 115 N m wide (tau1 / tau2)" in readme
+
+
+@pytest.mark.slow
+def test_the_controllers_study_gives_the_numbers_of_the_docs(tmp_path):
+    """The whole study (about 4 min on 2 processes of a 2-core machine), and its comparison figure."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    import uncertainty
+    from uncertainty.report.study_plots import peak_widths
+
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        dataset = uncertainty.study(EXAMPLES / "controllers.toml", pool, directory=tmp_path / "study",
+                                    case_figures=False, progress=False)
+    assert (tmp_path / "study" / "controllers.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    widths, alpha_level = peak_widths(dataset)
+    assert alpha_level == 0.0
+    for case, kind in enumerate(dataset["controller.kind"].values):
+        found = [1e3 * float(widths.isel(case=case).sel(output="e_sum"))] + [
+            float(widths.isel(case=case).sel(output=name)) for name in ("tau1", "tau2")]
+        np.testing.assert_allclose(found, CONTROLLER_PEAK_WIDTHS[str(kind)], rtol=5e-3, err_msg=str(kind))
 
 
 def test_the_vertical_example_has_gravity_and_uncertain_masses_only():

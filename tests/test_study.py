@@ -157,6 +157,17 @@ BAD_STUDIES = [
      '"controller.xi" = 1.0\n', ["sweep: a study has either a [sweep] table or a [[cases]] list, not both"]),
     ("an unknown study key", SHORT_BASE_TOML, '[swept]\n"controller.omega_r" = [40]\n',
      ["swept: unknown key of a study"]),
+    ("an unknown controller kind", SHORT_BASE_TOML, '[sweep]\n"controller.kind" = ["pid", "bogus"]\n',
+     ['case 1 (controller.kind = "bogus"): controller.kind: ', "bogus"]),
+    ("a controller kind that is not text", SHORT_BASE_TOML, '[sweep]\n"controller.kind" = ["pid", ["pid"]]\n',
+     ['case 1 (controller.kind = ["pid"]): controller.kind: ']),
+    ("a kind's own key in the base of a kind sweep", SHORT_BASE_TOML,
+     '[base.controller]\nswitching_gain = 3.0\n[sweep]\n"controller.kind" = ["sliding_mode", "pid"]\n',
+     ['case 1 (controller.kind = "pid"): controller.switching_gain: ', "sliding_mode",
+      '[[cases]], "controller.switching_gain" in the \'sliding_mode\' ones']),
+    ("a kind's own key swept with the kind", SHORT_BASE_TOML,
+     '[sweep]\n"controller.kind" = ["pid", "sliding_mode"]\n"controller.switching_gain" = [2.0, 4.0]\n',
+     ['case 0 (controller.kind = "pid", controller.switching_gain = 2.0): controller.switching_gain: ']),
 ]
 
 
@@ -384,22 +395,33 @@ def case_dirs(directory):
     return sorted(entry for entry in cases.iterdir() if not entry.name.startswith(".")) if cases.exists() else []
 
 
+def killed_after(command, out, n_cases, log_path):
+    """Run the study ``command`` until ``out`` holds ``n_cases`` case directories, then SIGKILL it.
+
+    Returns
+    -------
+    (subprocess.Popen, dict)
+        The killed process and, per finished case directory, its inode and its envelope's mtime.
+    """
+    with open(log_path, "w") as log:
+        process = subprocess.Popen(command, stdout=log, stderr=log, start_new_session=True)
+        try:
+            while len(case_dirs(out)) < n_cases and process.poll() is None:
+                time.sleep(0.01)
+        finally:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+    return process, {entry.name: (entry.stat().st_ino, (entry / "envelope.nc").stat().st_mtime_ns)
+                     for entry in case_dirs(out)}
+
+
 def test_a_killed_study_resumes_without_computing_a_finished_case_again(tmp_path, serial):
     study_file = write_study(tmp_path, '[sweep]\n"controller.omega_r" = [40, 70, 100]\n'
                                        '"fuzzy.dispersion.v1" = [2, 5]\n')
     out = tmp_path / "out"
     command = [sys.executable, "-m", "uncertainty.cli.parser", "study", str(study_file), "--out", str(out),
                "--workers", "1", "--no-case-figures"]
-    with open(tmp_path / "first.log", "w") as log:
-        process = subprocess.Popen(command, stdout=log, stderr=log, start_new_session=True)
-        try:
-            while len(case_dirs(out)) < 2 and process.poll() is None:
-                time.sleep(0.01)
-        finally:
-            os.killpg(process.pid, signal.SIGKILL)
-            process.wait()
-    finished = {entry.name: (entry.stat().st_ino, (entry / "envelope.nc").stat().st_mtime_ns)
-                for entry in case_dirs(out)}
+    process, finished = killed_after(command, out, 2, tmp_path / "first.log")
     assert process.returncode == -signal.SIGKILL
     assert 2 <= len(finished) < 6, (tmp_path / "first.log").read_text()
     assert not (out / "study.nc").exists()
@@ -413,6 +435,53 @@ def test_a_killed_study_resumes_without_computing_a_finished_case_again(tmp_path
     assert [entry.name for entry in (out / "cases").iterdir() if entry.name.startswith(".")] == []
     with xr.open_dataset(out / "study.nc") as resumed:
         assert_same_numbers(resumed, serial[0])  # the same six cases run at one go
+
+
+#: Three controller kinds on a short case with the torques among the outputs.
+KIND_SWEEP_TOML = SHORT_BASE_TOML + """outputs = ["e_sum", "tau1", "tau2"]
+[sweep]
+"controller.kind" = ["computed_torque", "pid", "sliding_mode"]
+"""
+
+
+def test_a_killed_kind_sweep_resumes_and_compares_the_kinds_in_controllers_png(tmp_path):
+    """A sweep of strings: the kinds are a text coordinate of case, cached and resumed like any other sweep."""
+    study_file = tmp_path / "kinds.toml"
+    study_file.write_text(KIND_SWEEP_TOML)
+    kinds = ["computed_torque", "pid", "sliding_mode"]
+    study = descriptions.load(study_file)
+    assert [case.coordinates for case in study.cases] == [{"controller.kind": kind} for kind in kinds]
+    assert [case.scenario.controller.kind for case in study.cases] == kinds
+    out = tmp_path / "out"
+    command = [sys.executable, "-m", "uncertainty.cli.parser", "study", str(study_file), "--out", str(out),
+               "--workers", "1", "--no-case-figures"]
+    process, finished = killed_after(command, out, 1, tmp_path / "first.log")
+    assert process.returncode == -signal.SIGKILL
+    assert 1 <= len(finished) < 3, (tmp_path / "first.log").read_text()
+    rerun = subprocess.run(command, capture_output=True, text=True, check=True)
+    assert sum("computed in" in line for line in rerun.stderr.splitlines()) == 3 - len(finished), rerun.stderr
+    assert rerun.stderr.count("found done in its directory, not computed again") == len(finished)
+    for name, stamp in finished.items():
+        entry = out / "cases" / name
+        assert (entry.stat().st_ino, (entry / "envelope.nc").stat().st_mtime_ns) == stamp
+    assert f"{out}/controllers.png" in rerun.stdout
+    assert (out / "controllers.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with xr.open_dataset(out / "study.nc") as dataset:
+        assert list(dataset["controller.kind"].values) == kinds
+        assert dataset["controller.kind"].dtype.kind in "UO"
+        assert list(dataset.output.values) == ["e_sum", "tau1", "tau2"]
+        for case, identifier in zip(study.cases, dataset.case_id.values):
+            assert identifier == study_cases.case_id(study_cases.key_digest(case, 20))
+            with xr.open_dataset(out / "cases" / str(identifier) / "envelope.nc") as alone:
+                np.testing.assert_array_equal(dataset.bounds.sel(case=case.index).values, alone.bounds.values)
+        # The kinds' torques differ: each case ran its own law, not the default one.
+        peaks = (dataset.bounds.sel(alpha=0.0, output="tau1", bound="upper")).max("t").values
+        assert len(set(peaks.tolist())) == 3
+    # The same directory rerun as a study of another sweep: its stale comparison goes.
+    other = write_study(tmp_path, '[sweep]\n"controller.omega_r" = [40]\n', name="other.toml")
+    assert cli.main(["study", str(other), "--out", str(out), "--workers", "1", "--no-case-figures",
+                     "--quiet"]) == 0
+    assert not (out / "controllers.png").exists() and (out / "study_summary.png").exists()
 
 
 def test_progress_is_one_log_line_per_case_off_a_terminal(serial):

@@ -5,7 +5,8 @@ cases that ``DIR`` does not hold yet on ``--workers N`` local processes (the
 number of usable CPUs by default), a local Dask cluster (``--dask-local N``)
 or a running Dask scheduler (``--scheduler ADDRESS``), keeping each finished
 case in ``DIR/cases/<id>/``; rerunning the command computes only the missing
-cases.  At the end it writes ``DIR/study.nc`` and ``DIR/study_summary.png``.
+cases.  At the end it writes ``DIR/study.nc`` and ``DIR/study_summary.png``, and
+``DIR/controllers.png`` when the study sweeps ``controller.kind``.
 The studies' machinery is imported when the command runs.
 """
 
@@ -36,7 +37,9 @@ def add_parser(commands):
         description="Run the fuzzy analysis of every case of a study (a base scenario and a [sweep] or "
                     "[[cases]] of dotted keys) on local processes or a Dask cluster; each finished case is kept "
                     "in DIR/cases/<id>/, a rerun computes only the missing cases, and DIR/study.nc holds all "
-                    "bounds (dimensions case, output, alpha, t, bound; the swept keys as coordinates of case).")
+                    "bounds (dimensions case, output, alpha, t, bound; the swept keys as coordinates of case), "
+                    "DIR/study_summary.png their peak widths and, when the study sweeps controller.kind, "
+                    "DIR/controllers.png the envelopes of the kinds side by side.")
     parser.add_argument("study_file", metavar="STUDY.toml", help="the study file (see the README)")
     parser.add_argument("--out", required=True, metavar="DIR",
                         help="the study's directory: new, empty, or that of an earlier run of a study (whose "
@@ -188,7 +191,7 @@ def run(args):
     description = descriptions.load(args.study_file)
     check_magnification(args.magnification)
     CaseStore(args.out)  # checked before any worker starts; nothing is written yet
-    from uncertainty.studies.run import CaseFailed, study  # after every refusal: it loads the analysis
+    from uncertainty.studies.run import CaseFailed, study, study_figures  # after every refusal: it loads the analysis
     interrupts.checkpoint()  # a Ctrl-C while CasADi built its expressions may have been swallowed
     counting = _Counting(None if args.quiet or args.no_progress else StudyProgress())
     with executor_of(args) as (executor, threads):
@@ -203,6 +206,6 @@ def run(args):
         print(f"{len(description)} cases: {counting.counts['computed']} computed, {counting.counts['reused']} "
               f"found done; {dataset.sizes['output']} outputs x {dataset.sizes['alpha']} alpha-levels x "
               f"{dataset.sizes['t']} instants each; {time.perf_counter() - start:.1f} s")
-        print(f"wrote {args.out}/study.nc, {args.out}/study_summary.png and {args.out}/cases/ (one directory "
-              f"per case)")
+        written = [f"{args.out}/{name}" for name in ("study.nc", *study_figures(description))]
+        print(f"wrote {', '.join(written)} and {args.out}/cases/ (one directory per case)")
     return 0

@@ -30,14 +30,14 @@ from uncertainty.studies.description import canonical
 #: Modules whose source does not change a number, so it is not part of a case's key (every other file of
 #: uncertainty/ and generated/ is): those that draw, print or parse the command line, and those that run
 #: studies, whose every input to an analysis (the scenario, the polish budget) is itself part of the key.
-PRESENTATION_MODULES = ("report/plots.py", "progress.py", "report/study_plots.py", "report/output.py", "cli/",
-                        "studies/")
+PRESENTATION_MODULES = ("report/plots.py", "progress.py", "report/study_plots.py", "report/controller_plots.py",
+                        "report/output.py", "cli/", "studies/")
 #: Packages whose versions are part of a case's key.
 COMPUTING_PACKAGES = ("casadi", "numpy", "scipy")
 #: Files a case directory must hold to be used (figures are optional).
 CASE_FILES = ("case.json", "meta.json", "envelope.csv", "envelope.nc", "arrays.npz")
 #: What a study directory may hold besides hidden staging entries.
-STUDY_ENTRIES = ("cases", "study.nc", "study.json", "study_summary.png")
+STUDY_ENTRIES = ("cases", "study.nc", "study.json", "study_summary.png", "controllers.png")
 #: Hidden staging names: ``.<name>.partial-<pid>-<token>`` (and ``.old-`` for a directory being replaced).
 _STAGING = re.compile(r"^\.(?P<name>.+)\.(?:partial|old)-(?P<pid>\d+)-[0-9a-f]+$")
 

@@ -47,6 +47,7 @@ from uncertainty.model import inputs, scenario_file
 from uncertainty.model import scenario as scenario_module
 from uncertainty.model.parameters import INDEX
 from uncertainty.model.scenario import ScenarioError
+from uncertainty.model.settings import KIND_KEYS
 
 STUDY_KEYS = ("base", "sweep", "cases", "linked")
 
@@ -387,15 +388,30 @@ def _check_stackable(cases, where):
 _MISSING = object()
 
 
+def _kind_hint(settings, overrides, error):
+    """How to give a kind's own key to the cases of that kind only, when a case of another kind was refused it."""
+    controller = settings.get("controller")
+    if "controller.kind" not in overrides or not isinstance(controller, Mapping):
+        return ""
+    kind = controller.get("kind")
+    for key in controller:
+        owner = next((name for name, keys in KIND_KEYS.items() if key in keys), kind)
+        if owner != kind and str(error).startswith(f"controller.{key}: "):
+            return (f"; a study that varies controller.kind sets a kind's own key only in the cases of that kind: "
+                    f"list them as [[cases]], \"controller.{key}\" in the {owner!r} ones")
+    return ""
+
+
 def _validated(index, overrides, coordinates, base, base_dir):
     """The ``Case`` of one set of overrides; ``ScenarioError`` naming the case and the key."""
     case = Case(index, coordinates, overrides, {}, None)
+    settings = {}
     try:
         settings = apply_overrides(base, overrides)
         scenario = scenario_file.from_dict(settings, base_dir=base_dir)
         scenario.require_uncertain()
     except (ValueError, TypeError) as error:
-        raise ScenarioError(f"{case.label}: {error}") from None
+        raise ScenarioError(f"{case.label}: {error}{_kind_hint(settings, overrides, error)}") from None
     return dataclasses.replace(case, settings=settings, scenario=scenario)
 
 

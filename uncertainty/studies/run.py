@@ -10,7 +10,8 @@ the threads a worker simulates on.
 With a directory, every finished case is written whole into
 ``DIR/cases/<id>/`` (``uncertainty.studies.cases``) as soon as it arrives, a
 rerun computes only the cases that have no directory of their settings yet,
-and ``DIR/study.nc`` and ``DIR/study_summary.png`` are assembled from the case
+and ``DIR/study.nc`` and ``DIR/study_summary.png`` (with ``DIR/controllers.png``
+when the study sweeps ``controller.kind``) are assembled from the case
 directories at the end.
 """
 
@@ -31,6 +32,9 @@ from uncertainty.studies.progress import CaseEvent, StudyProgress
 
 #: Simulation threads of each case's analysis on an executor: its workers already occupy the cores.
 EXECUTOR_THREADS = 1
+#: The figures of a study directory: the summary always, the comparison of controllers when it sweeps their kind.
+SUMMARY_FIGURE = "study_summary.png"
+CONTROLLERS_FIGURE = "controllers.png"
 
 
 class CaseFailed(RuntimeError):
@@ -153,7 +157,7 @@ def study(study, executor=None, *, directory=None, polish_budget=POLISH_BUDGET, 
         It is not shut down.
     directory : str or os.PathLike, optional
         Where to keep the cases (``cases/<id>/``, each as ``fivebar analyze``
-        writes it), ``study.nc`` and ``study_summary.png``: new, empty, or the
+        writes it), ``study.nc`` and the figures (``study_figures``): new, empty, or the
         directory of an earlier run, whose finished cases are used and not
         computed again.  Without it nothing is written.
     polish_budget : int
@@ -331,14 +335,42 @@ def _assemble(study, store, identifiers, outcomes, polish_budget, executor):
     return xarray_io.study_dataset(study, datasets, identifiers, provenance(polish_budget, executor))
 
 
+def study_figures(study):
+    """The file names of the figures a study's directory gets beside ``study.nc``, in the order they are written.
+
+    Parameters
+    ----------
+    study : uncertainty.studies.description.Study
+
+    Returns
+    -------
+    tuple of str
+        ``study_summary.png``, and ``controllers.png`` when the study sweeps
+        ``controller.kind`` (``uncertainty.report.controller_plots``).
+    """
+    from uncertainty.report import controller_plots
+
+    return (SUMMARY_FIGURE,) + ((CONTROLLERS_FIGURE,) if controller_plots.sweeps_kind(study.keys) else ())
+
+
 def _write_study_files(dataset, store):
-    from uncertainty.report import study_plots, xarray_io
+    from uncertainty.report import controller_plots, study_plots, xarray_io
     from uncertainty.report.files import write_file_whole
     from uncertainty.report.output import interrupts_deferred
 
-    figure = study_plots.summary(dataset)
-    with interrupts_deferred():
-        xarray_io.write_netcdf(dataset, store.directory / "study.nc")
-        write_file_whole(store.directory / "study_summary.png",
-                         lambda partial: figure.savefig(partial, dpi=130, format="png"))
-    study_plots.plt.close(figure)
+    figures = {SUMMARY_FIGURE: study_plots.summary(dataset)}
+    if controller_plots.sweeps_kind(json.loads(dataset.attrs["swept_keys"])):
+        figures[CONTROLLERS_FIGURE] = controller_plots.comparison(dataset)
+    try:
+        with interrupts_deferred():
+            xarray_io.write_netcdf(dataset, store.directory / "study.nc")
+            for name, figure in figures.items():
+                write_file_whole(store.directory / name,
+                                 lambda partial, figure=figure: figure.savefig(partial, dpi=130, format="png"))
+            if CONTROLLERS_FIGURE not in figures:
+                # An earlier study of another sweep in this directory: its comparison is not of this study.nc.
+                with contextlib.suppress(FileNotFoundError):
+                    (store.directory / CONTROLLERS_FIGURE).unlink()
+    finally:
+        for figure in figures.values():
+            study_plots.plt.close(figure)
