@@ -269,3 +269,30 @@ def bound_misses(searched, tolerance, clearly_above_zero):
                   f"{int(np.isfinite(miss).sum())} instants beyond {tolerance:g}; the search short of the analysis "
                   f"by up to {-miss[np.isfinite(miss)].min():.2e}")
     return misses
+
+
+def grid_misses(searched, outputs, tolerance, clearly_above_zero):
+    """How far the grid's points lie beyond each output's bounds at any instant, as fractions of its peak; printed.
+
+    A minimum of e_sum is compared only where the grid finds it above ``clearly_above_zero`` of the peak.
+
+    Returns
+    -------
+    dict
+        output -> the largest miss over the instants and both sides.
+    """
+    result, grid = searched["result"], searched["grid"]
+    worst = {}
+    for o, name in enumerate(outputs):
+        bounds = result.bound(name, 0.0)
+        peak = np.max(bounds[:, 1] - bounds[:, 0])
+        above = (grid["max"][:, o] - bounds[:, 1]) / peak
+        below = (bounds[:, 0] - grid["min"][:, o]) / peak
+        if name == "e_sum":
+            below = np.where(grid["min"][:, o] > clearly_above_zero * peak, below, -np.inf)
+        print(f"{name:6s} grid beyond the upper bound by at most {above.max():+.2e} of the peak {peak:.3e} "
+              f"(t = {result.t[np.argmax(above)]:.3f} s, {int(np.sum(above > tolerance))} instants beyond "
+              f"{tolerance:g}), below the lower by {below.max():+.2e} (t = {result.t[np.argmax(below)]:.3f} s, "
+              f"{int(np.sum(below > tolerance))} instants)")
+        worst[name] = max(above.max(), below.max())
+    return worst

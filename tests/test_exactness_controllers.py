@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 import pytest
-from independent_search import bound_misses, search
+from independent_search import bound_misses, grid_misses, search
 
 import uncertainty
 from uncertainty.model.scenario_file import load
@@ -100,21 +100,8 @@ def test_the_grid_beats_no_bound_at_any_instant(searched, request):
     """The 16,807 grid points, at every one of the 1501 instants, lie within the bounds to TOLERANCE of the peak."""
     if searched["kind"] == "pid":
         request.applymarker(PID_NOT_EXACT)
-    result, grid = searched["result"], searched["grid"]
     print(f"\n{searched['kind']}:")
-    worst = {}
-    for o, name in enumerate(OUTPUTS):
-        bounds = result.bound(name, 0.0)
-        peak = np.max(bounds[:, 1] - bounds[:, 0])
-        above = (grid["max"][:, o] - bounds[:, 1]) / peak
-        below = (bounds[:, 0] - grid["min"][:, o]) / peak
-        if name == "e_sum":
-            below = np.where(grid["min"][:, o] > CLEARLY_ABOVE_ZERO * peak, below, -np.inf)
-        print(f"{name:6s} grid beyond the upper bound by at most {above.max():+.2e} of the peak {peak:.3e} "
-              f"(t = {result.t[np.argmax(above)]:.3f} s, {int(np.sum(above > TOLERANCE))} instants beyond "
-              f"{TOLERANCE:g}), below the lower by {below.max():+.2e} (t = {result.t[np.argmax(below)]:.3f} s, "
-              f"{int(np.sum(below > TOLERANCE))} instants)")
-        worst[name] = max(above.max(), below.max())
+    worst = grid_misses(searched, OUTPUTS, TOLERANCE, CLEARLY_ABOVE_ZERO)
     failures = [f"{name}: a grid point beyond the analysis' bounds by {miss:.2e} of the peak"
                 for name, miss in worst.items() if miss > TOLERANCE]
     assert not failures, f"{searched['kind']}: " + "; ".join(failures)

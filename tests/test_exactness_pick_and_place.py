@@ -29,7 +29,7 @@ import pathlib
 
 import numpy as np
 import pytest
-from independent_search import OUTPUTS, bound_misses, search
+from independent_search import OUTPUTS, bound_misses, grid_misses, search
 
 import uncertainty
 from uncertainty.model.scenario_file import load
@@ -78,20 +78,7 @@ def test_the_grid_beats_no_bound_at_any_instant(searched):
     (``uncertainty.search.faces.SPARSE_GRID_SIDE``) made exact: the minima of x_P at t = 0.125 s (in a narrow
     curved valley of the (v2, d2) face; 1.7e-3 of the peak short before) and of y_P at 0.146 s (1.3e-3).
     """
-    result, grid = searched["result"], searched["grid"]
     print()
-    worst = {}
-    for o, name in enumerate(OUTPUTS):
-        bounds = result.bound(name, 0.0)
-        peak = np.max(bounds[:, 1] - bounds[:, 0])
-        above = (grid["max"][:, o] - bounds[:, 1]) / peak
-        below = (bounds[:, 0] - grid["min"][:, o]) / peak
-        if name == "e_sum":
-            below = np.where(grid["min"][:, o] > CLEARLY_ABOVE_ZERO * peak, below, -np.inf)
-        print(f"{name:6s} grid beyond the upper bound by at most {above.max():+.2e} of the peak "
-              f"(t = {result.t[np.argmax(above)]:.3f} s, {int(np.sum(above > TOLERANCE))} instants beyond "
-              f"{TOLERANCE:g}), below the lower by {below.max():+.2e} (t = {result.t[np.argmax(below)]:.3f} s, "
-              f"{int(np.sum(below > TOLERANCE))} instants)")
-        worst[name] = max(above.max(), below.max())
+    worst = grid_misses(searched, OUTPUTS, TOLERANCE, CLEARLY_ABOVE_ZERO)
     for name, miss in worst.items():
         assert miss <= TOLERANCE, f"{name}: a grid point beyond the analysis' bounds by {miss:.2e} of the peak"

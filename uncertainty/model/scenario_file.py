@@ -217,7 +217,7 @@ def _controller(table, base):
         if len(gains) not in (1, 2):
             raise ScenarioError(f"controller.switching_gain: one number (both joints) or two, got {gain!r}")
         gains = [_number(f"controller.switching_gain[{i}]", g, positive=True) for i, g in enumerate(gains)]
-        values["switching_gain"] = tuple(gains * (3 - len(gains)))
+        values["switching_gain"] = gains[0] if len(gains) == 1 else tuple(gains)  # one gain: both joints
     return ControllerSettings(kind=kind, **values)
 
 

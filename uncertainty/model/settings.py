@@ -1,7 +1,7 @@
 """Settings of a scenario: the controller's gains, the time grid with its numerical choices, the analysis' search."""
 
 import math
-from dataclasses import MISSING, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -19,8 +19,9 @@ KNOWN_OUTPUTS = OUTPUTS + ("tau1", "tau2")
 #: Keys every controller kind reads.
 COMMON_CONTROLLER_KEYS = ("kind", "omega_r", "xi", "friction_compensation")
 #: The keys of each kind besides ``COMMON_CONTROLLER_KEYS``.
-KIND_KEYS = {"computed_torque": ("acceleration_feedforward",), "feedforward": (), "pid": ("gravity_compensation",),
-             "passivity": (), "sliding_mode": ("switching_gain", "boundary_layer")}
+_OWN_KEYS = {"computed_torque": ("acceleration_feedforward",), "pid": ("gravity_compensation",),
+             "sliding_mode": ("switching_gain", "boundary_layer")}
+KIND_KEYS = {kind: _OWN_KEYS.get(kind, ()) for kind in table.KINDS}
 #: The default switching gain k_s (N m, per joint) and boundary layer phi (rad/s) of ``sliding_mode``.
 SWITCHING_GAIN = 10.0
 BOUNDARY_LAYER = 0.5
@@ -87,7 +88,7 @@ class ControllerSettings:
         defaults = ControllerSettings.__dataclass_fields__
         for kind, keys in KIND_KEYS.items():
             for key in keys:
-                if kind != self.kind and getattr(self, key) != _default(defaults[key]):
+                if kind != self.kind and getattr(self, key) != defaults[key].default:
                     raise ValueError(f"controller {key} is a key of the {kind!r} kind, not of {self.kind!r}")
 
     @property
@@ -115,10 +116,6 @@ class ControllerSettings:
         """The kind's keys and values (for meta.json and a study's coordinates)."""
         return {key: (list(getattr(self, key)) if key == "switching_gain" else getattr(self, key))
                 for key in self.keys()}
-
-
-def _default(field):
-    return field.default_factory() if field.default_factory is not MISSING else field.default
 
 
 #: The most RK4 substeps per output interval (``SimulationSettings.substeps``, and what ``"auto"`` may choose).

@@ -32,7 +32,6 @@ from concurrent.futures import ThreadPoolExecutor, TimeoutError
 
 import numpy as np
 
-from generated import fivebar
 from uncertainty.search import native_segments
 from uncertainty.search.polish import POLISH_FLAGS, polished_rows, selected_outputs
 from uncertainty.simulation import adjoint, lane_source, lanes
@@ -89,8 +88,7 @@ def kernel_sources(simulator, plant, indices):
     nominal = np.asarray(plant)[None]
     variant = str(simulator.variant_rows(nominal, indices)[0])
     used = {str(simulator.variant_rows(nominal)[0]), variant}
-    order = list(fivebar.VARIANTS)
-    variants = sorted(used, key=lambda name: -order.index(fivebar.split_variant(name)[1]))  # the costliest first
+    variants = sorted(used, key=lanes.variant_rank, reverse=True)  # the costliest first
     kernels = [(f"the sensitivity kernel ({width} directions)",
                 functools.partial(lane_source.sensitivity_sources, width, variant),
                 functools.partial(lanes.sensitivity_kernel, width, variant))

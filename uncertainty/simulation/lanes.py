@@ -421,6 +421,11 @@ def checked_arrays(name, n_outputs, n_directions, rows, x0, r, plants, p_model, 
                            out_local)
 
 
+def variant_rank(variant):
+    """The place of a roll-out variant's base in ``generated.fivebar.VARIANTS`` (cheapest first), whatever its law."""
+    return list(fivebar.VARIANTS).index(fivebar.split_variant(variant)[1])
+
+
 def variant_groups(variants):
     """The rows of each roll-out variant present in ``variants`` (n,), in the order of ``generated.fivebar.VARIANTS``.
 
@@ -430,8 +435,7 @@ def variant_groups(variants):
         The variant and its rows (never empty).
     """
     variants = np.asarray(variants)
-    order = list(fivebar.VARIANTS)
-    for variant in sorted(set(variants.tolist()), key=lambda name: order.index(fivebar.split_variant(name)[1])):
+    for variant in sorted(set(variants.tolist()), key=variant_rank):
         yield variant, np.flatnonzero(variants == variant)
 
 
