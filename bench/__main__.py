@@ -7,7 +7,8 @@ from bench import machine_header
 
 #: Benchmark modules, each with ``run() -> bench.Table``; add new ones here.
 MODULES = ("bench.simulation", "bench.fuzzy_methods", "bench.ablations", "bench.many_parameters", "bench.tasks",
-           "bench.studies", "bench.compile", "bench.cli", "bench.integration", "bench.controllers")
+           "bench.studies", "bench.compile", "bench.cli", "bench.integration", "bench.controllers",
+           "bench.design")
 
 
 def main(argv=None):

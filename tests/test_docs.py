@@ -15,6 +15,7 @@ import pytest
 import tomllib
 
 import uncertainty
+from uncertainty.designs import description as design_description
 from uncertainty.studies import description
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -28,7 +29,7 @@ UNKNOWN_KEY = re.compile(r"(?:^|[\w.]\.)" + PROBE_KEY + r": unknown key[^;]*; al
 UNKNOWN_VALUE = re.compile(r"'" + PROBE_VALUE + r"'; known: (?P<known>[^;]+)$")
 
 #: The heading of the section of the top level of each kind of file, in docs/scenarios.md.
-TOP_LEVEL_HEADING = {"scenario": "Top level of a scenario file", "study": "Study files"}
+TOP_LEVEL_HEADING = {"scenario": "Top level of a scenario file", "study": "Study files", "design": "Design files"}
 
 
 def parse_scenario(settings):
@@ -39,7 +40,11 @@ def parse_study(settings):
     return description.from_dict(settings, base_dir=ROOT)
 
 
-PARSERS = {"scenario": parse_scenario, "study": parse_study}
+def parse_design(settings):
+    return design_description.from_dict(settings, base_dir=ROOT / "examples")
+
+
+PARSERS = {"scenario": parse_scenario, "study": parse_study, "design": parse_design}
 
 
 def refusal(parse, settings):
@@ -229,7 +234,8 @@ def test_the_toml_examples_of_the_scenario_docs_are_valid_files():
     assert len(blocks) >= 2
     study_keys = {"sweep", "cases"}
     for settings in blocks:
-        parse = parse_study if study_keys & set(settings) else parse_scenario
+        parse = (parse_study if study_keys & set(settings) else parse_design if "variables" in settings
+                 else parse_scenario)
         parse(settings)  # raises ScenarioError naming the key of a stale example
 
 

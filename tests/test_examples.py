@@ -3,7 +3,9 @@
 The study files (those with a ``[sweep]`` or ``[[cases]]``) are for ``fivebar
 study``, not scenarios: here they are loaded and their README lines checked
 (tests/test_study.py runs shorter studies of the same kinds), and
-``controllers.toml`` is run whole by a slow test that checks the numbers of the docs.
+``controllers.toml`` is run whole by a slow test that checks the numbers of the docs.  The design
+files (those with ``[variables]``) are for ``fivebar design``, checked the same way
+(``design_pick_and_place.toml`` is run whole by a slow test).
 """
 
 import dataclasses
@@ -39,8 +41,14 @@ def is_study(path):
     return bool({"sweep", "cases"} & set(tomllib.loads(path.read_text())))
 
 
-SCENARIO_FILES = sorted(path for path in EXAMPLES.glob("*.toml") if not is_study(path))
+def is_design(path):
+    """Whether a TOML file of examples/ is a design (``[variables]``) rather than a scenario."""
+    return "variables" in tomllib.loads(path.read_text())
+
+
+SCENARIO_FILES = sorted(path for path in EXAMPLES.glob("*.toml") if not is_study(path) and not is_design(path))
 STUDY_FILES = sorted(path for path in EXAMPLES.glob("*.toml") if is_study(path))
+DESIGN_FILES = sorted(path for path in EXAMPLES.glob("*.toml") if is_design(path))
 MASSES = ("m1_1", "m1_2", "m2_1", "m2_2")
 
 
@@ -48,6 +56,30 @@ def test_the_examples_are_there():
     assert {path.name for path in SCENARIO_FILES} >= {"pick_and_place.toml", "vertical_via_points.toml",
                                                       "paper.toml"}
     assert {path.name for path in STUDY_FILES} >= {"study_omega_friction.toml", "controllers.toml"}
+    assert {path.name for path in DESIGN_FILES} >= {"design_pick_and_place.toml"}
+
+
+@pytest.mark.parametrize("path", DESIGN_FILES, ids=lambda path: path.name)
+def test_every_example_design_loads_and_the_readme_shows_how_to_run_it(path):
+    from uncertainty.designs import description as design_descriptions
+
+    design = design_descriptions.load(path)
+    assert design.start() is not None, f"{path.name}: the base design lies within the variables"
+    assert path.read_text().startswith("#"), f"{path.name}: starts with a comment header saying what it is"
+    readme = (ROOT / "README.md").read_text()
+    section = readme.split("## Examples", 1)[1].split("\n## ", 1)[0]
+    assert f"fivebar design examples/{path.name} --out results/" in section
+
+
+def test_the_design_example_chooses_gains_and_kind_for_the_pick_and_place_move():
+    from uncertainty.designs import description as design_descriptions
+
+    design = design_descriptions.load(EXAMPLES / "design_pick_and_place.toml")
+    assert design.keys == ("controller.omega_r", "controller.xi", "controller.kind")
+    assert design.base_file == str(EXAMPLES / "pick_and_place.toml")
+    assert [(c.outputs, c.alpha, c.statistic) for c in design.objectives] == [
+        (("e_sum",), 0.0, "max_upper"), (("tau1", "tau2"), 0.0, "max_abs")]
+    assert design.optimiser.algorithm == "nsga2"
 
 
 @pytest.mark.parametrize("path", STUDY_FILES, ids=lambda path: path.name)
@@ -147,6 +179,42 @@ def test_the_controllers_study_gives_the_numbers_of_the_docs(tmp_path):
         found = [1e3 * float(widths.isel(case=case).sel(output="e_sum"))] + [
             float(widths.isel(case=case).sel(output=name)) for name in ("tau1", "tau2")]
         np.testing.assert_allclose(found, CONTROLLER_PEAK_WIDTHS[str(kind)], rtol=5e-3, err_msg=str(kind))
+
+
+#: The example design's numbers that README.md states: the chosen design's omega_r, xi, kind and worst
+#: e_sum (mrad), the base's worst e_sum (mrad), and the range of the peak torque over the front (N m).
+DESIGN_NUMBERS = {"omega_r": 115.0, "xi": 1.28, "kind": "computed_torque", "worst": 1.82, "base_worst": 6.49,
+                  "effort": (157.7, 159.6)}
+
+
+def test_the_readme_gives_the_design_example_s_numbers():
+    readme = (ROOT / "README.md").read_text()
+    numbers = DESIGN_NUMBERS
+    assert (f"{numbers['effort'][0]:g} to {numbers['effort'][1]:g} N m over the whole\nfront") in readme
+    assert (f"computed torque at omega_r = {numbers['omega_r']:g} rad/s, xi = {numbers['xi']:g} keeps e_sum\n"
+            f"within {numbers['worst']:g} mrad, 72 % below the base gains' {numbers['base_worst']:g} mrad") in readme
+
+
+@pytest.mark.slow
+def test_the_design_example_gives_the_numbers_of_the_readme(tmp_path):
+    """The whole design (about 10 min on 2 processes of a 2-core machine), without best/'s full analyses."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    import uncertainty
+
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        outcome = uncertainty.design(EXAMPLES / "design_pick_and_place.toml", pool, directory=tmp_path / "design",
+                                     progress=False, full_analyses=False)
+    best = outcome.rows[outcome.best]
+    assert best.values["controller.kind"] == DESIGN_NUMBERS["kind"]
+    np.testing.assert_allclose([best.values["controller.omega_r"], best.values["controller.xi"]],
+                               [DESIGN_NUMBERS["omega_r"], DESIGN_NUMBERS["xi"]], atol=[0.5, 5e-3])
+    np.testing.assert_allclose(1e3 * np.array([best.criteria["worst"], outcome.base.criteria["worst"]]),
+                               [DESIGN_NUMBERS["worst"], DESIGN_NUMBERS["base_worst"]], atol=5e-3)
+    front = [row.criteria["effort"] for row, rank in zip(outcome.rows, outcome.ranks) if rank == 0]
+    np.testing.assert_allclose([min(front), max(front)], DESIGN_NUMBERS["effort"], atol=0.05)
+    assert (tmp_path / "design" / "pareto.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_the_vertical_example_has_gravity_and_uncertain_masses_only():

@@ -19,8 +19,8 @@ def test_the_layers_contract_names_every_subpackage_in_the_order_of_the_flow():
     contracts = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]["contracts"]
     inner = [c for c in contracts if c.get("containers") == ["uncertainty"]]
     assert len(inner) == 1 and inner[0]["type"] == "layers"
-    assert inner[0]["layers"] == ["cli", "studies", "search", "report", "simulation", "model", "progress",
-                                 "interrupts"]
+    assert inner[0]["layers"] == ["cli", "designs", "studies", "search", "report", "simulation", "model",
+                                 "progress", "interrupts"]
     subpackages = {path.parent.name for path in (ROOT / "uncertainty").glob("*/__init__.py")}
     modules = {path.stem for path in (ROOT / "uncertainty").glob("*.py")} - {"__init__"}
     assert subpackages | modules == set(inner[0]["layers"]), "a subpackage or module outside the layers"
@@ -86,8 +86,8 @@ def test_importing_the_front_door_loads_no_heavy_package(statement):
 def test_the_public_names_load_on_first_use():
     import uncertainty
 
-    assert set(uncertainty.__all__) == {"analyze", "study", "load_scenario", "from_dict", "preset", "FuzzyResult",
-                                        "FuzzyNumber", "Simulator", "with_values"}
+    assert set(uncertainty.__all__) == {"analyze", "study", "design", "load_scenario", "from_dict", "preset",
+                                        "FuzzyResult", "FuzzyNumber", "Simulator", "with_values"}
     for name in uncertainty.__all__:
         assert getattr(uncertainty, name) is not None
     assert uncertainty.from_dict({}).robot.tolist() == uncertainty.preset("paper").robot.tolist()

@@ -7,12 +7,13 @@ The public surface, loaded on first use so that ``import uncertainty`` is cheap:
     result = uncertainty.analyze(scenario)              # a FuzzyResult: bounds per output, level, instant
     run = uncertainty.Simulator.from_scenario(scenario).run(uncertainty.with_values(scenario.robot, {"v1": 105}))
     dataset = uncertainty.study("study.toml", directory="results/study")   # many analyses: xarray
+    outcome = uncertainty.design("design.toml", directory="results/design") # the design whose worst case is best
 
 The subpackages follow the flow, each importing only those below it:
 ``model`` (parameters, fuzzy numbers, trajectories, scenarios), ``simulation``
 (the closed loop, its sensitivities and adjoints), ``report`` (the result, its
 files and figures), ``search`` (the alpha-level optimisation), ``studies``
-(many analyses) and ``cli`` (the ``fivebar`` command).
+(many analyses), ``designs`` (robust design over them) and ``cli`` (the ``fivebar`` command).
 """
 
 import importlib
@@ -21,6 +22,7 @@ import importlib
 _PUBLIC = {
     "analyze": ("uncertainty.search.analysis", "analyze"),
     "study": ("uncertainty.studies.run", "study"),
+    "design": ("uncertainty.designs.run", "design"),
     "load_scenario": ("uncertainty.model.scenario_file", "load"),
     "from_dict": ("uncertainty.model.scenario_file", "from_dict"),
     "preset": ("uncertainty.model.scenario", "preset"),

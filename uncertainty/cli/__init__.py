@@ -1,4 +1,4 @@
-"""The command line ``fivebar``: ``simulate``, ``analyze`` and ``study``.
+"""The command line ``fivebar``: ``simulate``, ``analyze``, ``study`` and ``design``.
 
 ``main`` is the console script's entry point.  It imports the commands itself,
 so that a Ctrl-C at any moment, while the modules load too, is one line on

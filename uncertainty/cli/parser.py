@@ -3,7 +3,8 @@
 ``fivebar simulate --preset paper --out DIR`` or ``fivebar simulate SCENARIO.toml --out DIR``
 writes ``DIR/simulation.csv``, ``DIR/simulation.json`` and Figs. 6-8; ``--plant v1=105,d2=47.5``
 sets plant values while the controller keeps the scenario's nominal model.  ``fivebar study
-STUDY.toml --out DIR`` runs many analyses (``uncertainty.cli.study``).
+STUDY.toml --out DIR`` runs many analyses (``uncertainty.cli.study``), ``fivebar design DESIGN.toml
+--out DIR`` searches for the design whose worst case is best (``uncertainty.cli.design``).
 
 A bad input (scenario, plant values, output directory) is one line on stderr and exit
 code 2, and nothing is written; Ctrl-C is one line and exit code 130.  Any other
@@ -16,6 +17,7 @@ import sys
 
 from uncertainty import interrupts
 from uncertainty.cli import analyze as analysis_cli
+from uncertainty.cli import design as design_cli
 from uncertainty.cli import study as study_cli
 from uncertainty.cli.arguments import add_run_arguments, select_scenario
 from uncertainty.model.parameters import parse_assignments, with_values
@@ -30,10 +32,11 @@ EPILOG = """examples:
   fivebar analyze my_robot.toml --out results/mine --overwrite
   fivebar simulate --preset paper --out run --plant v1=105,d2=47.5
   fivebar study examples/study_omega_friction.toml --out results/study_omega_friction
+  fivebar design examples/design_pick_and_place.toml --out results/design_pick_and_place
 
 An output directory is written whole or not at all: a failed or interrupted run
 leaves it as it was (a study's keeps every case finished, each written whole).
-Exit codes: 0 done, 1 a case of a study failed, 2 bad input, 130 interrupted (Ctrl-C)."""
+Exit codes: 0 done, 1 a case of a study (an evaluation of a design) failed, 2 bad input, 130 interrupted (Ctrl-C)."""
 
 
 def simulate(args):
@@ -116,6 +119,7 @@ def build_parser():
     sim.set_defaults(run=simulate)
     analysis_cli.add_parser(commands)
     study_cli.add_parser(commands)
+    design_cli.add_parser(commands)
     return parser
 
 

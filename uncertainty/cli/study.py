@@ -30,6 +30,27 @@ def positive_int(text):
     return value
 
 
+def add_executor_arguments(parser, what):
+    """``--workers | --dask-local | --scheduler``, ``--threads-per-case`` and ``--polish-budget``.
+
+    ``what`` names what the workers run (``"cases"``, ``"evaluations"``).
+    """
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=positive_int, metavar="N",
+                       help=f"local worker processes (default: the number of usable CPUs; 1 runs the {what} one "
+                            f"after the other in this process)")
+    where.add_argument("--dask-local", type=positive_int, metavar="N",
+                       help="run on a local Dask cluster of N worker processes")
+    where.add_argument("--scheduler", metavar="ADDRESS",
+                       help="run on the Dask cluster of this scheduler (e.g. tcp://10.0.0.5:8786); its workers "
+                            "need fivebar-fuzzy installed")
+    parser.add_argument("--threads-per-case", type=positive_int, metavar="N",
+                        help="simulation threads of each case (default: the usable CPUs divided among the local "
+                             "workers; 1 per case on a --scheduler's workers); the numbers do not depend on it")
+    parser.add_argument("--polish-budget", type=non_negative_int, default=POLISH_BUDGET, metavar="N",
+                        help=f"as for fivebar analyze (default {POLISH_BUDGET}); part of each case's id")
+
+
 def add_parser(commands):
     """Register the ``study`` sub-command."""
     parser = commands.add_parser(
@@ -44,20 +65,7 @@ def add_parser(commands):
     parser.add_argument("--out", required=True, metavar="DIR",
                         help="the study's directory: new, empty, or that of an earlier run of a study (whose "
                              "finished cases are used, not computed again)")
-    where = parser.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=positive_int, metavar="N",
-                       help="local worker processes (default: the number of usable CPUs; 1 runs the cases one "
-                            "after the other in this process)")
-    where.add_argument("--dask-local", type=positive_int, metavar="N",
-                       help="run on a local Dask cluster of N worker processes")
-    where.add_argument("--scheduler", metavar="ADDRESS",
-                       help="run on the Dask cluster of this scheduler (e.g. tcp://10.0.0.5:8786); its workers "
-                            "need fivebar-fuzzy installed")
-    parser.add_argument("--threads-per-case", type=positive_int, metavar="N",
-                        help="simulation threads of each case (default: the usable CPUs divided among the local "
-                             "workers; 1 per case on a --scheduler's workers); the numbers do not depend on it")
-    parser.add_argument("--polish-budget", type=non_negative_int, default=POLISH_BUDGET, metavar="N",
-                        help=f"as for fivebar analyze (default {POLISH_BUDGET}); part of each case's id")
+    add_executor_arguments(parser, "cases")
     parser.add_argument("--no-case-figures", action="store_true",
                         help="write each case directory without Figs. 6-9 (they cost more than a short case)")
     parser.add_argument("--magnification", type=float, default=DEFAULT_MAGNIFICATION,

@@ -5,6 +5,11 @@ class ScenarioError(ValueError):
     """An invalid scenario setting; the message names the key."""
 
 
+class InfeasibleScenarioError(ScenarioError):
+    """A well-formed scenario whose robot cannot follow its path: a point out of reach, out of the working
+    mode or within the singularity margin (a design that asks for it is infeasible, not a bad input)."""
+
+
 def file_error(path, error, key=None):
     """A one-line ``ScenarioError`` for an input file that cannot be read.
 

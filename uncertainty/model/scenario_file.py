@@ -16,7 +16,7 @@ import tomllib
 
 from uncertainty.model import trajectory_settings
 from uncertainty.model.fuzzy_settings import parse_fuzzy_parameters
-from uncertainty.model.inputs import ScenarioError, read_input_file
+from uncertainty.model.inputs import InfeasibleScenarioError, ScenarioError, read_input_file
 from uncertainty.model.parameters import INDEX, PARAMETERS
 from uncertainty.model.scenario import Scenario, percent, preset
 from uncertainty.model.settings import (
@@ -83,8 +83,10 @@ def _table(key, value, allowed):
 
 
 def _trajectory_error(error):
-    """The ``ScenarioError`` of a trajectory setting error (its key is relative to ``[trajectory]``)."""
-    return ScenarioError(f"trajectory.{error.key}: {error.reason}" if error.key else f"trajectory: {error.reason}")
+    """The ``ScenarioError`` of a trajectory setting error (its key is relative to ``[trajectory]``); an
+    ``InfeasibleScenarioError`` when the path is well-formed but out of the robot's reach."""
+    kind = InfeasibleScenarioError if error.geometric else ScenarioError
+    return kind(f"trajectory.{error.key}: {error.reason}" if error.key else f"trajectory: {error.reason}")
 
 
 def _robot(table, robot, set_by):

@@ -55,12 +55,18 @@ _QUINTIC_BASIS = np.array([
 
 
 class TrajectorySettingError(ValueError):
-    """An invalid setting of a trajectory kind; ``key`` names the setting (e.g. ``times[2]``)."""
+    """An invalid setting of a trajectory kind; ``key`` names the setting (e.g. ``times[2]``).
 
-    def __init__(self, key, reason):
+    ``geometric`` is true when the setting is well-formed but the robot cannot
+    follow it (a point out of reach, out of the working mode or within the
+    singularity margin).
+    """
+
+    def __init__(self, key, reason, geometric=False):
         super().__init__(f"{key}: {reason}" if key else reason)
         self.key = key
         self.reason = reason
+        self.geometric = geometric
 
 
 class SamplesFileError(ValueError):

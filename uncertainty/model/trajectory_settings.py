@@ -92,7 +92,7 @@ def _reachable(key, point, context):
     try:
         workspace.inverse_kinematics(point, context.robot, context.singularity_margin)
     except workspace.WorkspaceError as error:
-        raise TrajectorySettingError(key, str(error)) from None
+        raise TrajectorySettingError(key, str(error), geometric=True) from None
 
 
 def _ends_by_duration(key, motion_time, context):
@@ -171,7 +171,7 @@ def parse_samples(table, context):
             try:
                 workspace.inverse_kinematics(point, context.robot, context.singularity_margin)
             except workspace.WorkspaceError as error:
-                raise TrajectorySettingError("file", f"{path}, row {row}: {error}") from None
+                raise TrajectorySettingError("file", f"{path}, row {row}: {error}", geometric=True) from None
         raise  # pragma: no cover (both checks refuse the same points)
     return samples
 
@@ -251,4 +251,4 @@ def check_path(trajectory, robot, simulation):
         sample_reference(trajectory, robot, simulation.stage_times, simulation.singularity_margin)
     except TrajectoryError as error:
         reason = str(error).removeprefix("trajectory: ")
-        raise TrajectorySettingError("", reason) from None
+        raise TrajectorySettingError("", reason, geometric=True) from None

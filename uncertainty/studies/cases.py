@@ -31,7 +31,7 @@ from uncertainty.studies.description import canonical
 #: uncertainty/ and generated/ is): those that draw, print or parse the command line, and those that run
 #: studies, whose every input to an analysis (the scenario, the polish budget) is itself part of the key.
 PRESENTATION_MODULES = ("report/plots.py", "progress.py", "report/study_plots.py", "report/controller_plots.py",
-                        "report/output.py", "cli/", "studies/")
+                        "report/design_plots.py", "report/output.py", "cli/", "studies/", "designs/")
 #: Packages whose versions are part of a case's key.
 COMPUTING_PACKAGES = ("casadi", "numpy", "scipy")
 #: Files a case directory must hold to be used (figures are optional).
@@ -138,7 +138,7 @@ def _alive(pid):
 
 
 class CaseStore:
-    """A study's output directory: the case directories, and the study's own files.
+    """A study's output directory: the case directories, and the study's own files (or a design's: its evaluations).
 
     Creating the object checks the directory and writes nothing: it must be
     missing, empty, or a study directory (holding only ``STUDY_ENTRIES`` and
@@ -147,6 +147,14 @@ class CaseStore:
     Parameters
     ----------
     directory : str or os.PathLike
+    entries : tuple of str
+        What the directory may hold besides hidden staging entries (a study's by default).
+    required : tuple of str
+        Files a case directory must hold to be used (a study case's by default).
+    folder : str
+        The subdirectory that holds the case directories.
+    kind : str
+        What the directory is, for messages ("study").
 
     Raises
     ------
@@ -155,10 +163,11 @@ class CaseStore:
         something that is not a study's.
     """
 
-    def __init__(self, directory):
+    def __init__(self, directory, entries=STUDY_ENTRIES, required=CASE_FILES, folder="cases", kind="study"):
         self.name = os.fspath(directory)
         self.directory = pathlib.Path(os.path.abspath(directory))
-        self.cases = self.directory / "cases"
+        self.entries, self.required, self.kind = tuple(entries), tuple(required), kind
+        self.cases = self.directory / folder
         if os.path.lexists(self.directory):
             self._check_existing()
         else:
@@ -172,18 +181,19 @@ class CaseStore:
 
     def _check_existing(self):
         if not self.directory.is_dir():
-            raise OutputError(f"{self.name}: exists and is not a directory; --out names the study's directory")
+            raise OutputError(f"{self.name}: exists and is not a directory; --out names the {self.kind}'s directory")
         try:
             entries = sorted(entry.name for entry in self.directory.iterdir())
         except OSError as error:
             raise OutputError(f"{self.name}: cannot be read: {error.strerror or error}") from None
-        foreign = [name for name in entries if name not in STUDY_ENTRIES and not _STAGING.match(name)]
+        foreign = [name for name in entries if name not in self.entries and not _STAGING.match(name)]
         if foreign:
             shown = ", ".join(foreign[:4]) + (", ..." if len(foreign) > 4 else "")
-            raise OutputError(f"{self.name}: holds files that are not a fivebar study's ({shown}); a study "
-                              f"writes into a new or empty directory, or one of an earlier run of a study")
+            raise OutputError(f"{self.name}: holds files that are not a fivebar {self.kind}'s ({shown}); a "
+                              f"{self.kind} writes into a new or empty directory, or one of an earlier run of a "
+                              f"{self.kind}")
         if os.path.lexists(self.cases) and not self.cases.is_dir():
-            raise OutputError(f"{self.name}: cases exists and is not a directory")
+            raise OutputError(f"{self.name}: {self.cases.name} exists and is not a directory")
         if not os.access(self.directory, os.W_OK | os.X_OK):
             raise OutputError(f"{self.name}: cannot be written: no permission")
 
@@ -224,7 +234,8 @@ class CaseStore:
         identifier : str
             ``case_id(digest)``.
         digest : str
-            The full digest of the case's key, which its ``case.json`` must record.
+            The full digest of the case's key, which its record (``case.json``, the first of the
+            required files) must hold as ``key_sha256``.
 
         Returns
         -------
@@ -234,13 +245,13 @@ class CaseStore:
         path = self.path(identifier)
         if not os.path.lexists(path):
             return None, ""
-        missing = [name for name in CASE_FILES if not (path / name).is_file()]
+        missing = [name for name in self.required if not (path / name).is_file()]
         if missing:
             return None, f"{path} lacks {', '.join(missing)}"
         try:
-            recorded = json.loads((path / "case.json").read_text()).get("key_sha256")
+            recorded = json.loads((path / self.required[0]).read_text()).get("key_sha256")
         except (OSError, ValueError, AttributeError) as error:
-            return None, f"{path / 'case.json'} cannot be read: {error}"
+            return None, f"{path / self.required[0]} cannot be read: {error}"
         if recorded != digest:
             return None, f"{path} was written for other settings (key {recorded!r})"
         return path, ""

@@ -170,26 +170,26 @@ def scenario_digest(scenario):
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def _quoted(table, key):
+def quoted_key(table, key):
     """How a dotted key of a study table is written in TOML: ``sweep."controller.omega_r"``."""
     return f'{table}."{key}"'
 
 
-def _flatten(table, where, prefix=""):
+def dotted_leaves(table, where, prefix=""):
     """(dotted key, value) of every leaf of a table, nested tables joined with dots."""
     leaves = []
     for key, value in table.items():
         dotted = f"{prefix}.{key}" if prefix else key
         if not isinstance(key, str) or not key or any(not part for part in dotted.split(".")):
-            raise ScenarioError(f"{_quoted(where, dotted)}: not a dotted scenario key (empty part)")
+            raise ScenarioError(f"{quoted_key(where, dotted)}: not a dotted scenario key (empty part)")
         if isinstance(value, Mapping):
-            leaves += _flatten(value, where, dotted)
+            leaves += dotted_leaves(value, where, dotted)
         else:
             leaves.append((dotted, value))
     seen = set()
     for dotted, _ in leaves:
         if dotted in seen:
-            raise ScenarioError(f"{_quoted(where, dotted)}: given twice (as a dotted key and in a nested table)")
+            raise ScenarioError(f"{quoted_key(where, dotted)}: given twice (as a dotted key and in a nested table)")
         seen.add(dotted)
     return leaves
 
@@ -271,7 +271,7 @@ def effective_value(scenario, key):
     raise KeyError(key)
 
 
-def _read_toml(path, key=None):
+def read_toml(path, key=None):
     """The tables of a TOML file; ``ScenarioError`` naming the file (and ``key``) otherwise."""
     data = inputs.read_input_file(path, key)
     prefix = f"{key}: " if key else ""
@@ -283,7 +283,7 @@ def _read_toml(path, key=None):
         raise ScenarioError(f"{prefix}{path}: not valid TOML: {error}") from None
 
 
-def _base(settings, base_dir):
+def base_settings(settings, base_dir):
     """(base settings, directory its relative file names start from, base file or None)."""
     base = settings.get("base", {})
     if isinstance(base, str):
@@ -292,7 +292,7 @@ def _base(settings, base_dir):
         path = pathlib.Path(base)
         if not path.is_absolute() and base_dir is not None:
             path = pathlib.Path(base_dir) / path
-        return _read_toml(path, "base"), path.parent, str(path)
+        return read_toml(path, "base"), path.parent, str(path)
     if isinstance(base, Mapping):
         return dict(base), base_dir, None
     raise ScenarioError(f"base: expected a scenario file name or a table of scenario settings, got "
@@ -304,19 +304,19 @@ def _swept_values(sweep):
     if not isinstance(sweep, Mapping):
         raise ScenarioError(f"sweep: expected a table of dotted keys and lists of values, got "
                             f"{type(sweep).__name__} {format_value(sweep)}")
-    leaves = _flatten(sweep, "sweep")
+    leaves = dotted_leaves(sweep, "sweep")
     if not leaves:
         raise ScenarioError("sweep: no key to sweep; give dotted keys with lists of values, e.g. "
                             "\"controller.omega_r\" = [40, 70, 100]")
     for key, values in leaves:
         if not isinstance(values, list) or not values:
-            raise ScenarioError(f"{_quoted('sweep', key)}: expected a non-empty list of values, got "
+            raise ScenarioError(f"{quoted_key('sweep', key)}: expected a non-empty list of values, got "
                                 f"{format_value(values)}")
         seen = {}
         for position, value in enumerate(values):
             text = json.dumps(canonical(value), sort_keys=True)
             if text in seen:
-                raise ScenarioError(f"{_quoted('sweep', key)}: the value {format_value(value)} is given twice "
+                raise ScenarioError(f"{quoted_key('sweep', key)}: the value {format_value(value)} is given twice "
                                     f"(positions {seen[text]} and {position})")
             seen[text] = position
     return leaves
@@ -327,11 +327,11 @@ def _linked(settings, swept_keys):
     linked = settings.get("linked", {})
     if not isinstance(linked, Mapping):
         raise ScenarioError(f"linked: expected a table of dotted keys and swept keys, got {format_value(linked)}")
-    links = dict(_flatten(linked, "linked"))
+    links = dict(dotted_leaves(linked, "linked"))
     if links and "sweep" not in settings:
         raise ScenarioError("linked: needs a [sweep]; in [[cases]] set every key in every case")
     for key, source in links.items():
-        where = _quoted("linked", key)
+        where = quoted_key("linked", key)
         if not isinstance(source, str):
             raise ScenarioError(f"{where}: expected the name of a swept key, got {format_value(source)}")
         if key in swept_keys:
@@ -351,7 +351,7 @@ def _cases_table(cases):
         if not isinstance(entry, Mapping):
             raise ScenarioError(f"cases[{position}]: expected a table of dotted keys and values, got "
                                 f"{format_value(entry)}")
-        entries.append(dict(_flatten(entry, f"cases[{position}]")))
+        entries.append(dict(dotted_leaves(entry, f"cases[{position}]")))
     return entries
 
 
@@ -450,7 +450,7 @@ def from_dict(settings, base_dir=None, source=None):
     if ("sweep" in settings) == ("cases" in settings):
         raise ScenarioError("sweep: a study has either a [sweep] table or a [[cases]] list"
                             + (", not both" if "sweep" in settings else "; it has neither"))
-    base, scenario_dir, base_file = _base(settings, base_dir)
+    base, scenario_dir, base_file = base_settings(settings, base_dir)
     cases = []
     if "sweep" in settings:
         swept = _swept_values(settings["sweep"])
@@ -462,7 +462,7 @@ def from_dict(settings, base_dir=None, source=None):
             cases.append(_validated(index, overrides, coordinates, base, scenario_dir))
 
         def where(case, key):
-            return _quoted("sweep", links.get(key, key))
+            return quoted_key("sweep", links.get(key, key))
         layout = "sweep"
     else:
         links = _linked(settings, ())
@@ -484,7 +484,7 @@ def from_dict(settings, base_dir=None, source=None):
             cases.append(dataclasses.replace(case, coordinates=coordinates))
 
         def where(case, key):
-            return _quoted(f"cases[{case.index}]", key)
+            return quoted_key(f"cases[{case.index}]", key)
         layout = "cases"
     _check_stackable(cases, where)
     seen = {}
@@ -516,4 +516,4 @@ def load(path):
         everything ``from_dict`` refuses.
     """
     path = pathlib.Path(path)
-    return from_dict(_read_toml(path), base_dir=path.parent, source=str(path))
+    return from_dict(read_toml(path), base_dir=path.parent, source=str(path))
