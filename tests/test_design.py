@@ -386,3 +386,44 @@ def test_the_docs_name_every_key_statistic_and_algorithm_of_a_design_file():
     for name in (*optimiser.OPTIMISER_KEYS, *optimiser.ALGORITHMS, *criteria_module.CRITERION_KEYS,
                  *criteria_module.STATISTICS):
         assert f"`{name}`" in section or f'`"{name}"`' in section, name
+
+
+def _searched(search, objective):
+    asked = []
+    while search.has_next():
+        numbers = search.ask()
+        asked.append(numbers)
+        search.tell(objective(numbers), np.zeros((len(numbers), 1)))
+    return np.vstack(asked)
+
+
+def test_pattern_search_beats_a_25_point_grid_on_an_interior_minimum_within_25_evaluations():
+    from uncertainty.designs.optimiser import OptimiserSettings, Search
+    from uncertainty.designs.variables import Interval
+
+    def objective(numbers):
+        return (numbers - 137.3) ** 2
+
+    search = Search((Interval("controller.omega_r", 30.0, 150.0),), 1, 1, OptimiserSettings("pattern_search", 25),
+                    [70.0])
+    asked = _searched(search, objective)
+    assert len(asked) <= 25
+    grid = np.linspace(30.0, 150.0, 25)[:, None]
+    best = asked[np.argmin(objective(asked)[:, 0])]
+    assert objective(best[None])[0, 0] <= objective(grid).min()
+    assert abs(best[0] - 137.3) <= grid[1, 0] - grid[0, 0]
+
+
+def test_the_same_seed_asks_for_the_same_designs_in_two_variables():
+    # pymoo 0.6.2's pattern search draws its exploration order from an unseeded generator; ours is seeded
+    from uncertainty.designs.optimiser import OptimiserSettings, Search
+    from uncertainty.designs.variables import Interval
+
+    def objective(numbers):
+        return ((numbers - [137.3, 0.8]) ** 2).sum(axis=1, keepdims=True)
+
+    variables = (Interval("controller.omega_r", 30.0, 150.0), Interval("controller.xi", 0.5, 1.5))
+    runs = [_searched(Search(variables, 1, 1, OptimiserSettings(algorithm, 24, 6, seed=5), [70.0, 1.0]), objective)
+            for algorithm in ("pattern_search", "pattern_search", "ga", "ga")]
+    np.testing.assert_array_equal(runs[0], runs[1])
+    np.testing.assert_array_equal(runs[2], runs[3])
