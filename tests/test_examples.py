@@ -208,8 +208,8 @@ def test_the_design_example_gives_the_numbers_of_the_readme(tmp_path):
                                      progress=False, full_analyses=False)
     best = outcome.rows[outcome.best]
     assert best.values["controller.kind"] == DESIGN_NUMBERS["kind"]
-    np.testing.assert_allclose([best.values["controller.omega_r"], best.values["controller.xi"]],
-                               [DESIGN_NUMBERS["omega_r"], DESIGN_NUMBERS["xi"]], atol=[0.5, 5e-3])
+    assert abs(best.values["controller.omega_r"] - DESIGN_NUMBERS["omega_r"]) <= 0.5
+    assert abs(best.values["controller.xi"] - DESIGN_NUMBERS["xi"]) <= 5e-3
     np.testing.assert_allclose(1e3 * np.array([best.criteria["worst"], outcome.base.criteria["worst"]]),
                                [DESIGN_NUMBERS["worst"], DESIGN_NUMBERS["base_worst"]], atol=5e-3)
     front = [row.criteria["effort"] for row, rank in zip(outcome.rows, outcome.ranks) if rank == 0]
