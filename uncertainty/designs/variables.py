@@ -12,12 +12,11 @@ choice's index (a number rounded to a whole index, ``Choice.value``).
 """
 
 import dataclasses
-import json
 
 import numpy as np
 
 from uncertainty.model.scenario import ScenarioError
-from uncertainty.studies.description import canonical, dotted_leaves, format_value, quoted_key
+from uncertainty.studies.description import dotted_leaves, first_repeat, format_value, quoted_key, value_text
 
 #: The suffix that makes a table's list the choices of its key (``{ choices = [...] }``).
 CHOICES = "choices"
@@ -83,9 +82,9 @@ class Choice:
 
     def number(self, value):
         """The index of a setting's value among the choices, or None when it is not one of them."""
-        text = json.dumps(canonical(value), sort_keys=True)
+        text = value_text(value)
         for index, choice in enumerate(self.choices):
-            if json.dumps(canonical(choice), sort_keys=True) == text:
+            if value_text(choice) == text:
                 return float(index)
         return None
 
@@ -132,13 +131,11 @@ def variable(key, value):
 
 
 def _choices(key, values, where):
-    seen = {}
-    for position, value in enumerate(values):
-        text = json.dumps(canonical(value), sort_keys=True)
-        if text in seen:
-            raise ScenarioError(f"{where}: the choice {format_value(value)} is given twice (positions "
-                                f"{seen[text]} and {position})")
-        seen[text] = position
+    repeat = first_repeat(values)
+    if repeat is not None:
+        value, first, second = repeat
+        raise ScenarioError(f"{where}: the choice {format_value(value)} is given twice (positions {first} and "
+                            f"{second})")
     return Choice(key, tuple(values))
 
 

@@ -164,6 +164,22 @@ def canonical(value):
     raise TypeError(f"cannot fingerprint a {type(value).__name__}: {value!r}")
 
 
+def value_text(value):
+    """A value's canonical JSON text (``canonical``): two values are the same setting when their texts are equal."""
+    return json.dumps(canonical(value), sort_keys=True)
+
+
+def first_repeat(values):
+    """(value, first position, repeated position) of the first value given twice in a list, or None."""
+    seen = {}
+    for position, value in enumerate(values):
+        text = value_text(value)
+        if text in seen:
+            return value, seen[text], position
+        seen[text] = position
+    return None
+
+
 def scenario_digest(scenario):
     """SHA-256 (hex) of everything a scenario holds (``canonical``): equal digests, equal analyses."""
     text = json.dumps(canonical(scenario), sort_keys=True, separators=(",", ":"))
@@ -312,13 +328,11 @@ def _swept_values(sweep):
         if not isinstance(values, list) or not values:
             raise ScenarioError(f"{quoted_key('sweep', key)}: expected a non-empty list of values, got "
                                 f"{format_value(values)}")
-        seen = {}
-        for position, value in enumerate(values):
-            text = json.dumps(canonical(value), sort_keys=True)
-            if text in seen:
-                raise ScenarioError(f"{quoted_key('sweep', key)}: the value {format_value(value)} is given twice "
-                                    f"(positions {seen[text]} and {position})")
-            seen[text] = position
+        repeat = first_repeat(values)
+        if repeat is not None:
+            value, first, second = repeat
+            raise ScenarioError(f"{quoted_key('sweep', key)}: the value {format_value(value)} is given twice "
+                                f"(positions {first} and {second})")
     return leaves
 
 
