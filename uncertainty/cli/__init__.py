@@ -33,7 +33,11 @@ def main(argv=None):
         interrupts.install()
         from uncertainty.cli import parser
 
-        return parser.main(argv)
+        interrupts.checkpoint()  # a Ctrl-C while the modules loaded was held until they had
+        code = parser.main(argv)
+        if code != INTERRUPTED:
+            interrupts.checkpoint()  # one held while a module loaded after the command's last checkpoint
+        return code
     except KeyboardInterrupt:
         print("fivebar: interrupted", file=sys.stderr)
         return INTERRUPTED

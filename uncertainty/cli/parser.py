@@ -137,7 +137,12 @@ def main(argv=None):
     except KeyboardInterrupt:
         print(f"fivebar {args.command}: interrupted", file=sys.stderr)
         return 130
-    except (OutputError, ValueError, TypeError, KeyError) as error:
+    except Exception as error:
+        if interrupts.received():  # the interrupt came out of compiled code as another error (CasADi: SystemError)
+            print(f"fivebar {args.command}: interrupted", file=sys.stderr)
+            return 130
+        if not isinstance(error, (OutputError, ValueError, TypeError, KeyError)):
+            raise
         # ScenarioError, WorkspaceError and TrajectoryError are ValueErrors.
         print(f"fivebar {args.command}: error: {_one_line(error)}", file=sys.stderr)
         return 2
