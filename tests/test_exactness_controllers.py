@@ -52,13 +52,16 @@ def scenario_of(kind):
                                analysis=dataclasses.replace(scenario.analysis, outputs=OUTPUTS))
 
 
-#: The joint PID's bounds are not exact (measured: the search beats them by up to 2.1e-3 of the peak on e1, e2,
-#: x_P, y_P and tau2 where the outputs are smooth, and by 4.6e-2 on tau1 at the velocity reversal of 0.065 s):
-#: 10,231 of its 42,028 bounds stay uncertified and the polish, which takes the largest first-order gains
-#: first, spends its budget on incumbents at switching surfaces (20 polishes at a budget of 40, none improved).
-#: A known defect, kept visible: strict, so that the test reports when it is fixed.
-PID_NOT_EXACT = pytest.mark.xfail(strict=True, reason="pid bounds miss smooth worse points (up to 2.1e-3 of the "
-                                  "peak; 4.6e-2 on tau1 at a velocity reversal): the polish does not reach them")
+#: The joint PID's bounds are not exact (measured 2026-12-24: the search beats them by up to 2.1e-3 of the peak on
+#: e1, e2, x_P, y_P and tau2, and by 4.6e-2 on tau1 at the velocity reversal of 0.065 s; the 7^5 grid by 4.4e-3 on
+#: x_P at 1.479 s and 1.3e-2 on tau1 at 1.009 s).  Most misses are in the hold after 1 s, whose outputs over the box
+#: have narrow crests at cliffs (the limit cycle's velocity reversals, where the residual friction switches) and
+#: separate interior optima: 10,231 of its 42,028 bounds stay uncertified, the refinement (10 rounds of at most 600
+#: bounds) reaches few of them, and the polish stops at its first failure.  Kept visible: strict, so that the test
+#: reports when it is fixed.
+PID_NOT_EXACT = pytest.mark.xfail(strict=True, reason="pid bounds miss worse points (up to 2.1e-3 of the peak; "
+                                  "4.6e-2 on tau1 at a velocity reversal): the hold's crests and interior optima "
+                                  "are not reached")
 
 
 @pytest.fixture(scope="module", params=KINDS)
