@@ -480,13 +480,67 @@ class _PerVariant(Mapping):
         return len(self._built)
 
 
+#: Shampine and Reichelt's L-stable Rosenbrock coefficient (MATLAB's ode23s): W = I - h ROSENBROCK_D J.
+ROSENBROCK_D = 1.0 / (2.0 + 2.0 ** 0.5)
+
+
+def _linearly_implicit(derivative, x, r_start, r_mid, r_end, p_plant, p_model, s, dt):
+    """One step of the second-order L-stable Rosenbrock method of ode23s (its stages at t and t + h/2).
+
+    For the laws that leave the plant's Coulomb friction d tanh(v / eps) acting at the measured
+    velocity, whose closed loop is stiff wherever a joint velocity is near zero (lambda ~ d / (eps M)):
+    W = I - h d J with the exact Jacobian J = df/dx, and the time derivative f_t through the
+    reference, dr/dt = (dqd, ddqd, dddqd) with dddqd the difference of ddqd over the step.  The
+    state's structure x = (qa, dqa, z), dx = (dqa, ddqa, qd - qa) reduces each solve with W to a
+    2 x 2 one.
+    """
+    y, r, plant, model, settings = (ca.SX.sym(n, k) for n, k in (("y", 6), ("r", 6), ("p_plant", N_PARAMETERS),
+                                                                   ("p_model", N_PARAMETERS), ("s", N_SETTINGS)))
+    f = derivative(y, r, plant, model, settings)
+    ddqa = f[2:4]
+    blocks = ca.Function("linearly_implicit_blocks", [y, r, plant, model, settings],
+                         [f, ca.jacobian(ddqa, y[0:2]), ca.jacobian(ddqa, y[2:4]), ca.jacobian(ddqa, y[4:6]),
+                          ca.jacobian(f, r)])
+    f0, a, b, c, f_r = blocks(x, r_start, p_plant, p_model, s)
+    g = dt * ROSENBROCK_D
+    reduced = ca.SX.eye(2) - g * b - g * g * a + g * g * g * c
+
+    def solve(rhs):
+        """W^-1 rhs, W = I - g J, J = [[0, I, 0], [a, b, c], [-I, 0, 0]], by block elimination."""
+        rhs1, rhs2, rhs3 = rhs[0:2], rhs[2:4], rhs[4:6]
+        k2 = solve2(reduced, rhs2 + g * ca.mtimes(a, rhs1) + g * ca.mtimes(c, rhs3) - g * g * ca.mtimes(c, rhs1))
+        k1 = rhs1 + g * k2
+        return ca.vertcat(k1, k2, rhs3 - g * k1)
+
+    rate = ca.vertcat(r_start[2:6], (r_end[4:6] - r_start[4:6]) / dt)
+    k1 = solve(f0 + g * ca.mtimes(f_r, rate))
+    f1 = derivative(x + dt / 2 * k1, r_mid, p_plant, p_model, s)
+    k2 = solve(f1 - k1) + k1
+    return x + dt * k2
+
+
+def step_method(law):
+    """The one-step method of a law's roll-outs: "rk4", or "rosenbrock2" (`_linearly_implicit`) for the
+    laws that leave the plant's Coulomb friction acting at the measured velocity (feedforward, and any
+    kind without friction compensation)."""
+    kind, friction_compensation, _ = parse_law(law)
+    return "rosenbrock2" if kind == "feedforward" or not friction_compensation else "rk4"
+
+
+def _step_expression(variant, x, r3, p, p_model, s, dt):
+    """x after one step of dt of a variant's closed loop, by its law's method (`step_method`)."""
+    method = _linearly_implicit if step_method(split_variant(variant)[0]) == "rosenbrock2" else _rk4
+    return method(law_derivative(variant), x, r3[0:6], r3[6:12], r3[12:18], p, p_model, s, dt)
+
+
 def _variant_step(variant):
-    derivative, suffix = law_derivative(variant), function_suffix(variant)
+    suffix = function_suffix(variant)
     x, r3, p, p_model, s, dt = (ca.SX.sym(n, k) for n, k in (("x", 6), ("r3", 18), ("p_plant", N_PARAMETERS),
                                                                ("p_model", N_PARAMETERS), ("s", N_SETTINGS),
                                                                ("dt", 1)))
-    return ca.Function(f"rk4_step{suffix}", [x, r3, p, p_model, s, dt],
-                       [_rk4(derivative, x, r3[0:6], r3[6:12], r3[12:18], p, p_model, s, dt)],
+    prefix = "rk4_step" if step_method(split_variant(variant)[0]) == "rk4" else "rosenbrock_step"
+    return ca.Function(f"{prefix}{suffix}", [x, r3, p, p_model, s, dt],
+                       [_step_expression(variant, x, r3, p, p_model, s, dt)],
                        ["x", "r3", "p_plant", "p_model", "s", "dt"], ["x_next"], _cse)
 
 
@@ -505,7 +559,7 @@ def _law_functions(law):
     return loop, outputs
 
 
-#: The RK4 step of every variant of every law, built on first use: ``LAW_STEPS["passivity/friction"]``.
+#: The step of every variant of every law (`step_method`), built on first use: ``LAW_STEPS["passivity/friction"]``.
 LAW_STEPS = _PerVariant(_variant_step, RK4_STEPS, split_variant)
 #: Per law, its closed loop ``(x, r, p_plant, p_model, s) -> dx`` and its outputs (e1 e2 xp yp tau1 tau2).
 LAW_CLOSED_LOOPS = _PerVariant(lambda law: _law_functions(law)[0], {DEFAULT_LAW: closed_loop}, parse_law)
@@ -611,12 +665,12 @@ def rk4_sensitivity_rollout(n_steps, n_directions, variant="general"):
         raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
     _check_variant(variant)
     n_steps, m = int(n_steps), int(n_directions)
-    derivative, outputs = law_derivative(variant), LAW_OUTPUTS[split_variant(variant)[0]]
+    outputs = LAW_OUTPUTS[split_variant(variant)[0]]
     x, sens, r3 = ca.SX.sym("x", 6), ca.SX.sym("S", 6, m), ca.SX.sym("r3", 18)
     p, p_model, s, dt = (ca.SX.sym("p_plant", N_PARAMETERS), ca.SX.sym("p_model", N_PARAMETERS),
                          ca.SX.sym("s", N_SETTINGS), ca.SX.sym("dt"))
     directions = ca.SX.sym("directions", N_PARAMETERS, m)
-    x_next = _rk4(derivative, x, r3[0:6], r3[6:12], r3[12:18], p, p_model, s, dt)
+    x_next = _step_expression(variant, x, r3, p, p_model, s, dt)
     sens_next = ca.jtimes(x_next, x, sens) + ca.jtimes(x_next, p, directions)
     step = ca.Function("rk4_sensitivity_step", [x, sens, r3, p, p_model, s, dt, directions], [x_next, sens_next],
                        _cse)

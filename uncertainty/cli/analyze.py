@@ -8,7 +8,7 @@ import argparse
 
 from uncertainty import interrupts
 from uncertainty.cli.arguments import add_run_arguments, non_negative_int, select_scenario
-from uncertainty.model.settings import POLISH_BUDGET
+from uncertainty.model.settings import POLISH_BUDGET, STEP_METHODS
 from uncertainty.report.magnification import DEFAULT_MAGNIFICATION, check_magnification
 
 #: What ``fivebar analyze`` writes into its output directory, as its ``--help`` lists it.
@@ -66,7 +66,8 @@ def integration_lines(integration):
     """How the bounds were integrated and their discretisation error per output, as text."""
     schedule = integration["substeps"]
     counts = [count for count, _ in schedule]
-    lines = [f"integration: RK4, {min(counts)} to {max(counts)} substeps per interval "
+    method = STEP_METHODS[integration["method"]]
+    lines = [f"integration: {method}, {min(counts)} to {max(counts)} substeps per interval "
              f"(mean {integration['substeps_mean']:.2f}, {integration['mode']}); discretisation error of the bounds "
              f"(one more halving, a fraction of the peak width; tolerance {integration['tolerance']:g}, search "
              f"{integration['search_tolerance']:g}):",

@@ -118,6 +118,8 @@ class ControllerSettings:
                 for key in self.keys()}
 
 
+#: The one-step methods of the roll-outs (``generated.fivebar.step_method``), as the reports name them.
+STEP_METHODS = {"rk4": "RK4", "rosenbrock2": "Rosenbrock (ode23s, L-stable, order 2)"}
 #: The most RK4 substeps per output interval (``SimulationSettings.substeps``, and what ``"auto"`` may choose).
 MAX_SUBSTEPS = 64
 #: The default of ``SimulationSettings.integration_tolerance``: the largest discretisation error of a reported

@@ -343,7 +343,7 @@ def analyze(scenario, progress=None, polish_budget=POLISH_BUDGET, stages=STAGES)
     integration = step_control.IntegrationReport(
         "auto" if settings.substeps == "auto" else "fixed", simulator.substeps, settings.integration_tolerance,
         estimate, scales, met, "" if met else integration_check.NOT_MET if settings.substeps == "auto"
-        else integration_check.NOT_MET_FIXED)
+        else integration_check.NOT_MET_FIXED, simulator.step_method)
     counts["stage_seconds"] = {name: round(value, 3) for name, value in timer.seconds.items()}
     nominal_raw = simulator.outputs(analysis.plants(nominal[None]))[1][0]
     return FuzzyResult(

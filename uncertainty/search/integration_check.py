@@ -91,7 +91,10 @@ def plan(simulator, plants, tolerance):
     plants = np.atleast_2d(plants)
     states, raw = simulator.outputs(plants)
     mismatch = np.max(simulator.uncompensated_coulomb(plants), axis=0)
-    stiff = step_control.stiffness_floor(simulator, states, mismatch, STIFF_LAMBDA_H)
+    if simulator.step_method == "rk4":
+        stiff = step_control.stiffness_floor(simulator, states, mismatch, STIFF_LAMBDA_H)
+    else:  # an L-stable step has no stability limit: the steps are chosen for accuracy alone
+        stiff = np.ones(simulator.settings.n_steps, dtype=np.int64)
     errors = output_values(raw, ("e1", "e2"))
     angle = float(np.min(np.max(errors.max(axis=0) - errors.min(axis=0), axis=1)))
     target = step_control.LOCAL_SHARE * tolerance * (angle if angle > 0 else 1.0)

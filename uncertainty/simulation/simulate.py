@@ -338,6 +338,11 @@ class Simulator:
             result = np.array([fivebar.variant_name(self.law, name) for name in result], dtype=object)
         return result.astype(str)
 
+    @property
+    def step_method(self):
+        """The roll-outs' one-step method (``generated.fivebar.step_method`` of the law): "rk4" or "rosenbrock2"."""
+        return fivebar.step_method(self.law)
+
     def uncompensated_coulomb(self, plants):
         """Per plant (n, 2), the Coulomb friction (N m) the law leaves acting at the measured joint velocities.
 
@@ -394,7 +399,8 @@ class Simulator:
         met = max(estimate.values()) <= tolerance
         return self, step_control.IntegrationReport(
             "fixed", self.substeps, tolerance, estimate, scales, met,
-            "" if met else "the substeps are fixed; more of them (or \"auto\") would reduce the error"), runs
+            "" if met else "the substeps are fixed; more of them (or \"auto\") would reduce the error",
+            self.step_method), runs
 
     def run(self, plant=None):
         """One run; ``plant`` defaults to the model parameters.

@@ -29,7 +29,7 @@ import dataclasses
 
 import numpy as np
 
-from uncertainty.model.settings import MAX_SUBSTEPS
+from uncertainty.model.settings import MAX_SUBSTEPS, STEP_METHODS
 from uncertainty.simulation import lanes
 
 #: The local target starts at this fraction of the tolerance (in units of the angle scale): the global
@@ -72,6 +72,8 @@ class IntegrationReport:
         Whether every estimate is within the tolerance.
     note : str
         Why the tolerance is not met (empty when it is).
+    method : str
+        The one-step method (a key of ``uncertainty.model.settings.STEP_METHODS``; ``generated.fivebar.step_method``).
     """
 
     mode: str
@@ -81,6 +83,7 @@ class IntegrationReport:
     scales: dict
     met: bool
     note: str = ""
+    method: str = "rk4"
 
     @property
     def largest(self):
@@ -90,7 +93,7 @@ class IntegrationReport:
     def summary(self):
         """One line: the schedule and the error estimate, for the command line."""
         counts = np.asarray(self.substeps)
-        text = (f"integration: RK4, {counts.min()} to {counts.max()} substeps per interval "
+        text = (f"integration: {STEP_METHODS[self.method]}, {counts.min()} to {counts.max()} substeps per interval "
                 f"(mean {counts.mean():.2f}, {self.mode}); discretisation error <= {self.largest:.2e} of the "
                 f"peak (tolerance {self.tolerance:g})")
         return text if self.met else f"{text}: NOT MET, {self.note}"
@@ -98,7 +101,8 @@ class IntegrationReport:
     def to_dict(self):
         """The report as JSON-ready values (meta.json's ``integration``)."""
         counts = np.asarray(self.substeps)
-        return {"mode": self.mode, "tolerance": self.tolerance, "met": self.met, "note": self.note,
+        return {"mode": self.mode, "method": self.method, "tolerance": self.tolerance, "met": self.met,
+                "note": self.note,
                 "error_estimate": {name: float(value) for name, value in self.estimate.items()},
                 "scales": {name: float(value) for name, value in self.scales.items()},
                 "substeps_mean": float(counts.mean()), "substeps_max": int(counts.max()),
@@ -305,7 +309,7 @@ def choose(simulator, plants, measure, tolerance):
         substeps = refine_locally(simulator, plants, substeps, target * angle_scale, angle_scale)
     met = largest <= tolerance
     return current, IntegrationReport("auto", current.substeps, tolerance, estimate, scales, met,
-                                      "" if met else note), runs
+                                      "" if met else note, simulator.step_method), runs
 
 
 def run_measure_with(xy_reference):
