@@ -66,6 +66,7 @@ def run():
         "same repeats; x computed_torque: over computed torque's fastest (median over median);",
         "stage columns: the fastest repeat's own stage times (meta.json counts.stage_seconds), s;",
         "feedforward cancels the reference's friction, not the measured one: the plant's whole Coulomb friction is "
-        "stiff at every velocity reversal (docs/controllers.md), so 'auto' takes many more RK4 steps there.",
+        "stiff at every velocity reversal, and its roll-outs take the L-stable Rosenbrock step there and "
+        "everywhere (docs/controllers.md, The stiff laws' step); mean substeps are of that step.",
         "Reproduce: .venv/bin/python -m bench controllers"]
     return table

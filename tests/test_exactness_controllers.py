@@ -3,8 +3,10 @@
 The example (five fuzzy parameters: the payload, triangular [0.4, 0.5, 0.7] kg,
 and the four friction coefficients, +-5 %; a rest-to-rest line that ends at
 t = 1 s and a rest phase after it), with the controller kind "passivity"
-(Slotine-Li) or "pid" (joint PID with gravity and friction compensation) in
-place of computed torque, at the default ``[integration] substeps = "auto"``.
+(Slotine-Li), "pid" (joint PID with gravity and friction compensation) or
+"feedforward" (the model's inverse dynamics along the reference, integrated by
+the linearly implicit step) in place of computed torque, at the default
+``[integration] substeps = "auto"``.
 Every output is bounded, the joint torques ``tau1``, ``tau2`` (N m) included.
 
 At 20 instants, chosen as ``tests/test_exactness_pick_and_place.py`` chooses
@@ -34,7 +36,7 @@ from uncertainty.model.settings import ControllerSettings
 pytestmark = pytest.mark.slow
 
 EXAMPLE = pathlib.Path(__file__).resolve().parent.parent / "examples" / "pick_and_place.toml"
-KINDS = ("passivity", "pid")
+KINDS = ("passivity", "pid", "feedforward")
 OUTPUTS = ("e1", "e2", "e_sum", "xp", "yp", "tau1", "tau2")
 N_FROM_GAPS = 8
 #: Fixed instants (s) besides the one where the joint speeds reach the smoothing velocity (the pick-and-place

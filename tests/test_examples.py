@@ -132,8 +132,8 @@ def test_the_pick_and_place_example_is_the_issue_s_question():
 
 #: The controllers study's peak widths at alpha = 0 as README.md and docs/examples.md give them:
 #: e_sum (mrad), tau1 and tau2 (N m).
-CONTROLLER_PEAK_WIDTHS = {"computed_torque": (6.49, 134, 146), "pid": (5.52, 156, 130), "passivity": (12.2, 128, 139),
-                          "sliding_mode": (5.33, 112, 115)}
+CONTROLLER_PEAK_WIDTHS = {"computed_torque": (6.49, 134, 146), "feedforward": (1.71, 11.6, 15.6),
+                          "pid": (5.52, 156, 130), "passivity": (12.2, 128, 139), "sliding_mode": (5.33, 112, 115)}
 
 
 def test_the_controllers_example_is_the_pick_and_place_move_under_each_kind():
@@ -142,8 +142,7 @@ def test_the_controllers_example_is_the_pick_and_place_move_under_each_kind():
     base = load(EXAMPLES / "pick_and_place.toml")
     assert study.base_file == str(EXAMPLES / "pick_and_place.toml")
     kinds = [case.scenario.controller.kind for case in study.cases]
-    assert kinds == list(CONTROLLER_PEAK_WIDTHS) == [kind for kind in KINDS if kind != "feedforward"]
-    assert '"feedforward" is left out' in path.read_text()  # and says why, with the measured cost
+    assert kinds == list(CONTROLLER_PEAK_WIDTHS) == list(KINDS)
     for case, kind in zip(study.cases, kinds):
         # Nothing but the law and the outputs differs from the example: its payload, friction and move.
         expected = dataclasses.replace(base, controller=ControllerSettings(kind=kind),
@@ -156,13 +155,13 @@ def test_the_docs_give_the_controllers_study_s_numbers():
     readme, examples = (ROOT / "README.md").read_text(), (ROOT / "docs" / "examples.md").read_text()
     for kind, (e_sum, tau1, tau2) in CONTROLLER_PEAK_WIDTHS.items():
         assert f"| `{kind}` | {e_sum:g} |" in examples and f"| {tau1:g} | {tau2:g} |" in examples, kind
-    assert "at most 5.33 mrad wide (PID 5.52, computed\ntorque 6.49, passivity 12.2)" in readme
-    assert "at most 112 / 115 N m wide (tau1 / tau2)" in readme
+    assert "at most 1.71 mrad wide (sliding mode\n5.33, PID 5.52, computed torque 6.49, passivity 12.2)" in readme
+    assert "at most 11.6 / 15.6 N m wide (tau1 / tau2), against 112 / 115" in readme
 
 
 @pytest.mark.slow
 def test_the_controllers_study_gives_the_numbers_of_the_docs(tmp_path):
-    """The whole study (about 4 min on 2 processes of a 2-core machine), and its comparison figure."""
+    """The whole study (about 2 min on 2 processes of a 2-core machine), and its comparison figure."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 

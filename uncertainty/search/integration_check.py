@@ -89,12 +89,11 @@ def plan(simulator, plants, tolerance):
         The schedule (n_steps,) and what chose it (meta.json's ``integration.plan``).
     """
     plants = np.atleast_2d(plants)
+    if simulator.step_method != "rk4":
+        return _plan_by_accuracy(simulator, plants, tolerance)
     states, raw = simulator.outputs(plants)
     mismatch = np.max(simulator.uncompensated_coulomb(plants), axis=0)
-    if simulator.step_method == "rk4":
-        stiff = step_control.stiffness_floor(simulator, states, mismatch, STIFF_LAMBDA_H)
-    else:  # an L-stable step has no stability limit: the steps are chosen for accuracy alone
-        stiff = np.ones(simulator.settings.n_steps, dtype=np.int64)
+    stiff = step_control.stiffness_floor(simulator, states, mismatch, STIFF_LAMBDA_H)
     errors = output_values(raw, ("e1", "e2"))
     angle = float(np.min(np.max(errors.max(axis=0) - errors.min(axis=0), axis=1)))
     target = step_control.LOCAL_SHARE * tolerance * (angle if angle > 0 else 1.0)
@@ -104,6 +103,28 @@ def plan(simulator, plants, tolerance):
                       "stiff_lambda_h": STIFF_LAMBDA_H, "coulomb_mismatch": mismatch.tolist(),
                       "local_target_rad": target,
                       "refined_for_accuracy": int(np.sum((substeps > stiff) & (stiff == 1)))}
+
+
+def _plan_by_accuracy(simulator, plants, tolerance):
+    """The schedule of a law whose step is L-stable (``step_method`` "rosenbrock2"): accuracy alone decides it.
+
+    No stability floor: ``step_control.choose``'s rounds, with the change of e1, e2 and e_sum under one
+    more halving measured against their spread over ``plants`` (the envelope the analysis will bound).
+    """
+    names = ("e1", "e2", "e_sum")
+
+    def measure(outputs, finer):
+        errors, errors_finer = output_values(outputs, names), output_values(finer, names)
+        spread = np.max(errors.max(axis=0) - errors.min(axis=0), axis=1)  # per output, over the instants
+        spread = np.where(spread > 0, spread, 1.0)
+        change = np.max(np.abs(errors_finer - errors), axis=(0, 2))
+        return ({name: float(c / s) for name, c, s in zip(names, change, spread)},
+                {name: float(s) for name, s in zip(names, spread)}, float(spread.min()))
+
+    chosen, report, _ = step_control.choose(simulator, plants, measure, tolerance)
+    return np.asarray(chosen.substeps), {"plants": len(plants), "stiff_intervals": 0,
+                                          "method": simulator.step_method, "estimate": report.estimate,
+                                          "met_on_plants": report.met}
 
 
 def witness_estimate(simulator, envelope, plants_of, outputs, boxes):
