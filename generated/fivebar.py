@@ -639,6 +639,60 @@ def rk4_rollout(n_steps, variant="general", substeps=None):
                        ["x0", "r", "p_plant", "p_model", "s", "dt"], ["x", "y"])
 
 
+def horizon_rollout(n_steps, variant="general", substeps=None):
+    """The state after the first ``horizon`` steps of ``rk4_rollout``'s schedule, the steps past it held.
+
+    The polish maximises an output at one instant k: the steps past k cannot change it, and held
+    (a ``casadi.Function.conditional`` per step, evaluated with its derivatives only on the branch
+    taken) they cost next to nothing.  Up to the horizon the arithmetic is that of ``rk4_rollout``.
+
+    Returns
+    -------
+    casadi.Function
+        ``(x0, r, p_plant, p_model, s, dt, horizon) -> x[6]`` with ``horizon`` the number of steps
+        taken (``sum(substeps[:k])`` for the state at instant k).
+    """
+    if int(n_steps) != n_steps or n_steps < 1:
+        raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
+    _check_variant(variant)
+    n_steps = int(n_steps)
+    substeps = (1,) * n_steps if substeps is None else tuple(int(n) for n in substeps)
+    if len(substeps) != n_steps or min(substeps) < 1:
+        raise ValueError(f"substeps must be {n_steps} whole numbers >= 1, got {substeps!r}")
+    n_fine = sum(substeps)
+    step = LAW_STEPS[variant]
+    x, r3, p, p_model, s, dt = (ca.MX.sym(n, k) for n, k in (("x", 6), ("r3", 18), ("p_plant", N_PARAMETERS),
+                                                               ("p_model", N_PARAMETERS), ("s", N_SETTINGS),
+                                                               ("dt", 1)))
+    hold = ca.Function("hold", [x, r3, p, p_model, s, dt], [x])
+    step_or_hold = ca.Function.conditional(f"{step.name()}_or_hold", [step], hold)
+    held = ca.MX.sym("held")
+    stepped = ca.Function(f"{step.name()}_until", [x, r3, p, p_model, s, dt, held],
+                          [step_or_hold(held, x, r3, p, p_model, s, dt)])
+    x0, p_plant = ca.MX.sym("x0", 6), ca.MX.sym("p_plant", N_PARAMETERS)
+    p_model_, s_, dt_, horizon = (ca.MX.sym(n, k) for n, k in (("p_model", N_PARAMETERS), ("s", N_SETTINGS),
+                                                              ("dt", 1), ("horizon", 1)))
+    r = ca.MX.sym("r", 6, 2 * n_fine + 1)
+    stages = ca.vertcat(r[:, 0:2 * n_fine:2], r[:, 1:2 * n_fine:2], r[:, 2:2 * n_fine + 1:2])
+    beyond = ca.DM(list(range(n_fine))).T >= horizon  # 1 x n_fine: 1 where the step is held
+    runs = []
+    for n in substeps:
+        if runs and runs[-1][0] == n:
+            runs[-1][1] += 1
+        else:
+            runs.append([n, 1])
+    state, first = x0, 0
+    for n, m in runs:
+        steps = stepped.mapaccum(f"{step.name()}_until_{n}x{m}", n * m)
+        x_run = steps(state, stages[:, first:first + n * m], p_plant, p_model_, s_, dt_ / n if n > 1 else dt_,
+                      beyond[:, first:first + n * m])
+        state, first = x_run[:, -1], first + n * m
+    schedule = hashlib.sha256(repr(substeps).encode()).hexdigest()[:12]
+    return ca.Function(f"horizon_rollout{function_suffix(variant)}_{n_steps}_s{schedule}",
+                       [x0, r, p_plant, p_model_, s_, dt_, horizon], [state],
+                       ["x0", "r", "p_plant", "p_model", "s", "dt", "horizon"], ["x"])
+
+
 def rk4_sensitivity_rollout(n_steps, n_directions, variant="general"):
     """RK4 roll-out with forward sensitivities of its outputs along parameter directions.
 

@@ -4,6 +4,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from generated import fivebar
 from uncertainty.model.fuzzy import alpha_cut_box
 from uncertainty.model.parameters import INDEX
 from uncertainty.model.scenario import preset
@@ -73,8 +74,10 @@ def test_the_polish_library_computes_the_bits_of_the_default_build(tmp_path, mon
     for _ in range(4):
         x = box[:, 0] + rng.random(len(indices)) * (box[:, 1] - box[:, 0])
         selection = rng.normal(size=function.size_in(1))
-        values = [np.asarray(build(x, selection)) for build in builds]
-        jacobians = [np.asarray(build.jacobian()(x, selection, value)[0]) for build, value in zip(builds, values)]
+        k = int(rng.integers(1, scenario.simulation.n_steps + 1))
+        arguments = (x, selection, simulator.reference[:, 2 * k], float(k))  # one step per interval
+        values = [np.asarray(build(*arguments)) for build in builds]
+        jacobians = [np.asarray(build.jacobian()(*arguments, value)[0]) for build, value in zip(builds, values)]
         assert np.isfinite(values[0]).all() and np.abs(jacobians[0]).max() > 0
         np.testing.assert_array_equal(values[0].view(np.uint64), values[1].view(np.uint64))
         np.testing.assert_array_equal(jacobians[0].view(np.uint64), jacobians[1].view(np.uint64))
@@ -97,3 +100,39 @@ def test_a_polish_that_cannot_beat_its_start_stops_after_the_stall_iterations(se
     np.testing.assert_allclose(x, corner_points[np.argmax(e1)], atol=1e-5)
     x, status = polisher.polish("e_sum", -1, INSTANT, box, centre, np.ones(2), scale=5e-3, start_value=-1.0)
     assert (x, status) == (None, "stalled")  # a minimum of e_sum below zero is out of reach
+
+
+@pytest.mark.parametrize("kind", ["computed_torque", "feedforward"])
+def test_the_horizon_roll_out_is_the_roll_out_s_state_at_its_horizon(kind):
+    """The polish's roll-out takes only the steps up to the polished instant: bit for bit those of ``rk4_rollout``."""
+    scenario = from_dict({"preset": "paper", "trajectory": {"duration": 0.05}, "controller": {"kind": kind}})
+    schedule = np.resize(np.array([1, 2, 3], dtype=np.int64), scenario.simulation.n_steps)
+    simulator = Simulator.from_scenario(scenario, substeps=schedule)
+    plant = np.asarray(scenario.robot, dtype=float) * 1.01
+    variant = fivebar.variant_name(simulator.law)
+    arguments = (simulator.initial_state, simulator.reference, plant, simulator.model_parameters,
+                 simulator.control_vector, scenario.simulation.dt)
+    states, _ = (np.asarray(a) for a in fivebar.rk4_rollout(scenario.simulation.n_steps, variant,
+                                                             schedule)(*arguments))
+    steps_to = np.concatenate([[0], np.cumsum(schedule)])
+    held = fivebar.horizon_rollout(scenario.simulation.n_steps, variant, schedule)
+    for k in (0, 1, 17, scenario.simulation.n_steps):
+        np.testing.assert_array_equal(np.asarray(held(*arguments, float(steps_to[k]))).ravel(), states[:, k])
+
+
+def test_the_polished_objective_is_the_output_of_the_roll_out_at_the_instant():
+    """selection^T y_k from the held roll-out equals the same weights on ``Simulator.outputs`` at instant k."""
+    scenario = from_dict({"preset": "paper", "trajectory": {"duration": 0.05}, "controller": {"kind": "feedforward"}})
+    schedule = np.resize(np.array([1, 2, 3], dtype=np.int64), scenario.simulation.n_steps)
+    simulator = Simulator.from_scenario(scenario, substeps=schedule)
+    indices = [INDEX[name] for name in scenario.uncertain]
+    function = selected_outputs(simulator, scenario.robot, indices, 6)
+    plant = np.asarray(scenario.robot, dtype=float)
+    plant[indices] *= 1.03
+    _, outputs = simulator.outputs(plant[None])
+    columns = np.concatenate([[0], 2 * np.cumsum(schedule)])
+    steps_to = np.concatenate([[0], np.cumsum(schedule)])
+    weights = np.random.default_rng(3).normal(size=(6, 2))
+    for k in (0, 5, 31, scenario.simulation.n_steps):
+        value = np.asarray(function(plant[indices], weights, simulator.reference[:, columns[k]], float(steps_to[k])))
+        np.testing.assert_allclose(value.ravel(), weights.T @ outputs[0, k], rtol=1e-12, atol=1e-12)

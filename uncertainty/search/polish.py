@@ -16,6 +16,7 @@ import numpy as np
 
 from generated import fivebar
 from uncertainty.simulation.compiled import compile_function
+from uncertainty.simulation.simulate import output_columns
 
 #: The compiler's options for the polish's library (specialised to the scenario, so every scenario that
 #: polishes compiles one): -Og compiles the paper preset's in 3.3 s instead of -O2's 4.6 s, the
@@ -95,12 +96,15 @@ def polished_rows(outputs):
 
 
 def selected_outputs(simulator, base_plant, indices, n_rows=ERROR_AND_POSITION_ROWS):
-    """The roll-out the polish differentiates: (x, selection) -> selection^T vec(the first n_rows outputs).
+    """The roll-out the polish differentiates: (x, selection, r_k, horizon) -> selection^T (the first n_rows outputs).
 
     ``x`` are the values of the parameters ``indices`` (the others those of
-    ``base_plant``), ``selection`` (n_rows n_instants x 2) two weightings of the
-    outputs (with ``n_rows = 6`` the torques too); its library (with its
-    Jacobian) is what `BoundPolisher` compiles.
+    ``base_plant``); the outputs are those of one instant k, from the state after
+    ``horizon`` steps (``generated.fivebar.horizon_rollout``: the steps past k are
+    held and cost next to nothing) and the reference ``r_k`` there;
+    ``selection`` (n_rows x 2) two weightings of them (with ``n_rows = 6`` the
+    torques too).  Its library (with its Jacobian) is what `BoundPolisher`
+    compiles.
     """
     indices = list(indices)
     base_plant = np.asarray(base_plant, dtype=float)
@@ -110,13 +114,16 @@ def selected_outputs(simulator, base_plant, indices, n_rows=ERROR_AND_POSITION_R
     plant = ca.MX(ca.DM(base_plant))
     for j, index in enumerate(indices):
         plant[index] = x[j]
-    rollout = fivebar.rk4_rollout(n_steps, variant, simulator.substeps)
-    _, y = rollout(simulator.initial_state, simulator.reference, plant, simulator.model_parameters,
-                   simulator.control_vector, simulator.settings.dt)
-    selection = ca.MX.sym("selection", n_rows * (n_steps + 1), 2)
-    name = f"polish_outputs_{rollout.name().removeprefix('rk4_rollout_')}_{len(indices)}"
+    rollout = fivebar.horizon_rollout(n_steps, variant, simulator.substeps)
+    horizon, r_k = ca.MX.sym("horizon"), ca.MX.sym("r_k", 6)
+    state = rollout(simulator.initial_state, simulator.reference, plant, simulator.model_parameters,
+                    simulator.control_vector, simulator.settings.dt, horizon)
+    y = fivebar.LAW_OUTPUTS[fivebar.split_variant(variant)[0]](state, r_k, plant, simulator.model_parameters,
+                                                                simulator.control_vector)
+    selection = ca.MX.sym("selection", n_rows, 2)
+    name = f"polish_outputs_{rollout.name().removeprefix('horizon_rollout_')}_{len(indices)}"
     name += "" if n_rows == ERROR_AND_POSITION_ROWS else f"_rows{n_rows}"
-    return ca.Function(name, [x, selection], [ca.mtimes(selection.T, ca.vec(y[0:n_rows, :]))])
+    return ca.Function(name, [x, selection, r_k, horizon], [ca.mtimes(selection.T, y[0:n_rows])])
 
 
 class BoundPolisher:
@@ -136,9 +143,7 @@ class BoundPolisher:
     def __init__(self, simulator, base_plant, indices, outputs=None):
         self.indices = list(indices)
         self.base_plant = np.asarray(base_plant, dtype=float)
-        self.n_instants = simulator.settings.n_steps + 1
         self.n_rows = polished_rows(outputs)
-        n_selected = self.n_rows * self.n_instants
         picked = compile_function(selected_outputs(simulator, self.base_plant, self.indices, self.n_rows),
                                   with_jacobian=True, flags=POLISH_FLAGS)
         # IPOPT works in the unit box u in [0, 1]^n (x = lower + u * width) on the
@@ -147,10 +152,12 @@ class BoundPolisher:
         # centre of the box for dozens of iterations.
         n_vars = len(self.indices)
         u, lower, width = ca.MX.sym("u", n_vars), ca.MX.sym("lower", n_vars), ca.MX.sym("width", n_vars)
-        inverse_scale = ca.MX.sym("inverse_scale")
-        w = ca.MX.sym("w", n_selected, 2)
-        values = picked(lower + u * width, w) * inverse_scale
-        parameters = ca.vertcat(ca.vec(w), lower, width, inverse_scale)
+        inverse_scale, horizon, r_k = ca.MX.sym("inverse_scale"), ca.MX.sym("horizon"), ca.MX.sym("r_k", 6)
+        w = ca.MX.sym("w", self.n_rows, 2)
+        values = picked(lower + u * width, w, r_k, horizon) * inverse_scale
+        parameters = ca.vertcat(ca.vec(w), lower, width, inverse_scale, r_k, horizon)
+        self._horizons = np.concatenate([[0], np.cumsum(simulator.substeps)])  # steps up to each instant
+        self._references = simulator.reference[:, output_columns(simulator.substeps)]  # r at each instant
         self._linear_stop = StallStop("polish_linear_stop", n_vars, 0, parameters.numel())
         self._linear = ca.nlpsol("polish_linear", "ipopt", {"x": u, "p": parameters, "f": -values[0]},
                                  {**IPOPT_OPTIONS, "iteration_callback": self._linear_stop})
@@ -163,11 +170,11 @@ class BoundPolisher:
             {**IPOPT_OPTIONS, "iteration_callback": self._epigraph_stop})
 
     def _selection(self, pairs):
-        """Selection matrix (n_rows * n_instants, 2) from {column: [(row, instant, weight), ...]}."""
-        w = np.zeros((self.n_rows * self.n_instants, 2))
+        """Selection matrix (n_rows, 2) of one instant's outputs from {column: [(row, weight), ...]}."""
+        w = np.zeros((self.n_rows, 2))
         for column, entries in pairs.items():
-            for row, instant, weight in entries:
-                w[instant * self.n_rows + row, column] = weight
+            for row, weight in entries:
+                w[row, column] = weight
         return w.ravel(order="F")
 
     def plant(self, x):
@@ -206,9 +213,10 @@ class BoundPolisher:
         width = np.where(ubx > lbx, ubx - lbx, 1.0)
         start_unit = np.clip((start - lbx) / width, 0.0, 1.0)
         zero, one = np.zeros(len(start)), np.where(ubx > lbx, 1.0, 0.0)
-        scaling = np.concatenate([lbx, width, [1.0 / scale]])
+        scaling = np.concatenate([lbx, width, [1.0 / scale], self._references[:, instant],
+                                  [float(self._horizons[instant])]])
         if output == "e_sum" and direction < 0:
-            weights = self._selection({0: [(0, instant, 1.0)], 1: [(1, instant, 1.0)]})
+            weights = self._selection({0: [(0, 1.0)], 1: [(1, 1.0)]})
             self._epigraph_stop.reset(np.inf if start_value is None else start_value / scale)
             solution = self._epigraph(x0=np.concatenate([start_unit, np.abs(e_start) / scale]),
                                       p=np.concatenate([weights, scaling]),
@@ -219,13 +227,13 @@ class BoundPolisher:
         else:
             if output == "e_sum":
                 signs = np.where(np.asarray(e_start) >= 0, 1.0, -1.0)
-                entries = [(0, instant, signs[0]), (1, instant, signs[1])]
+                entries = [(0, signs[0]), (1, signs[1])]
             else:
                 if OUTPUT_ROWS[output] >= self.n_rows:
                     raise ValueError(f"output {output!r}: this polisher was built without the torques "
                                      f"(BoundPolisher(..., outputs=...))")
-                entries = [(OUTPUT_ROWS[output], instant, 1.0)]
-            weights = self._selection({0: [(row, k, direction * weight) for row, k, weight in entries]})
+                entries = [(OUTPUT_ROWS[output], 1.0)]
+            weights = self._selection({0: [(row, direction * weight) for row, weight in entries]})
             self._linear_stop.reset(np.inf if start_value is None else -direction * start_value / scale)
             solution = self._linear(x0=start_unit, p=np.concatenate([weights, scaling]), lbx=zero, ubx=one)
             status = "stalled" if self._linear_stop.stalled else self._linear.stats()["return_status"]
