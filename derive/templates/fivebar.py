@@ -686,8 +686,8 @@ def horizon_rollout(n_steps, variant="general", substeps=None):
         x_run = steps(state, stages[:, first:first + n * m], p_plant, p_model_, s_, dt_ / n if n > 1 else dt_,
                       beyond[:, first:first + n * m])
         state, first = x_run[:, -1], first + n * m
-    schedule = hashlib.sha256(repr(substeps).encode()).hexdigest()[:12]
-    return ca.Function(f"horizon_rollout{function_suffix(variant)}_{n_steps}_s{schedule}",
+    schedule = "" if all(n == 1 for n in substeps) else "_s" + hashlib.sha256(repr(substeps).encode()).hexdigest()[:12]
+    return ca.Function(f"horizon_rollout{function_suffix(variant)}_{n_steps}{schedule}",
                        [x0, r, p_plant, p_model_, s_, dt_, horizon], [state],
                        ["x0", "r", "p_plant", "p_model", "s", "dt", "horizon"], ["x"])
 
