@@ -570,6 +570,29 @@ def _check_variant(variant):
     split_variant(variant)
 
 
+def _checked_schedule(n_steps, variant, substeps):
+    """(n_steps, substeps as a tuple) of a roll-out, checked; substeps default to one step per interval."""
+    if int(n_steps) != n_steps or n_steps < 1:
+        raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
+    _check_variant(variant)
+    n_steps = int(n_steps)
+    substeps = (1,) * n_steps if substeps is None else tuple(int(n) for n in substeps)
+    if len(substeps) != n_steps or min(substeps) < 1:
+        raise ValueError(f"substeps must be {n_steps} whole numbers >= 1, got {substeps!r}")
+    return n_steps, substeps
+
+
+def _equal_runs(substeps):
+    """[[count, intervals], ...]: the runs of consecutive intervals with the same number of steps."""
+    runs = []
+    for n in substeps:
+        if runs and runs[-1][0] == n:
+            runs[-1][1] += 1
+        else:
+            runs.append([n, 1])
+    return runs
+
+
 def rk4_rollout(n_steps, variant="general", substeps=None):
     """Fixed-step RK4 roll-out of the closed loop over ``n_steps`` output intervals.
 
@@ -594,13 +617,7 @@ def rk4_rollout(n_steps, variant="general", substeps=None):
         times (t_0, t_0 + h_0/2, t_0 + h_0, ...) and y = (e1, e2, xp, yp, tau1,
         tau2) at every output instant.
     """
-    if int(n_steps) != n_steps or n_steps < 1:
-        raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
-    _check_variant(variant)
-    n_steps = int(n_steps)
-    substeps = (1,) * n_steps if substeps is None else tuple(int(n) for n in substeps)
-    if len(substeps) != n_steps or min(substeps) < 1:
-        raise ValueError(f"substeps must be {n_steps} whole numbers >= 1, got {substeps!r}")
+    n_steps, substeps = _checked_schedule(n_steps, variant, substeps)
     n_fine = sum(substeps)
     outputs = LAW_OUTPUTS[split_variant(variant)[0]]
     x0, p_plant = ca.MX.sym("x0", 6), ca.MX.sym("p_plant", N_PARAMETERS)
@@ -617,12 +634,7 @@ def rk4_rollout(n_steps, variant="general", substeps=None):
         name = f"rk4_rollout{function_suffix(variant)}_{n_steps}"
         return ca.Function(name, [x0, r, p_plant, p_model, s, dt], [x_all, y_all],
                            ["x0", "r", "p_plant", "p_model", "s", "dt"], ["x", "y"])
-    runs = []
-    for n in substeps:
-        if runs and runs[-1][0] == n:
-            runs[-1][1] += 1
-        else:
-            runs.append([n, 1])
+    runs = _equal_runs(substeps)
     x, first, states, references = x0, 0, [x0], [r[:, 0]]
     for n, m in runs:
         steps = LAW_STEPS[variant].mapaccum(f"rk4_steps_{n}x{m}", n * m)
@@ -651,13 +663,7 @@ def horizon_rollout(n_steps, variant="general", substeps=None):
         ``(x0, r, p_plant, p_model, s, dt, horizon) -> x[6]`` with ``horizon`` the number of steps
         taken (``sum(substeps[:k])`` for the state at instant k).
     """
-    if int(n_steps) != n_steps or n_steps < 1:
-        raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
-    _check_variant(variant)
-    n_steps = int(n_steps)
-    substeps = (1,) * n_steps if substeps is None else tuple(int(n) for n in substeps)
-    if len(substeps) != n_steps or min(substeps) < 1:
-        raise ValueError(f"substeps must be {n_steps} whole numbers >= 1, got {substeps!r}")
+    n_steps, substeps = _checked_schedule(n_steps, variant, substeps)
     n_fine = sum(substeps)
     step = LAW_STEPS[variant]
     x, r3, p, p_model, s, dt = (ca.MX.sym(n, k) for n, k in (("x", 6), ("r3", 18), ("p_plant", N_PARAMETERS),
@@ -674,12 +680,7 @@ def horizon_rollout(n_steps, variant="general", substeps=None):
     r = ca.MX.sym("r", 6, 2 * n_fine + 1)
     stages = ca.vertcat(r[:, 0:2 * n_fine:2], r[:, 1:2 * n_fine:2], r[:, 2:2 * n_fine + 1:2])
     beyond = ca.DM(list(range(n_fine))).T >= horizon  # 1 x n_fine: 1 where the step is held
-    runs = []
-    for n in substeps:
-        if runs and runs[-1][0] == n:
-            runs[-1][1] += 1
-        else:
-            runs.append([n, 1])
+    runs = _equal_runs(substeps)
     state, first = x0, 0
     for n, m in runs:
         steps = stepped.mapaccum(f"{step.name()}_until_{n}x{m}", n * m)
