@@ -19,6 +19,7 @@ import tomllib
 import xarray as xr
 from hypothesis import given
 from hypothesis import strategies as st
+from test_study import SHORT_BASE_TOML as SHORT_BASE
 
 import uncertainty
 from uncertainty.cli import parser as cli
@@ -30,17 +31,6 @@ from uncertainty.model import scenario_file, toml_text
 from uncertainty.model.scenario import ScenarioError
 from uncertainty.report import xarray_io
 
-SHORT_BASE = """\
-[base.trajectory]
-duration = 0.1
-[base.fuzzy]
-alpha_levels = [0, 1]
-[base.fuzzy.dispersion]
-v1 = 5
-d1 = 5
-[base.analysis]
-generations = 1
-"""
 ONE_VARIABLE = """\
 [variables]
 "controller.omega_r" = [30, 150]

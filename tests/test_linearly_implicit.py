@@ -23,6 +23,7 @@ import pathlib
 import casadi as ca
 import numpy as np
 import pytest
+from test_substeps import assert_sensitivities_match_central_differences
 
 import uncertainty
 from generated import fivebar
@@ -160,15 +161,7 @@ def test_forward_sensitivities_with_a_schedule_match_central_differences(short_c
     simulator = Simulator.from_scenario(short_circle, substeps=schedule(short_circle))
     plant = corner_plant(short_circle)
     for name in ("d1", "v2"):
-        index = INDEX[name]
-        _, dy = sensitivity.output_sensitivities(simulator, plant[None], [index])
-        step = 1e-4 * plant[index]
-        up, down = plant.copy(), plant.copy()
-        up[index] += step
-        down[index] -= step
-        difference = (simulator.outputs(up[None])[1] - simulator.outputs(down[None])[1])[0] / (2 * step)
-        scale = np.abs(difference[:, 0:2]).max()
-        np.testing.assert_allclose(dy[0, :, 0:2, 0], difference[:, 0:2], rtol=0, atol=1e-5 * scale)
+        assert_sensitivities_match_central_differences(simulator, plant, INDEX[name])
 
 
 def test_adjoint_gradients_with_a_schedule_equal_forward_sensitivities(short_circle):

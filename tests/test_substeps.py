@@ -84,8 +84,11 @@ def test_a_doubled_schedule_converges_at_fourth_order(scenario):
 
 def test_forward_sensitivities_with_a_schedule_match_central_differences(scenario, schedule):
     simulator = uncertainty.Simulator.from_scenario(scenario, substeps=schedule)
-    plant = plants(scenario)[1]
-    index = INDEX["d1"]
+    assert_sensitivities_match_central_differences(simulator, plants(scenario)[1], INDEX["d1"])
+
+
+def assert_sensitivities_match_central_differences(simulator, plant, index):
+    """e1, e2's forward sensitivities to parameter ``index`` against central differences of 1e-4 of it."""
     _, dy = sensitivity.output_sensitivities(simulator, plant[None], [index])
     step = 1e-4 * plant[index]
     up, down = plant.copy(), plant.copy()
