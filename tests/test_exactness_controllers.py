@@ -1,12 +1,14 @@
-"""The pick-and-place example's bounds under other control laws against an independent search (slow).
+"""The pick-and-place example's bounds under each control law against an independent search (slow).
 
 The example (five fuzzy parameters: the payload, triangular [0.4, 0.5, 0.7] kg,
 and the four friction coefficients, +-5 %; a rest-to-rest line that ends at
-t = 1 s and a rest phase after it), with the controller kind "passivity"
-(Slotine-Li), "pid" (joint PID with gravity and friction compensation) or
+t = 1 s and a rest phase after it) under each controller kind at its default
+gains: "computed_torque" (the example's own law, whose errors and positions
+``tests/test_exactness_pick_and_place.py`` checks; here its torques too),
+"passivity" (Slotine-Li), "sliding_mode" (the passivity law with a saturated
+switching term), "pid" (joint PID with gravity and friction compensation) and
 "feedforward" (the model's inverse dynamics along the reference, integrated by
-the linearly implicit step) in place of computed torque, at the default
-``[integration] substeps = "auto"``.
+the linearly implicit step), at the default ``[integration] substeps = "auto"``.
 Every output is bounded, the joint torques ``tau1``, ``tau2`` (N m) included.
 
 At 20 instants, chosen as ``tests/test_exactness_pick_and_place.py`` chooses
@@ -36,7 +38,7 @@ from uncertainty.model.settings import ControllerSettings
 pytestmark = pytest.mark.slow
 
 EXAMPLE = pathlib.Path(__file__).resolve().parent.parent / "examples" / "pick_and_place.toml"
-KINDS = ("passivity", "pid", "feedforward")
+KINDS = ("computed_torque", "passivity", "sliding_mode", "pid", "feedforward")
 OUTPUTS = ("e1", "e2", "e_sum", "xp", "yp", "tau1", "tau2")
 N_FROM_GAPS = 8
 #: Fixed instants (s) besides the one where the joint speeds reach the smoothing velocity (the pick-and-place
@@ -65,6 +67,20 @@ PID_NOT_EXACT = pytest.mark.xfail(strict=True, reason="pid bounds miss worse poi
                                   "4.6e-2 on tau1 at a velocity reversal): the hold's crests and interior optima "
                                   "are not reached")
 
+#: Computed torque's tau1 bounds are not exact where a joint's velocity reverses (measured 2026-12-24: the search
+#: beats the upper bound by 0.267 of the peak at 0.065 s, 9.7e-2 at 0.064 s and 3.2e-2 at 0.063 s, and by 1.4e-2 at
+#: 1.001 s; every other output and instant within 7.5e-4, the grid within 6.3e-4).  There tau1 falls by the Coulomb
+#: compensation's 2 d^ as the velocity crosses zero, and the supremum is the plant that crosses last: along d1,
+#: tau1 at 0.065 s climbs from -52.9 to +22.9 N m within 5e-3 of d1's interval and drops back to -53.0 within the
+#: next 5e-4 (the same at 1, 2, 4 and 8 times the substeps).  The analysis finds that cliff on the box's edges, the
+#: search its highest point inside (v2 near its lower end, d2 at 0.47 of its interval).  The peak widths are not
+#: affected (tau1's is at rest).  Kept visible: strict, so that the test reports when it is fixed.
+TORQUE_AT_REVERSALS = pytest.mark.xfail(strict=True, reason="computed torque's tau1 at the velocity reversal of "
+                                        "0.065 s misses the plant that reverses last (0.267 of the peak)")
+#: The expected failures, per kind and test: the grid alone beats no computed-torque bound.
+NOT_EXACT = {("pid", "bounds"): PID_NOT_EXACT, ("pid", "grid"): PID_NOT_EXACT,
+             ("computed_torque", "bounds"): TORQUE_AT_REVERSALS}
+
 
 @pytest.fixture(scope="module", params=KINDS)
 def searched(request):
@@ -91,8 +107,8 @@ def test_the_search_box_is_the_analysis_alpha_0_box(searched):
 
 
 def test_every_bound_agrees_with_the_independent_search(searched, request):
-    if searched["kind"] == "pid":
-        request.applymarker(PID_NOT_EXACT)
+    if (searched["kind"], "bounds") in NOT_EXACT:
+        request.applymarker(NOT_EXACT[searched["kind"], "bounds"])
     print(f"\n{searched['kind']}:", end="")
     misses = bound_misses(searched, TOLERANCE, CLEARLY_ABOVE_ZERO)
     assert {name for name, _ in misses} == set(OUTPUTS)
@@ -103,8 +119,8 @@ def test_every_bound_agrees_with_the_independent_search(searched, request):
 
 def test_the_grid_beats_no_bound_at_any_instant(searched, request):
     """The 16,807 grid points, at every one of the 1501 instants, lie within the bounds to TOLERANCE of the peak."""
-    if searched["kind"] == "pid":
-        request.applymarker(PID_NOT_EXACT)
+    if (searched["kind"], "grid") in NOT_EXACT:
+        request.applymarker(NOT_EXACT[searched["kind"], "grid"])
     print(f"\n{searched['kind']}:")
     worst = grid_misses(searched, OUTPUTS, TOLERANCE, CLEARLY_ABOVE_ZERO)
     failures = [f"{name}: a grid point beyond the analysis' bounds by {miss:.2e} of the peak"

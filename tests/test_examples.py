@@ -130,10 +130,17 @@ def test_the_pick_and_place_example_is_the_issue_s_question():
     assert scenario.alpha_levels == (0.0, 0.5, 1.0) and len(scenario.analysis.outputs) == 5
 
 
-#: The controllers study's peak widths at alpha = 0 as README.md and docs/examples.md give them:
-#: e_sum (mrad), tau1 and tau2 (N m).
-CONTROLLER_PEAK_WIDTHS = {"computed_torque": (6.49, 134, 146), "feedforward": (1.71, 11.6, 15.6),
-                          "pid": (5.52, 156, 130), "passivity": (12.2, 128, 139), "sliding_mode": (5.33, 112, 115)}
+#: The controllers study's cases, (kind, acceleration feed-forward), with their peak widths at alpha = 0 as
+#: README.md and docs/examples.md give them: e_sum (mrad), tau1 and tau2 (N m).
+CONTROLLER_CASES = ((("computed_torque", False), (6.49, 134, 146)), (("computed_torque", True), (6.36, 134, 146)),
+                    (("feedforward", False), (1.71, 11.6, 15.6)), (("pid", False), (5.52, 156, 130)),
+                    (("passivity", False), (12.2, 128, 139)), (("sliding_mode", False), (5.33, 112, 115)))
+CONTROLLER_PEAK_WIDTHS = dict(CONTROLLER_CASES)
+
+
+def controller_label(kind, acceleration_feedforward):
+    """A case's name in docs/examples.md's table."""
+    return f"`{kind}`" + (", `acceleration_feedforward = true`" if acceleration_feedforward else "")
 
 
 def test_the_controllers_example_is_the_pick_and_place_move_under_each_kind():
@@ -141,27 +148,32 @@ def test_the_controllers_example_is_the_pick_and_place_move_under_each_kind():
     study = descriptions.load(path)
     base = load(EXAMPLES / "pick_and_place.toml")
     assert study.base_file == str(EXAMPLES / "pick_and_place.toml")
-    kinds = [case.scenario.controller.kind for case in study.cases]
-    assert kinds == list(CONTROLLER_PEAK_WIDTHS) == list(KINDS)
-    for case, kind in zip(study.cases, kinds):
+    cases = [(case.scenario.controller.kind, case.scenario.controller.acceleration_feedforward)
+             for case in study.cases]
+    assert cases == list(CONTROLLER_PEAK_WIDTHS)
+    assert {kind for kind, _ in cases} == set(KINDS)  # every kind, computed torque also with feed-forward
+    for case, (kind, feedforward) in zip(study.cases, cases):
         # Nothing but the law and the outputs differs from the example: its payload, friction and move.
-        expected = dataclasses.replace(base, controller=ControllerSettings(kind=kind),
-                                       analysis=dataclasses.replace(base.analysis, outputs=("e_sum", "tau1", "tau2")))
+        expected = dataclasses.replace(
+            base, controller=ControllerSettings(kind=kind, acceleration_feedforward=feedforward),
+            analysis=dataclasses.replace(base.analysis, outputs=("e_sum", "tau1", "tau2")))
         assert descriptions.scenario_digest(case.scenario) == descriptions.scenario_digest(expected)
         assert case.scenario.uncertain == ("v1", "v2", "d1", "d2", "m_payload")
 
 
 def test_the_docs_give_the_controllers_study_s_numbers():
     readme, examples = (ROOT / "README.md").read_text(), (ROOT / "docs" / "examples.md").read_text()
-    for kind, (e_sum, tau1, tau2) in CONTROLLER_PEAK_WIDTHS.items():
-        assert f"| `{kind}` | {e_sum:g} |" in examples and f"| {tau1:g} | {tau2:g} |" in examples, kind
-    assert "at most 1.71 mrad wide (sliding mode\n5.33, PID 5.52, computed torque 6.49, passivity 12.2)" in readme
+    for case, (e_sum, tau1, tau2) in CONTROLLER_CASES:
+        label = controller_label(*case)
+        assert f"| {label} | {e_sum:g} |" in examples and f"| {tau1:g} | {tau2:g} |" in examples, label
+    assert ("at most 1.71 mrad wide (sliding mode\n5.33, PID 5.52, computed torque 6.36 with the reference "
+            "acceleration fed\nforward and 6.49 without, passivity 12.2)") in readme
     assert "at most 11.6 / 15.6 N m wide (tau1 / tau2), against 112 / 115" in readme
 
 
 @pytest.mark.slow
 def test_the_controllers_study_gives_the_numbers_of_the_docs(tmp_path):
-    """The whole study (about 2 min on 2 processes of a 2-core machine), and its comparison figure."""
+    """The whole study (about 1.5 min on 2 processes of a 2-core machine), and its comparison figure."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
@@ -174,10 +186,13 @@ def test_the_controllers_study_gives_the_numbers_of_the_docs(tmp_path):
     assert (tmp_path / "study" / "controllers.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     widths, alpha_level = peak_widths(dataset)
     assert alpha_level == 0.0
-    for case, kind in enumerate(dataset["controller.kind"].values):
-        found = [1e3 * float(widths.isel(case=case).sel(output="e_sum"))] + [
-            float(widths.isel(case=case).sel(output=name)) for name in ("tau1", "tau2")]
-        np.testing.assert_allclose(found, CONTROLLER_PEAK_WIDTHS[str(kind)], rtol=5e-3, err_msg=str(kind))
+    cases = list(zip(map(str, dataset["controller.kind"].values),
+                     map(bool, dataset["controller.acceleration_feedforward"].values)))
+    assert cases == list(CONTROLLER_PEAK_WIDTHS)
+    for index, case in enumerate(cases):
+        found = [1e3 * float(widths.isel(case=index).sel(output="e_sum"))] + [
+            float(widths.isel(case=index).sel(output=name)) for name in ("tau1", "tau2")]
+        np.testing.assert_allclose(found, CONTROLLER_PEAK_WIDTHS[case], rtol=5e-3, err_msg=str(case))
 
 
 #: The example design's numbers that README.md states: the chosen design's omega_r, xi, kind and worst
