@@ -69,8 +69,9 @@ PID_NOT_EXACT = pytest.mark.xfail(strict=True, reason="pid bounds miss worse poi
 
 #: Computed torque's tau1 bounds are not exact where a joint's velocity reverses (measured 2026-12-24: the search
 #: beats the upper bound by 0.267 of the peak at 0.065 s, 9.7e-2 at 0.064 s and 3.2e-2 at 0.063 s, and by 1.4e-2 at
-#: 1.001 s; every other output and instant within 7.5e-4, the grid within 6.3e-4).  There tau1 falls by the Coulomb
-#: compensation's 2 d^ as the velocity crosses zero, and the supremum is the plant that crosses last: along d1,
+#: 1.001 s; its other outputs and tau1's minimum within 7.5e-4, the grid within 6.3e-4).  There joint 1's velocity makes
+#: a brief excursion through zero and back (below a critical d1; above it, it turns back short of zero), tau1 follows
+#: it by the Coulomb compensation's 2 d^, and the supremum is the plant whose excursion ends last: along d1,
 #: tau1 at 0.065 s climbs from -52.9 to +22.9 N m within 5e-3 of d1's interval and drops back to -53.0 within the
 #: next 5e-4 (the same at 1, 2, 4 and 8 times the substeps).  The analysis finds that cliff on the box's edges, the
 #: search its highest point inside (v2 near its lower end, d2 at 0.47 of its interval).  The peak widths are not
