@@ -10,7 +10,15 @@ from uncertainty.model.parameters import INDEX
 from uncertainty.model.scenario import preset
 from uncertainty.model.scenario_file import from_dict
 from uncertainty.search.analysis import fuzzy_parameters
-from uncertainty.search.polish import POLISH_FLAGS, STALL_ITERATIONS, BoundPolisher, selected_outputs
+from uncertainty.search.polish import (
+    POLISH_FLAGS,
+    STALL_ITERATIONS,
+    TORQUE_LIBRARY_ROWS,
+    VELOCITY_ROWS,
+    VELOCITY_STATES,
+    BoundPolisher,
+    selected_outputs,
+)
 from uncertainty.search.seeds import corners
 from uncertainty.simulation.compiled import CFLAGS, compile_function
 from uncertainty.simulation.simulate import Simulator
@@ -121,18 +129,23 @@ def test_the_horizon_roll_out_is_the_roll_out_s_state_at_its_horizon(kind):
 
 
 def test_the_polished_objective_is_the_output_of_the_roll_out_at_the_instant():
-    """selection^T y_k from the held roll-out equals the same weights on ``Simulator.outputs`` at instant k."""
+    """selection^T y_k from the held roll-out equals the same weights on ``Simulator.outputs`` at instant k; in the
+    torques' library the last two rows are the active joints' velocities, the states theta_a1', theta_a2' there."""
     scenario = from_dict({"preset": "paper", "trajectory": {"duration": 0.05}, "controller": {"kind": "feedforward"}})
     schedule = np.resize(np.array([1, 2, 3], dtype=np.int64), scenario.simulation.n_steps)
     simulator = Simulator.from_scenario(scenario, substeps=schedule)
     indices = [INDEX[name] for name in scenario.uncertain]
-    function = selected_outputs(simulator, scenario.robot, indices, 6)
+    function = selected_outputs(simulator, scenario.robot, indices, TORQUE_LIBRARY_ROWS)
     plant = np.asarray(scenario.robot, dtype=float)
     plant[indices] *= 1.03
-    _, outputs = simulator.outputs(plant[None])
+    states, outputs = simulator.outputs(plant[None])
     columns = np.concatenate([[0], 2 * np.cumsum(schedule)])
     steps_to = np.concatenate([[0], np.cumsum(schedule)])
-    weights = np.random.default_rng(3).normal(size=(6, 2))
+    weights = np.random.default_rng(3).normal(size=(TORQUE_LIBRARY_ROWS, 2))
     for k in (0, 5, 31, scenario.simulation.n_steps):
         value = np.asarray(function(plant[indices], weights, simulator.reference[:, columns[k]], float(steps_to[k])))
-        np.testing.assert_allclose(value.ravel(), weights.T @ outputs[0, k], rtol=1e-12, atol=1e-12)
+        rows = np.concatenate([outputs[0, k], states[0, k, VELOCITY_STATES]])
+        np.testing.assert_allclose(value.ravel(), weights.T @ rows, rtol=1e-12, atol=1e-12)
+    assert [VELOCITY_ROWS[name] for name in ("tau1", "tau2")] == [6, 7]
+    with pytest.raises(ValueError, match="n_rows"):
+        selected_outputs(simulator, scenario.robot, indices, 6)

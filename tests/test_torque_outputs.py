@@ -97,6 +97,44 @@ def test_the_polish_of_a_torque_bound_needs_a_polisher_built_for_it(scenario):
     assert value >= values.max() - 1e-9 * np.ptp(values)
 
 
+@pytest.mark.parametrize("direction", [1, -1])
+def test_the_polish_on_one_side_of_a_reversal_stays_on_it(scenario, direction):
+    """At an instant where joint 2 reverses in part of the box (0.17 s of the short preset: its velocity has both
+    signs on a 5^n grid of the box), max (min) tau2 among the plants with theta_a2' >= 0 (<= 0): from the grid's
+    best plant on that side the polish ends on it no lower (higher); from the grid's best plant on the other side,
+    where tau2 is lower by the compensation's jump, it ends on that side too."""
+    simulator = Simulator.from_scenario(scenario)
+    indices = [INDEX[name] for name in scenario.uncertain]
+    box = alpha_cut_box(fuzzy_parameters(scenario), 0.0)
+    k = 170
+    axes = [np.linspace(lower, upper, 5) for lower, upper in box]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(indices))
+    states, raw = simulator.outputs(plants_of(scenario, grid))
+    v, tau = direction * states[:, k, 3], direction * raw[:, k, 5]
+    assert np.any(v > 0) and np.any(v < 0)  # the reversal is inside the box
+    on_side, other_side = np.where(v >= 0, tau, -np.inf), np.where(v < 0, tau, -np.inf)
+    polisher = BoundPolisher(simulator, scenario.robot, indices, outputs=("tau2",))
+    spread = np.ptp(tau)
+    for start, at_least in ((grid[np.argmax(on_side)], on_side.max()), (grid[np.argmax(other_side)], -np.inf)):
+        x, status = polisher.polish_on_side("tau2", direction, k, box, start, spread, 0.01)
+        assert status != "stalled"
+        state, out = simulator.outputs(plants_of(scenario, x[None]))
+        assert direction * state[0, k, 3] >= -1e-9
+        assert direction * out[0, k, 5] >= at_least - 1e-9 * spread
+
+
+def test_the_polish_on_one_side_of_a_reversal_is_for_a_torque_of_a_polisher_built_for_it(scenario):
+    simulator = Simulator.from_scenario(from_dict({**SETTINGS, "trajectory": {"duration": 0.1}}))
+    indices = [INDEX[name] for name in scenario.uncertain]
+    box = alpha_cut_box(fuzzy_parameters(scenario), 0.0)
+    centre = box.mean(axis=1)
+    with pytest.raises(ValueError, match="output 'tau1': a polish on one side of a reversal needs a torque"):
+        BoundPolisher(simulator, scenario.robot, indices).polish_on_side("tau1", 1, 50, box, centre, 1.0, 0.01)
+    with pytest.raises(ValueError, match="output 'e1': a polish on one side of a reversal needs a torque"):
+        BoundPolisher(simulator, scenario.robot, indices, outputs=("tau1",)).polish_on_side("e1", 1, 50, box, centre,
+                                                                                           1.0, 0.01)
+
+
 def test_the_cli_writes_the_torque_figure_and_bounds(tmp_path):
     scenario_file = tmp_path / "torques.toml"
     scenario_file.write_text('preset = "paper"\n[trajectory]\nduration = 0.2\n'

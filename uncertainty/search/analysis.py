@@ -24,7 +24,11 @@ the alpha-cut box of the uncertain parameters:
 7. refinement: uncertified bounds by batched trust-region steps;
 8. polish: the uncertified bounds of largest predicted gain by IPOPT
    (``uncertainty.search.polish``); a polished point, simulated again, replaces an
-   incumbent only where it is better.
+   incumbent only where it is better;
+9. torques at velocity reversals: bounds of tau1, tau2 whose incumbent has
+   reversed its joint while a neighbouring instant's has not are polished
+   among the plants that have not, continued in time along the reversal
+   (``uncertainty.search.reversals``).
 
 Around them: with ``[integration] substeps = "auto"`` the RK4 steps of every
 output interval are chosen first (``uncertainty.search.integration_check.plan``),
@@ -58,8 +62,9 @@ from uncertainty.search.envelope import Envelope, output_values
 from uncertainty.search.faces import search_faces
 from uncertainty.search.kernel_warmup import warm, warm_kernels
 from uncertainty.search.lines import box_edges, refine_segments, segment_lattice
-from uncertainty.search.polish import BoundPolisher
+from uncertainty.search.polish import TORQUE_ROWS, BoundPolisher
 from uncertainty.search.refine import refine
+from uncertainty.search.reversals import continue_across_reversals
 from uncertainty.search.state import CHUNK, AnalysisState
 from uncertainty.search.zero_error import refine_zero_errors
 from uncertainty.simulation import step_control
@@ -178,33 +183,42 @@ def _global_search(analysis, boxes, alpha_levels, settings, rng, progress):
     return n_runs, n_generations
 
 
-def _polish(analysis, certifier, boxes, budget, progress):
+def _polisher_of(analysis, progress):
+    """A function returning the analysis' ``BoundPolisher``, built (and its library compiled) on first call."""
+    built = []
+
+    def polisher():
+        if not built:
+            built.append(warm(lambda: BoundPolisher(analysis.simulator, analysis.scenario.robot, analysis.indices,
+                                                    analysis.outputs),
+                              "the IPOPT polish", progress))
+        return built[0]
+    return polisher
+
+
+def _polish(analysis, certifier, boxes, budget, progress, polisher):
     """IPOPT on the uncertified bounds of largest gain, greedily; returns (polished, improved).
 
     At most ``budget`` polishes, stopping after ``MAX_FAILED_POLISHES`` in a row
     that improve nothing; bounds at switching surfaces (gain above
     ``MAX_POLISH_GAIN``) are left out.  Each polished point is simulated, and the
-    bounds it betters are certified again at their new incumbent.
+    bounds it betters are certified again at their new incumbent.  ``polisher``
+    returns the ``BoundPolisher`` (``_polisher_of``).
     """
     envelope = analysis.envelope
     tried = np.zeros(certifier.gains.shape, dtype=bool)
-    polisher = None
     n_polished = n_improved = failures_in_a_row = 0
     while n_polished < budget and failures_in_a_row < MAX_FAILED_POLISHES:
         open_gains = np.where(tried | (certifier.gains > MAX_POLISH_GAIN), -np.inf, certifier.gains)
         o, a, side, k = np.unravel_index(int(np.argmax(open_gains)), open_gains.shape)
         if not open_gains[o, a, side, k] > CERTIFY_TOLERANCE:
             break
-        if polisher is None:
-            polisher = warm(lambda: BoundPolisher(analysis.simulator, analysis.scenario.robot, analysis.indices,
-                                                  analysis.outputs),
-                            "the IPOPT polish", progress)
         tried[o, a, side, k] = True
         start = envelope.arguments[o, a, k, side].copy()
         errors_at_start = certifier.errors[o, a, side, k].copy()
         before_bounds = envelope.bounds.copy()
         before = before_bounds[o, a, k, side]
-        x, _status = polisher.polish(analysis.outputs[o], 1 if side == 1 else -1, k, boxes[a], start, errors_at_start,
+        x, _status = polisher().polish(analysis.outputs[o], 1 if side == 1 else -1, k, boxes[a], start, errors_at_start,
                                      certifier.scale[o], start_value=before)
         n_polished += 1
         improved = False
@@ -248,8 +262,14 @@ def _certify_and_polish(analysis, boxes, levels, budget, progress, timer, known=
         refinement = refine(analysis, certifier, boxes, CERTIFY_TOLERANCE, progress=progress,
                             smooth_gain=MAX_POLISH_GAIN)
     uncertified_after_refinement = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
+    polisher = _polisher_of(analysis, progress)
     with timer("polish"):
-        n_polished, n_improved = _polish(analysis, certifier, boxes, budget, progress)
+        n_polished, n_improved = _polish(analysis, certifier, boxes, budget, progress, polisher)
+    reversals = {}
+    if set(analysis.outputs) & set(TORQUE_ROWS):
+        with timer("reversals"):
+            reversals = continue_across_reversals(analysis, polisher, boxes, levels, progress=progress)
+            certifier.refresh(reversals.pop("changed").transpose(0, 1, 3, 2))
     remaining = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
     at_switching_surfaces = int(np.sum(certifier.gains[:, levels] > MAX_POLISH_GAIN))
     return certifier, {"bounds": n_bounds, "certified": n_bounds - remaining,
@@ -258,7 +278,7 @@ def _certify_and_polish(analysis, boxes, levels, budget, progress, timer, known=
             "uncertified_after_refinement": uncertified_after_refinement,
             "polished": n_polished, "improved_by_polish": n_improved, "uncertified_left": remaining,
             "uncertified_at_switching_surfaces": at_switching_surfaces,
-            "certify_tolerance": CERTIFY_TOLERANCE, **hops, **faces}
+            "certify_tolerance": CERTIFY_TOLERANCE, **reversals, **hops, **faces}
 
 
 def analyze(scenario, progress=None, polish_budget=POLISH_BUDGET, stages=STAGES):

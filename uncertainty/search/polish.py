@@ -25,10 +25,18 @@ from uncertainty.simulation.simulate import output_columns
 POLISH_FLAGS = ("-Og", "-fPIC", "-shared")
 #: Rows of the roll-out outputs that the polish can select.
 OUTPUT_ROWS = {"e1": 0, "e2": 1, "xp": 2, "yp": 3, "tau1": 4, "tau2": 5}
-#: The outputs whose polish needs a library of all six rows; without them it differentiates the first
+#: The outputs whose polish needs the library of the torques; without them it differentiates the first
 #: ``ERROR_AND_POSITION_ROWS`` (errors and position), the smaller library (``polished_rows``).
 TORQUE_ROWS = ("tau1", "tau2")
 ERROR_AND_POSITION_ROWS = 4
+#: In the torques' library, after the six outputs: the velocity of the active joint whose Coulomb compensation
+#: each torque holds (the states theta_a1', theta_a2'), for the polish on one side of its reversal
+#: (``BoundPolisher.polish_on_side``).
+VELOCITY_ROWS = {"tau1": 6, "tau2": 7}
+TORQUE_LIBRARY_ROWS = len(OUTPUT_ROWS) + len(VELOCITY_ROWS)
+#: Position of the active joints' velocities in the roll-out's state (theta_a1, theta_a2, theta_a1', theta_a2',
+#: z1, z2).
+VELOCITY_STATES = slice(2, 4)
 IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                  "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-9,
                  "ipopt.acceptable_tol": 1e-7, "ipopt.acceptable_iter": 5, "ipopt.max_iter": 50,
@@ -41,6 +49,10 @@ IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
 #: 0.4030.  Each iterate costs a roll-out.
 STALL_ITERATIONS = 10
 
+
+#: The polish on one side of a reversal starts at (or next to) a plant of a sliver of the box that may be far
+#: narrower than IPOPT's default push off the bounds (1e-2 of a parameter's range): it starts where it is put.
+ON_SIDE_OPTIONS = {"ipopt.bound_push": 1e-4, "ipopt.bound_frac": 1e-4}
 
 #: Position of the objective among the iteration callback's inputs (``casadi.nlpsol_out()``).
 OBJECTIVE = ca.nlpsol_out().index("f")
@@ -90,20 +102,23 @@ class StallStop(ca.Callback):
 
 
 def polished_rows(outputs):
-    """How many rows of the roll-out's outputs a polish of ``outputs`` selects from: 6 with a torque, else 4."""
+    """How many rows a polish of ``outputs`` selects from: 8 with a torque (the six outputs and the two joint
+    velocities, ``VELOCITY_ROWS``), else 4 (errors and position)."""
     with_torques = outputs is not None and set(outputs) & set(TORQUE_ROWS)
-    return len(OUTPUT_ROWS) if with_torques else ERROR_AND_POSITION_ROWS
+    return TORQUE_LIBRARY_ROWS if with_torques else ERROR_AND_POSITION_ROWS
 
 
 def selected_outputs(simulator, base_plant, indices, n_rows=ERROR_AND_POSITION_ROWS):
-    """The roll-out the polish differentiates: (x, selection, r_k, horizon) -> selection^T (the first n_rows outputs).
+    """The roll-out the polish differentiates: (x, selection, r_k, horizon) -> selection^T (n_rows rows).
 
     ``x`` are the values of the parameters ``indices`` (the others those of
-    ``base_plant``); the outputs are those of one instant k, from the state after
+    ``base_plant``); the rows are those of one instant k, from the state after
     ``horizon`` steps (``generated.fivebar.horizon_rollout``: the steps past k are
-    held and cost next to nothing) and the reference ``r_k`` there;
-    ``selection`` (n_rows x 2) two weightings of them (with ``n_rows = 6`` the
-    torques too).  Its library (with its Jacobian) is what `BoundPolisher`
+    held and cost next to nothing) and the reference ``r_k`` there: the first
+    ``n_rows`` outputs (e1, e2, x_P, y_P), or with ``n_rows = 8``
+    (``TORQUE_LIBRARY_ROWS``) all six outputs and the two active joints'
+    velocities (``VELOCITY_ROWS``).  ``selection`` (n_rows x 2) holds two
+    weightings of them.  Its library (with its Jacobian) is what `BoundPolisher`
     compiles.
     """
     indices = list(indices)
@@ -120,10 +135,13 @@ def selected_outputs(simulator, base_plant, indices, n_rows=ERROR_AND_POSITION_R
                     simulator.control_vector, simulator.settings.dt, horizon)
     y = fivebar.LAW_OUTPUTS[fivebar.split_variant(variant)[0]](state, r_k, plant, simulator.model_parameters,
                                                                 simulator.control_vector)
+    if n_rows not in (ERROR_AND_POSITION_ROWS, TORQUE_LIBRARY_ROWS):
+        raise ValueError(f"n_rows: {ERROR_AND_POSITION_ROWS} or {TORQUE_LIBRARY_ROWS}, got {n_rows!r}")
+    rows = y[0:n_rows] if n_rows == ERROR_AND_POSITION_ROWS else ca.vertcat(y, state[VELOCITY_STATES])
     selection = ca.MX.sym("selection", n_rows, 2)
     name = f"polish_outputs_{rollout.name().removeprefix('horizon_rollout_')}_{len(indices)}"
     name += "" if n_rows == ERROR_AND_POSITION_ROWS else f"_rows{n_rows}"
-    return ca.Function(name, [x, selection, r_k, horizon], [ca.mtimes(selection.T, y[0:n_rows])])
+    return ca.Function(name, [x, selection, r_k, horizon], [ca.mtimes(selection.T, rows)])
 
 
 class BoundPolisher:
@@ -168,6 +186,12 @@ class BoundPolisher:
             {"x": ca.vertcat(u, t), "p": parameters, "f": t[0] + t[1],
              "g": ca.vertcat(t[0] - values[0], t[0] + values[0], t[1] - values[1], t[1] + values[1])},
             {**IPOPT_OPTIONS, "iteration_callback": self._epigraph_stop})
+        self._on_side = None
+        if self.n_rows == TORQUE_LIBRARY_ROWS:
+            self._on_side_stop = StallStop("polish_on_side_stop", n_vars, 1, parameters.numel())
+            self._on_side = ca.nlpsol("polish_on_side", "ipopt",
+                                      {"x": u, "p": parameters, "f": -values[0], "g": values[1]},
+                                      {**IPOPT_OPTIONS, **ON_SIDE_OPTIONS, "iteration_callback": self._on_side_stop})
 
     def _selection(self, pairs):
         """Selection matrix (n_rows, 2) of one instant's outputs from {column: [(row, weight), ...]}."""
@@ -240,4 +264,57 @@ class BoundPolisher:
             u = np.asarray(solution["x"]).ravel()
         if status == "stalled":
             return None, status
+        return np.clip(lbx + u * width, lbx, ubx), status
+
+    def polish_on_side(self, output, direction, instant, box, start, scale, velocity_scale, start_value=None):
+        """Run IPOPT on a torque's bound among the plants whose joint has not reversed; return (point, status).
+
+        A torque holds its joint's Coulomb compensation d^ tanh(v / eps), which
+        jumps by 2 d^ where the joint velocity v changes sign: along the box the
+        bound is a cliff there, and its supremum is the best plant on the cliff's
+        favourable side (v >= 0 for a maximum, v <= 0 for a minimum; d^ > 0).
+        This polish maximises ``direction * output`` at ``instant`` subject to
+        ``direction * v >= 0``, so that no iterate falls off the cliff; ``start``
+        may lie on the other side (IPOPT restores feasibility first).
+
+        Parameters
+        ----------
+        output : {"tau1", "tau2"}
+        direction : {1, -1}
+        instant : int
+        box : ndarray (n_vars, 2)
+        start : ndarray (n_vars,)
+        scale : float
+            Typical size of the torque (its envelope width): IPOPT sees it divided by this.
+        velocity_scale : float
+            Typical size of the velocity near the reversal (the Coulomb smoothing velocity, rad/s): IPOPT sees
+            the constraint divided by this.
+        start_value : float, optional
+            The bound being polished: IPOPT stops after ``STALL_ITERATIONS`` iterates none of which beat it.
+
+        Returns
+        -------
+        (numpy.ndarray or None, str)
+            As ``polish``; the point may violate the constraint where IPOPT found no feasible plant (its status
+            says so), and it is still a plant of the box, simulated like any other.
+        """
+        if self._on_side is None or output not in VELOCITY_ROWS:
+            raise ValueError(f"output {output!r}: a polish on one side of a reversal needs a torque "
+                             f"({', '.join(VELOCITY_ROWS)}) and a polisher built for the torques "
+                             f"(BoundPolisher(..., outputs=...))")
+        lbx, ubx = box[:, 0], box[:, 1]
+        width = np.where(ubx > lbx, ubx - lbx, 1.0)
+        start_unit = np.clip((start - lbx) / width, 0.0, 1.0)
+        zero, one = np.zeros(len(start)), np.where(ubx > lbx, 1.0, 0.0)
+        scaling = np.concatenate([lbx, width, [1.0 / scale], self._references[:, instant],
+                                  [float(self._horizons[instant])]])
+        weights = self._selection({0: [(OUTPUT_ROWS[output], float(direction))],
+                                   1: [(VELOCITY_ROWS[output], direction * scale / velocity_scale)]})
+        self._on_side_stop.reset(np.inf if start_value is None else -direction * start_value / scale)
+        solution = self._on_side(x0=start_unit, p=np.concatenate([weights, scaling]), lbx=zero, ubx=one,
+                                 lbg=0.0, ubg=np.inf)
+        status = "stalled" if self._on_side_stop.stalled else self._on_side.stats()["return_status"]
+        if status == "stalled":
+            return None, status
+        u = np.asarray(solution["x"]).ravel()
         return np.clip(lbx + u * width, lbx, ubx), status
