@@ -24,6 +24,7 @@ instant is excluded, the torques' included.
 """
 
 import dataclasses
+import functools
 import pathlib
 import time
 
@@ -83,17 +84,25 @@ NOT_EXACT = {("pid", "bounds"): PID_NOT_EXACT, ("pid", "grid"): PID_NOT_EXACT,
              ("computed_torque", "bounds"): TORQUE_AT_REVERSALS}
 
 
-@pytest.fixture(scope="module", params=KINDS)
-def searched(request):
-    scenario = scenario_of(request.param)
+@functools.cache
+def analysed(kind):
+    """The example's analysis under ``kind`` (once per kind for the module's tests) and its wall seconds."""
+    scenario = scenario_of(kind)
     assert scenario.simulation.substeps == "auto"
     start = time.perf_counter()
     result = uncertainty.analyze(scenario, progress=False)
-    analysed = time.perf_counter()
     assert result.integration["mode"] == "auto"
+    return result, time.perf_counter() - start
+
+
+@pytest.fixture(scope="module", params=KINDS)
+def searched(request):
+    scenario = scenario_of(request.param)
+    result, analysis_s = analysed(request.param)
+    start = time.perf_counter()
     found = search(scenario, result, FIXED_S, N_FROM_GAPS, outputs=OUTPUTS)
-    searched_s = time.perf_counter() - analysed
-    print(f"\n{request.param}: the analysis took {analysed - start:.1f} s, the independent search {searched_s:.1f} s "
+    searched_s = time.perf_counter() - start
+    print(f"\n{request.param}: the analysis took {analysis_s:.1f} s, the independent search {searched_s:.1f} s "
           f"(substeps {int(result.substeps.min())} to {int(result.substeps.max())})")
     return {**found, "kind": request.param}
 
@@ -127,3 +136,22 @@ def test_the_grid_beats_no_bound_at_any_instant(searched, request):
     failures = [f"{name}: a grid point beyond the analysis' bounds by {miss:.2e} of the peak"
                 for name, miss in worst.items() if miss > TOLERANCE]
     assert not failures, f"{searched['kind']}: " + "; ".join(failures)
+
+
+#: Every instant (s) of joint 1's first velocity reversal under computed torque, where the plants that reverse last
+#: hold tau1's upper bound (``uncertainty.search.reversals``).
+REVERSAL_S = tuple(round(0.058 + 0.001 * i, 3) for i in range(11))
+
+
+def test_computed_torque_s_torques_through_joint_1_s_reversal_agree_with_the_independent_search():
+    """At each instant of 0.058-0.068 s, where joint 1's velocity comes up to zero and a sliver of the box (5e-4 of
+    d1's range at 0.065 s) has not reversed yet, the independent search beats no torque bound by more than 1e-3 of
+    the peak (before the reversal stage: by 0.267 at 0.065 s)."""
+    scenario = scenario_of("computed_torque")
+    result, _ = analysed("computed_torque")
+    found = search(scenario, result, REVERSAL_S, 0, outputs=("tau1", "tau2"))
+    assert {round(float(t), 3) for t in result.t[found["instants"]]} >= set(REVERSAL_S)
+    misses = bound_misses(found, TOLERANCE, CLEARLY_ABOVE_ZERO)
+    failures = [f"{name} {key}: beyond the analysis by {miss.max():.2e} of the peak"
+                for (name, key), miss in misses.items() if miss.max() > TOLERANCE]
+    assert not failures, "; ".join(failures)

@@ -116,8 +116,8 @@ def test_the_polish_on_one_side_of_a_reversal_stays_on_it(scenario, direction):
     polisher = BoundPolisher(simulator, scenario.robot, indices, outputs=("tau2",))
     spread = np.ptp(tau)
     for start, at_least in ((grid[np.argmax(on_side)], on_side.max()), (grid[np.argmax(other_side)], -np.inf)):
-        x, status = polisher.polish_on_side("tau2", direction, k, box, start, spread, 0.01)
-        assert status != "stalled"
+        x, _ = polisher.polish_on_side("tau2", direction, k, box, start, spread, 0.01)
+        assert np.all((x >= box[:, 0]) & (x <= box[:, 1]))
         state, out = simulator.outputs(plants_of(scenario, x[None]))
         assert direction * state[0, k, 3] >= -1e-9
         assert direction * out[0, k, 5] >= at_least - 1e-9 * spread

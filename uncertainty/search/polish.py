@@ -13,6 +13,7 @@ by the epigraph min t1 + t2 subject to -t_i <= e_i <= t_i.
 
 import casadi as ca
 import numpy as np
+from scipy.optimize import minimize
 
 from generated import fivebar
 from uncertainty.simulation.compiled import compile_function
@@ -50,9 +51,10 @@ IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
 STALL_ITERATIONS = 10
 
 
-#: The polish on one side of a reversal starts at (or next to) a plant of a sliver of the box that may be far
-#: narrower than IPOPT's default push off the bounds (1e-2 of a parameter's range): it starts where it is put.
-ON_SIDE_OPTIONS = {"ipopt.bound_push": 1e-4, "ipopt.bound_frac": 1e-4}
+#: The polish on one side of a reversal (``BoundPolisher.polish_on_side``): SLSQP's iterations and tolerance on
+#: the objective (the torque over its envelope width).
+ON_SIDE_ITERATIONS = 50
+ON_SIDE_TOLERANCE = 1e-10
 
 #: Position of the objective among the iteration callback's inputs (``casadi.nlpsol_out()``).
 OBJECTIVE = ca.nlpsol_out().index("f")
@@ -188,10 +190,7 @@ class BoundPolisher:
             {**IPOPT_OPTIONS, "iteration_callback": self._epigraph_stop})
         self._on_side = None
         if self.n_rows == TORQUE_LIBRARY_ROWS:
-            self._on_side_stop = StallStop("polish_on_side_stop", n_vars, 1, parameters.numel())
-            self._on_side = ca.nlpsol("polish_on_side", "ipopt",
-                                      {"x": u, "p": parameters, "f": -values[0], "g": values[1]},
-                                      {**IPOPT_OPTIONS, **ON_SIDE_OPTIONS, "iteration_callback": self._on_side_stop})
+            self._on_side = ca.Function("polish_on_side", [u, parameters], [values, ca.jacobian(values, u)])
 
     def _selection(self, pairs):
         """Selection matrix (n_rows, 2) of one instant's outputs from {column: [(row, weight), ...]}."""
@@ -266,16 +265,22 @@ class BoundPolisher:
             return None, status
         return np.clip(lbx + u * width, lbx, ubx), status
 
-    def polish_on_side(self, output, direction, instant, box, start, scale, velocity_scale, start_value=None):
-        """Run IPOPT on a torque's bound among the plants whose joint has not reversed; return (point, status).
+    def polish_on_side(self, output, direction, instant, box, start, scale, velocity_scale):
+        """Polish a torque's bound among the plants whose joint has not reversed; return (point, status).
 
         A torque holds its joint's Coulomb compensation d^ tanh(v / eps), which
         jumps by 2 d^ where the joint velocity v changes sign: along the box the
         bound is a cliff there, and its supremum is the best plant on the cliff's
         favourable side (v >= 0 for a maximum, v <= 0 for a minimum; d^ > 0).
         This polish maximises ``direction * output`` at ``instant`` subject to
-        ``direction * v >= 0``, so that no iterate falls off the cliff; ``start``
-        may lie on the other side (IPOPT restores feasibility first).
+        ``direction * v >= 0``, so that no iterate falls off the cliff.
+
+        It is SLSQP (scipy's active-set SQP) on the polish library's values and
+        exact Jacobian, not IPOPT: the plants on the favourable side may fill a
+        sliver of the box 5e-4 of a parameter's range wide (the pick-and-place
+        example under computed torque, tau1 at 0.065 s), and IPOPT's interior
+        iterates, pushed off the box's bounds where the incumbents sit, leave it
+        and end infeasible, where SLSQP's stay on it from a start on it.
 
         Parameters
         ----------
@@ -284,19 +289,18 @@ class BoundPolisher:
         instant : int
         box : ndarray (n_vars, 2)
         start : ndarray (n_vars,)
+            Best on the favourable side; from a start off it SLSQP first restores the constraint.
         scale : float
-            Typical size of the torque (its envelope width): IPOPT sees it divided by this.
+            Typical size of the torque (its envelope width): SLSQP sees it divided by this.
         velocity_scale : float
-            Typical size of the velocity near the reversal (the Coulomb smoothing velocity, rad/s): IPOPT sees
+            Typical size of the velocity near the reversal (the Coulomb smoothing velocity, rad/s): SLSQP sees
             the constraint divided by this.
-        start_value : float, optional
-            The bound being polished: IPOPT stops after ``STALL_ITERATIONS`` iterates none of which beat it.
 
         Returns
         -------
-        (numpy.ndarray or None, str)
-            As ``polish``; the point may violate the constraint where IPOPT found no feasible plant (its status
-            says so), and it is still a plant of the box, simulated like any other.
+        (numpy.ndarray, str)
+            The point (in the box) and SLSQP's message.  The point may violate the constraint where SLSQP found
+            no plant on the side; it is still a plant of the box, simulated like any other.
         """
         if self._on_side is None or output not in VELOCITY_ROWS:
             raise ValueError(f"output {output!r}: a polish on one side of a reversal needs a torque "
@@ -305,16 +309,24 @@ class BoundPolisher:
         lbx, ubx = box[:, 0], box[:, 1]
         width = np.where(ubx > lbx, ubx - lbx, 1.0)
         start_unit = np.clip((start - lbx) / width, 0.0, 1.0)
-        zero, one = np.zeros(len(start)), np.where(ubx > lbx, 1.0, 0.0)
         scaling = np.concatenate([lbx, width, [1.0 / scale], self._references[:, instant],
                                   [float(self._horizons[instant])]])
         weights = self._selection({0: [(OUTPUT_ROWS[output], float(direction))],
                                    1: [(VELOCITY_ROWS[output], direction * scale / velocity_scale)]})
-        self._on_side_stop.reset(np.inf if start_value is None else -direction * start_value / scale)
-        solution = self._on_side(x0=start_unit, p=np.concatenate([weights, scaling]), lbx=zero, ubx=one,
-                                 lbg=0.0, ubg=np.inf)
-        status = "stalled" if self._on_side_stop.stalled else self._on_side.stats()["return_status"]
-        if status == "stalled":
-            return None, status
-        u = np.asarray(solution["x"]).ravel()
-        return np.clip(lbx + u * width, lbx, ubx), status
+        parameters = np.concatenate([weights, scaling])
+        last = {}
+
+        def evaluate(u):  # the objective and the constraint share one roll-out
+            if last.get("u") is None or not np.array_equal(last["u"], u):
+                values, jacobian = self._on_side(u, parameters)
+                last.update(u=u.copy(), values=np.asarray(values).ravel(), jacobian=np.asarray(jacobian))
+            return last["values"], last["jacobian"]
+
+        fixed = ubx <= lbx
+        bounds = [(0.0, 0.0) if f else (0.0, 1.0) for f in fixed]
+        solution = minimize(lambda u: -evaluate(u)[0][0], start_unit, jac=lambda u: -evaluate(u)[1][0],
+                            method="SLSQP", bounds=bounds,
+                            constraints=[{"type": "ineq", "fun": lambda u: evaluate(u)[0][1],
+                                          "jac": lambda u: evaluate(u)[1][1]}],
+                            options={"maxiter": ON_SIDE_ITERATIONS, "ftol": ON_SIDE_TOLERANCE})
+        return np.clip(lbx + np.clip(solution.x, 0.0, 1.0) * width, lbx, ubx), str(solution.message)

@@ -1,23 +1,24 @@
-"""Torque bounds at joint-velocity reversals, by continuation in time across the cliff.
+"""Torque bounds at joint-velocity reversals, by continuation in time along the reversal.
 
 A torque holds its joint's Coulomb compensation d^ tanh(v / eps) at the
 measured velocity v (every law that compensates friction on measured states).
-Where v comes to zero, a plant of the box may reverse a little later or not at
-all, and at an instant after the others' reversal the best torque is that of the
-plant that has not reversed yet: a thin sliver of the box, across which the
-bound jumps by 2 d^.  The edge and DE searches find such slivers at the first
-instants of a reversal, where they are wide, and lose them as they narrow.
+Where v comes to zero, a plant of the box may reverse a little later, or not at
+all, and after the others have reversed the best torque is that of a plant that
+has not: a sliver of the box, across which the bound jumps by up to 2 d^, and
+which narrows instant by instant (on the pick-and-place example under computed
+torque, 5e-4 of d1's range at 0.065 s).  The edge and DE searches find the
+sliver at a reversal's first instants, where it is wide, and lose it as it
+narrows.
 
-This stage follows them in time.  A bound (torque, level, side, instant k)
-whose incumbent has reversed (direction * v_j(k) < 0, with j the torque's joint
-and direction +1 for a maximum) while the incumbent of the same bound at
-k - 1 or k + 1 has not (direction * v_j > 0 at its own instant) is polished by
-IPOPT among the plants that have not reversed at k
-(``uncertainty.search.polish.BoundPolisher.polish_on_side``), from that
-neighbour's incumbent.  Every polished point is simulated (every bound it
-betters takes it); where it betters its own bound, the neighbouring instants'
-bounds are polished from it in turn, so the continuation runs on along the
-reversal until no plant of the box is left on the favourable side.
+This stage polishes such bounds among the plants on the favourable side
+(direction * v_j >= 0 at the instant, j the torque's joint, direction +1 for a
+maximum; ``uncertainty.search.polish.BoundPolisher.polish_on_side``), from
+their own incumbents: every bound whose incumbent has not reversed while a
+neighbouring instant's incumbent has.  Every polished point is simulated (every
+bound it betters takes it).  Where it betters its own bound by more than
+``CONTINUATION_GAIN``, the next instant's bound (and, from a first polish, the
+previous one's) is polished from it in turn: the continuation runs along the
+reversal until the side is empty or nothing improves.
 """
 
 import collections
@@ -27,8 +28,7 @@ import numpy as np
 from uncertainty.search.polish import VELOCITY_ROWS, VELOCITY_STATES
 from uncertainty.search.state import CHUNK
 
-#: At most this many polishes on one side of a reversal per analysis (each about one IPOPT run of a few dozen
-#: roll-outs up to its instant).
+#: At most this many polishes on one side of a reversal per analysis (each a few dozen roll-outs up to its instant).
 REVERSAL_BUDGET = 100
 #: A polish that betters its bound by more than this fraction of the output's peak width passes the
 #: continuation on to the neighbouring instants.
@@ -62,31 +62,17 @@ def _incumbent_velocities(analysis, torques, levels):
 
 
 def _first_candidates(analysis, levels):
-    """The (output, level, side, instant, start) to polish first, at the instants where the incumbents reverse.
-
-    First the bounds whose incumbent has not reversed while a neighbouring
-    instant's has, from their own incumbent (a feasible start); then those
-    whose incumbent has reversed while a neighbouring instant's has not, from
-    that neighbour's incumbent.
-    """
-    envelope = analysis.envelope
+    """The bounds (output, level, side, instant) to polish first: where the incumbent has not reversed its joint
+    while a neighbouring instant's incumbent has (the last plants found on the side)."""
     torques = [(o, VELOCITY_ROWS[name] - VELOCITY_ROWS["tau1"]) for o, name in enumerate(analysis.outputs)
                if name in VELOCITY_ROWS]
     if not torques or not len(levels):
         return []
     v = _incumbent_velocities(analysis, torques, levels)
-    before, after = np.full(v.shape, np.nan), np.full(v.shape, np.nan)
-    before[..., 1:], after[..., :-1] = v[..., :-1], v[..., 1:]
-    last_on_side = (v > 0) & ((before < 0) | (after < 0))
-    first_reversed = (v < 0) & ((before > 0) | (after > 0))
-    queue = []
-    for i, a, side, k in np.argwhere(last_on_side):
-        queue.append((torques[i][0], a, side, k, envelope.arguments[torques[i][0], a, k, side].copy()))
-    for i, a, side, k in np.argwhere(first_reversed):
-        o = torques[i][0]
-        queue.extend((o, a, side, k, envelope.arguments[o, a, n, side].copy())
-                     for n, w in ((k - 1, before), (k + 1, after)) if w[i, a, side, k] > 0)
-    return queue
+    reversed_next = np.zeros(v.shape, dtype=bool)
+    reversed_next[..., 1:] |= v[..., :-1] < 0
+    reversed_next[..., :-1] |= v[..., 1:] < 0
+    return [(torques[i][0], a, side, k) for i, a, side, k in np.argwhere((v > 0) & reversed_next)]
 
 
 def continue_across_reversals(analysis, polisher, boxes, levels, budget=REVERSAL_BUDGET, progress=None):
@@ -108,33 +94,33 @@ def continue_across_reversals(analysis, polisher, boxes, levels, budget=REVERSAL
     Returns
     -------
     dict
-        ``reversal_polishes`` (IPOPT runs), ``improved_by_reversal_polish`` (those that bettered their own
+        ``reversal_polishes`` (SLSQP runs), ``improved_by_reversal_polish`` (those that bettered their own
         bound) and the mask (n_outputs, n_levels, n_t, 2) of the bounds that changed, ``changed``.
     """
     envelope = analysis.envelope
     before = envelope.bounds.copy()
     scale = envelope.peak_widths()
     velocity_scale = analysis.scenario.simulation.coulomb_smoothing or EXACT_SIGN_VELOCITY_SCALE
-    queue = collections.deque(_first_candidates(analysis, levels))
+    # (output, level, side, instant, start, step): a seed (step 0) starts at its own incumbent and passes an
+    # improvement on to both neighbouring instants; a continuation (step -1 or +1) carries on in its direction.
+    queue = collections.deque((o, a, side, k, envelope.arguments[o, a, k, side].copy(), 0)
+                              for o, a, side, k in _first_candidates(analysis, levels))
     n_polished = n_improved = 0
     while queue and n_polished < budget:
-        o, a, side, k, start = queue.popleft()
+        o, a, side, k, start, step = queue.popleft()
         direction = 1 if side == 1 else -1
         value = envelope.bounds[o, a, k, side]
-        x, _status = polisher().polish_on_side(analysis.outputs[o], direction, k, boxes[a], start, scale[o],
-                                               velocity_scale, start_value=value)
+        x, _ = polisher().polish_on_side(analysis.outputs[o], direction, k, boxes[a], start, scale[o], velocity_scale)
         n_polished += 1
         if progress is not None:
             progress("torques at reversals", n_polished, budget)
-        if x is None:
-            continue
         analysis.simulate(x[None])
         gain = direction * (envelope.bounds[o, a, k, side] - value) / scale[o]
         if gain > CONTINUATION_GAIN and np.array_equal(envelope.arguments[o, a, k, side], x):
             n_improved += 1
-            for neighbour in (k + 1, k - 1):  # next, before any seed
-                if 0 <= neighbour < envelope.bounds.shape[2]:
-                    queue.appendleft((o, a, side, neighbour, x.copy()))
+            for onward in ((1, -1) if step == 0 else (step,)):
+                if 0 <= k + onward < envelope.bounds.shape[2]:
+                    queue.appendleft((o, a, side, k + onward, x.copy(), onward))  # before any seed
     if progress is not None:
         progress("torques at reversals", n_polished, n_polished)
     return {"reversal_polishes": n_polished, "improved_by_reversal_polish": n_improved,
