@@ -68,17 +68,16 @@ PID_NOT_EXACT = pytest.mark.xfail(strict=True, reason="pid bounds miss worse poi
                                   "4.6e-2 on tau1 at a velocity reversal): the hold's crests and interior optima "
                                   "are not reached")
 
-#: Computed torque's tau1 bounds are not exact where a joint's velocity reverses (measured 2026-12-24: the search
-#: beats the upper bound by 0.267 of the peak at 0.065 s, 9.7e-2 at 0.064 s and 3.2e-2 at 0.063 s, and by 1.4e-2 at
-#: 1.001 s; its other outputs and tau1's minimum within 7.5e-4, the grid within 6.3e-4).  There joint 1's velocity makes
-#: a brief excursion through zero and back (below a critical d1; above it, it turns back short of zero), tau1 follows
-#: it by the Coulomb compensation's 2 d^, and the supremum is the plant whose excursion ends last: along d1,
-#: tau1 at 0.065 s climbs from -52.9 to +22.9 N m within 5e-3 of d1's interval and drops back to -53.0 within the
-#: next 5e-4 (the same at 1, 2, 4 and 8 times the substeps).  The analysis finds that cliff on the box's edges, the
-#: search its highest point inside (v2 near its lower end, d2 at 0.47 of its interval).  The peak widths are not
-#: affected (tau1's is at rest).  Kept visible: strict, so that the test reports when it is fixed.
-TORQUE_AT_REVERSALS = pytest.mark.xfail(strict=True, reason="computed torque's tau1 at the velocity reversal of "
-                                        "0.065 s misses the plant that reverses last (0.267 of the peak)")
+#: Computed torque's tau1 bounds are not exact as the move ends (measured 2026-12-25: the search beats the upper bound
+#: at 1.000 s by 1.03e-2 of the peak, 25.22 N m against 23.85; its other outputs and tau1's minimum within 7.5e-4, the
+#: grid within 6.3e-4).  There joint 1 comes to rest with its velocity a few smoothing velocities above zero, where tau1
+#: follows it by the compensation's slope d^ / eps, and the best plant (v1 at its upper end) is another local optimum
+#: than the analysis' (v1 at its lower end: along v1 tau1 falls from 23.85 to 22.8 N m before it rises to 24.6).  At
+#: joint 1's reversal during the move (0.058-0.068 s) the bounds are exact since the reversal stage
+#: (``test_computed_torque_s_torques_through_joint_1_s_reversal_agree_with_the_independent_search``; before it the search
+#: beat tau1's upper bound at 0.065 s by 0.267).  Kept visible: strict, so that the test reports when it is fixed.
+TORQUE_AT_REVERSALS = pytest.mark.xfail(strict=True, reason="computed torque's tau1 at 1.000 s, as the move ends, "
+                                        "misses an optimum across v1's interval (1.03e-2 of the peak)")
 #: The expected failures, per kind and test: the grid alone beats no computed-torque bound.
 NOT_EXACT = {("pid", "bounds"): PID_NOT_EXACT, ("pid", "grid"): PID_NOT_EXACT,
              ("computed_torque", "bounds"): TORQUE_AT_REVERSALS}

@@ -26,9 +26,9 @@ the alpha-cut box of the uncertain parameters:
    (``uncertainty.search.polish``); a polished point, simulated again, replaces an
    incumbent only where it is better;
 9. torques at velocity reversals: bounds of tau1, tau2 whose incumbent has
-   reversed its joint while a neighbouring instant's has not are polished
-   among the plants that have not, continued in time along the reversal
-   (``uncertainty.search.reversals``).
+   not reversed its joint while a neighbouring instant's has are polished
+   among the plants that have not reversed, and the polish is continued in
+   time along the reversal (``uncertainty.search.reversals``).
 
 Around them: with ``[integration] substeps = "auto"`` the RK4 steps of every
 output interval are chosen first (``uncertainty.search.integration_check.plan``),

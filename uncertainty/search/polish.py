@@ -190,7 +190,9 @@ class BoundPolisher:
             {**IPOPT_OPTIONS, "iteration_callback": self._epigraph_stop})
         self._on_side = None
         if self.n_rows == TORQUE_LIBRARY_ROWS:
-            self._on_side = ca.Function("polish_on_side", [u, parameters], [values, ca.jacobian(values, u)])
+            # Apart: SLSQP's line search asks for values alone, its iterates for the Jacobian too.
+            self._on_side = (ca.Function("polish_on_side", [u, parameters], [values]),
+                             ca.Function("polish_on_side_jacobian", [u, parameters], [ca.jacobian(values, u)]))
 
     def _selection(self, pairs):
         """Selection matrix (n_rows, 2) of one instant's outputs from {column: [(row, weight), ...]}."""
@@ -314,19 +316,25 @@ class BoundPolisher:
         weights = self._selection({0: [(OUTPUT_ROWS[output], float(direction))],
                                    1: [(VELOCITY_ROWS[output], direction * scale / velocity_scale)]})
         parameters = np.concatenate([weights, scaling])
-        last = {}
-
-        def evaluate(u):  # the objective and the constraint share one roll-out
-            if last.get("u") is None or not np.array_equal(last["u"], u):
-                values, jacobian = self._on_side(u, parameters)
-                last.update(u=u.copy(), values=np.asarray(values).ravel(), jacobian=np.asarray(jacobian))
-            return last["values"], last["jacobian"]
-
-        fixed = ubx <= lbx
-        bounds = [(0.0, 0.0) if f else (0.0, 1.0) for f in fixed]
-        solution = minimize(lambda u: -evaluate(u)[0][0], start_unit, jac=lambda u: -evaluate(u)[1][0],
+        value_of, jacobian_of = self._on_side
+        values = _LastPoint(lambda u: np.asarray(value_of(u, parameters)).ravel())
+        jacobians = _LastPoint(lambda u: np.asarray(jacobian_of(u, parameters)))
+        bounds = [(0.0, 0.0) if fixed else (0.0, 1.0) for fixed in ubx <= lbx]
+        solution = minimize(lambda u: -values(u)[0], start_unit, jac=lambda u: -jacobians(u)[0],
                             method="SLSQP", bounds=bounds,
-                            constraints=[{"type": "ineq", "fun": lambda u: evaluate(u)[0][1],
-                                          "jac": lambda u: evaluate(u)[1][1]}],
+                            constraints=[{"type": "ineq", "fun": lambda u: values(u)[1],
+                                          "jac": lambda u: jacobians(u)[1]}],
                             options={"maxiter": ON_SIDE_ITERATIONS, "ftol": ON_SIDE_TOLERANCE})
         return np.clip(lbx + np.clip(solution.x, 0.0, 1.0) * width, lbx, ubx), str(solution.message)
+
+
+class _LastPoint:
+    """``function(u)``, evaluated once per point: SLSQP asks for the objective and the constraint at each point."""
+
+    def __init__(self, function):
+        self._function, self._point, self._value = function, None, None
+
+    def __call__(self, u):
+        if self._point is None or not np.array_equal(self._point, u):
+            self._point, self._value = np.array(u, dtype=float), self._function(u)
+        return self._value
