@@ -68,19 +68,10 @@ PID_NOT_EXACT = pytest.mark.xfail(strict=True, reason="pid bounds miss worse poi
                                   "4.6e-2 on tau1 at a velocity reversal): the hold's crests and interior optima "
                                   "are not reached")
 
-#: Computed torque's tau1 bounds are not exact as the move ends (measured 2026-12-25: the search beats the upper bound
-#: at 1.000 s by 1.03e-2 of the peak, 25.22 N m against 23.85; its other outputs and tau1's minimum within 7.5e-4, the
-#: grid within 6.3e-4).  There joint 1 comes to rest with its velocity a few smoothing velocities above zero, where tau1
-#: follows it by the compensation's slope d^ / eps, and the best plant (v1 at its upper end) is another local optimum
-#: than the analysis' (v1 at its lower end: along v1 tau1 falls from 23.85 to 22.8 N m before it rises to 24.6).  At
-#: joint 1's reversal during the move (0.058-0.068 s) the bounds are exact since the reversal stage
-#: (``test_computed_torque_s_torques_through_joint_1_s_reversal_agree_with_the_independent_search``; before it the search
-#: beat tau1's upper bound at 0.065 s by 0.267).  Kept visible: strict, so that the test reports when it is fixed.
-TORQUE_AT_REVERSALS = pytest.mark.xfail(strict=True, reason="computed torque's tau1 at 1.000 s, as the move ends, "
-                                        "misses an optimum across v1's interval (1.03e-2 of the peak)")
-#: The expected failures, per kind and test: the grid alone beats no computed-torque bound.
-NOT_EXACT = {("pid", "bounds"): PID_NOT_EXACT, ("pid", "grid"): PID_NOT_EXACT,
-             ("computed_torque", "bounds"): TORQUE_AT_REVERSALS}
+#: The expected failures, per kind and test.  Computed torque's tau1 missed at velocity reversals (measured
+#: 2026-12-24: by 0.267 of the peak at 0.065 s, 1.03e-2 at 1.000 s) until the reversal stage
+#: (``uncertainty.search.reversals``); now its every bound is within 7.5e-4 (2026-12-25).
+NOT_EXACT = {("pid", "bounds"): PID_NOT_EXACT, ("pid", "grid"): PID_NOT_EXACT}
 
 
 @functools.cache

@@ -35,6 +35,9 @@ REVERSAL_BUDGET = 100
 CONTINUATION_GAIN = 1e-4
 #: The constraint's velocity scale (rad/s) where the Coulomb compensation is the exact sign (no smoothing velocity).
 EXACT_SIGN_VELOCITY_SCALE = 1e-2
+#: An incumbent whose joint velocity is on the favourable side by less than this many velocity scales sits on the
+#: compensation's slope (tanh(2) = 0.96), where its torque follows the velocity steeply.
+SLOPE_VELOCITIES = 2.0
 
 
 def _velocities(analysis, points):
@@ -61,9 +64,14 @@ def _incumbent_velocities(analysis, torques, levels):
     return signed
 
 
-def _first_candidates(analysis, levels):
-    """The bounds (output, level, side, instant) to polish first: where the incumbent has not reversed its joint
-    while a neighbouring instant's incumbent has (the last plants found on the side)."""
+def _first_candidates(analysis, boxes, levels, velocity_scale):
+    """The bounds (output, level, side, instant) to polish first, from their incumbents.
+
+    Those whose incumbent has not reversed its joint while a neighbouring
+    instant's incumbent has (the last plants found on the side); then those on
+    the compensation's slope (0 < direction * v < ``SLOPE_VELOCITIES`` velocity
+    scales) that a flipped start betters (``_flip``).
+    """
     torques = [(o, VELOCITY_ROWS[name] - VELOCITY_ROWS["tau1"]) for o, name in enumerate(analysis.outputs)
                if name in VELOCITY_ROWS]
     if not torques or not len(levels):
@@ -72,7 +80,40 @@ def _first_candidates(analysis, levels):
     reversed_next = np.zeros(v.shape, dtype=bool)
     reversed_next[..., 1:] |= v[..., :-1] < 0
     reversed_next[..., :-1] |= v[..., 1:] < 0
-    return [(torques[i][0], a, side, k) for i, a, side, k in np.argwhere((v > 0) & reversed_next)]
+    last_on_side = (v > 0) & reversed_next
+    flipped = _flip(analysis, boxes, [(torques[i][0], a, side, k) for i, a, side, k in
+                                      np.argwhere((v > 0) & (v < SLOPE_VELOCITIES * velocity_scale) & ~last_on_side)])
+    return [(torques[i][0], a, side, k) for i, a, side, k in np.argwhere(last_on_side)] + flipped
+
+
+def _flip(analysis, boxes, bounds):
+    """Simulate each bound's incumbent with one coordinate at a time moved to its other end of the box.
+
+    On the compensation's slope the torque follows the velocity so steeply that
+    a bound may have optima at both ends of a parameter's interval with a dip
+    between (pick-and-place under computed torque, tau1 at 1.000 s: along v1, 23.85
+    N m at its lower end, 22.8 in between, 24.6 at its upper end), which no
+    local polish crosses.  Returns the bounds that a flipped point betters by
+    more than ``CONTINUATION_GAIN`` (their incumbent is now that point).
+    """
+    envelope = analysis.envelope
+    if not bounds:
+        return []
+    o, a, side, k = np.array(bounds).T
+    before = envelope.bounds[o, a, k, side].copy()
+    points = envelope.arguments[o, a, k, side]
+    lower, upper = boxes[a, :, 0], boxes[a, :, 1]
+    starts = []
+    for j in range(points.shape[1]):
+        flipped = points.copy()
+        at_lower, at_upper = points[:, j] <= lower[:, j], points[:, j] >= upper[:, j]
+        flipped[:, j] = np.where(at_lower, upper[:, j], lower[:, j])
+        starts.append(flipped[(at_lower | at_upper) & (upper[:, j] > lower[:, j])])
+    unique = np.unique(np.concatenate(starts), axis=0)
+    for start in range(0, len(unique), CHUNK):
+        analysis.simulate(unique[start:start + CHUNK])
+    gains = np.where(side == 1, 1.0, -1.0) * (envelope.bounds[o, a, k, side] - before) / envelope.peak_widths()[o]
+    return [bound for bound, gain in zip(bounds, gains) if gain > CONTINUATION_GAIN]
 
 
 def continue_across_reversals(analysis, polisher, boxes, levels, budget=REVERSAL_BUDGET, progress=None):
@@ -104,7 +145,7 @@ def continue_across_reversals(analysis, polisher, boxes, levels, budget=REVERSAL
     # (output, level, side, instant, start, step): a seed (step 0) starts at its own incumbent and passes an
     # improvement on to both neighbouring instants; a continuation (step -1 or +1) carries on in its direction.
     queue = collections.deque((o, a, side, k, envelope.arguments[o, a, k, side].copy(), 0)
-                              for o, a, side, k in _first_candidates(analysis, levels))
+                              for o, a, side, k in _first_candidates(analysis, boxes, levels, velocity_scale))
     n_polished = n_improved = 0
     while queue and n_polished < budget:
         o, a, side, k, start, step = queue.popleft()
