@@ -18,10 +18,11 @@ neighbouring instant's incumbent has, and every bound on the compensation's
 slope (its incumbent on the side by less than ``SLOPE_VELOCITIES`` velocity
 scales) that its incumbent with one coordinate moved to the other end of the box
 betters (``_flip``: on the slope a bound may have optima at both ends of an
-interval).  Every polished point is simulated (every bound it betters takes it).  Where it betters its own bound by more than
-``CONTINUATION_GAIN``, the next instant's bound (and, from a first polish, the
-previous one's) is polished from it in turn: the continuation runs along the
-reversal until the side is empty or nothing improves.
+interval).  Every polished point is simulated (every bound it betters takes
+it).  Where it betters its own bound by more than ``CONTINUATION_GAIN``, the
+next instant's bound (and, from a first polish, the previous one's) is polished
+from it in turn: the continuation runs along the reversal until the side is
+empty or nothing improves.
 """
 
 import collections
