@@ -43,6 +43,7 @@ alpha-levels because every point updates every box that contains it.
 """
 
 import contextlib
+import functools
 import time
 
 import numpy as np
@@ -185,15 +186,9 @@ def _global_search(analysis, boxes, alpha_levels, settings, rng, progress):
 
 def _polisher_of(analysis, progress):
     """A function returning the analysis' ``BoundPolisher``, built (and its library compiled) on first call."""
-    built = []
-
-    def polisher():
-        if not built:
-            built.append(warm(lambda: BoundPolisher(analysis.simulator, analysis.scenario.robot, analysis.indices,
-                                                    analysis.outputs),
-                              "the IPOPT polish", progress))
-        return built[0]
-    return polisher
+    return functools.cache(lambda: warm(lambda: BoundPolisher(analysis.simulator, analysis.scenario.robot,
+                                                              analysis.indices, analysis.outputs),
+                                        "the IPOPT polish", progress))
 
 
 def _polish(analysis, certifier, boxes, budget, progress, polisher):

@@ -202,6 +202,19 @@ class BoundPolisher:
                 w[row, column] = weight
         return w.ravel(order="F")
 
+    def _unit_problem(self, box, start, scale, instant):
+        """The box's ends and widths, ``start`` in the unit box, and the problem's parameters after the weights.
+
+        Returns (lbx, ubx, width, start_unit, scaling): a degenerate interval gets width 1 (its unit
+        coordinate is held at 0); ``scaling`` is (lower, width, 1 / scale, r_k, horizon) at ``instant``.
+        """
+        lbx, ubx = box[:, 0], box[:, 1]
+        width = np.where(ubx > lbx, ubx - lbx, 1.0)
+        start_unit = np.clip((start - lbx) / width, 0.0, 1.0)
+        scaling = np.concatenate([lbx, width, [1.0 / scale], self._references[:, instant],
+                                  [float(self._horizons[instant])]])
+        return lbx, ubx, width, start_unit, scaling
+
     def plant(self, x):
         """The full plant vector for values ``x`` of the uncertain parameters."""
         plant = self.base_plant.copy()
@@ -234,12 +247,8 @@ class BoundPolisher:
             The point, clipped to the box against IPOPT's bound relaxation, and IPOPT's return status; or
             (None, "stalled") when ``StallStop`` ended the run (its iterate is no candidate for the bound).
         """
-        lbx, ubx = box[:, 0], box[:, 1]
-        width = np.where(ubx > lbx, ubx - lbx, 1.0)
-        start_unit = np.clip((start - lbx) / width, 0.0, 1.0)
+        lbx, ubx, width, start_unit, scaling = self._unit_problem(box, start, scale, instant)
         zero, one = np.zeros(len(start)), np.where(ubx > lbx, 1.0, 0.0)
-        scaling = np.concatenate([lbx, width, [1.0 / scale], self._references[:, instant],
-                                  [float(self._horizons[instant])]])
         if output == "e_sum" and direction < 0:
             weights = self._selection({0: [(0, 1.0)], 1: [(1, 1.0)]})
             self._epigraph_stop.reset(np.inf if start_value is None else start_value / scale)
@@ -308,11 +317,7 @@ class BoundPolisher:
             raise ValueError(f"output {output!r}: a polish on one side of a reversal needs a torque "
                              f"({', '.join(VELOCITY_ROWS)}) and a polisher built for the torques "
                              f"(BoundPolisher(..., outputs=...))")
-        lbx, ubx = box[:, 0], box[:, 1]
-        width = np.where(ubx > lbx, ubx - lbx, 1.0)
-        start_unit = np.clip((start - lbx) / width, 0.0, 1.0)
-        scaling = np.concatenate([lbx, width, [1.0 / scale], self._references[:, instant],
-                                  [float(self._horizons[instant])]])
+        lbx, ubx, width, start_unit, scaling = self._unit_problem(box, start, scale, instant)
         weights = self._selection({0: [(OUTPUT_ROWS[output], float(direction))],
                                    1: [(VELOCITY_ROWS[output], direction * scale / velocity_scale)]})
         parameters = np.concatenate([weights, scaling])
