@@ -57,16 +57,16 @@ def scenario_of(kind):
                                analysis=dataclasses.replace(scenario.analysis, outputs=OUTPUTS))
 
 
-#: The joint PID's bounds are not exact (measured 2026-12-24: the search beats them by up to 2.1e-3 of the peak on
-#: e1, e2, x_P, y_P and tau2, and by 4.6e-2 on tau1 at the velocity reversal of 0.065 s; the 7^5 grid by 4.4e-3 on
-#: x_P at 1.479 s and 1.3e-2 on tau1 at 1.009 s).  Most misses are in the hold after 1 s, whose outputs over the box
-#: have narrow crests at cliffs (the limit cycle's velocity reversals, where the residual friction switches) and
-#: separate interior optima: 10,231 of its 42,028 bounds stay uncertified, the refinement (10 rounds of at most 600
-#: bounds) reaches few of them, and the polish stops at its first failure.  Kept visible: strict, so that the test
-#: reports when it is fixed.
-PID_NOT_EXACT = pytest.mark.xfail(strict=True, reason="pid bounds miss worse points (up to 2.1e-3 of the peak; "
-                                  "4.6e-2 on tau1 at a velocity reversal): the hold's crests and interior optima "
-                                  "are not reached")
+#: The joint PID's bounds are not exact (measured 2026-12-25): the torques are, since the reversal stage's ridge and
+#: slope seeds (tau1 within 2.6e-4 of the peak, tau2 within 9.5e-4; before them the search beat tau1 by 4.6e-2 at
+#: the velocity reversal of 0.065 s and the grid by 1.3e-2 at 1.009 s), but the search beats e1, e2, x_P and y_P by
+#: up to 2.1e-3 (e1's minimum at 1.1 s, e2's maximum at 1.5 s) and the 7^5 grid x_P at 1.479 s by 4.4e-3.  All but
+#: x_P's maximum at 0.065 s are in the hold after 1 s, whose outputs over the box have narrow crests (the limit
+#: cycle's velocity reversals, where the residual friction switches): about 10,000 of its 42,028 bounds stay
+#: uncertified, and the IPOPT polish stops at its first failure.  SLSQP from the analysis' incumbents reaches the
+#: search's values at every miss.  Kept visible: strict, so that the test reports when it is fixed.
+PID_NOT_EXACT = pytest.mark.xfail(strict=True, reason="pid bounds of e1, e2, x_P, y_P in the hold miss worse "
+                                  "points (up to 2.1e-3 of the peak; the grid 4.4e-3): its crests are not reached")
 
 #: The expected failures, per kind and test.  Computed torque's tau1 missed at velocity reversals (measured
 #: 2026-12-24: by 0.267 of the peak at 0.065 s, 1.03e-2 at 1.000 s) until the reversal stage

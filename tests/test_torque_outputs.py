@@ -123,6 +123,46 @@ def test_the_polish_on_one_side_of_a_reversal_stays_on_it(scenario, direction):
         assert direction * out[0, k, 5] >= at_least - 1e-9 * spread
 
 
+@pytest.mark.parametrize("direction", [1, -1])
+def test_the_velocity_maximisation_climbs_from_the_grid_s_furthest_plant_and_keeps_a_held_variable(scenario, direction):
+    """At the reversal of joint 2 at 0.17 s of the short preset: maximise_velocity from the 5^n grid's plant
+    furthest on the side (largest direction * theta_a2') ends in the box no lower; with a variable held, that
+    variable keeps the start's value exactly and the velocity is no lower than the start's."""
+    simulator = Simulator.from_scenario(scenario)
+    indices = [INDEX[name] for name in scenario.uncertain]
+    box = alpha_cut_box(fuzzy_parameters(scenario), 0.0)
+    k = 170
+    axes = [np.linspace(lower, upper, 5) for lower, upper in box]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(indices))
+    v = direction * simulator.outputs(plants_of(scenario, grid))[0][:, k, 3]
+    polisher = BoundPolisher(simulator, scenario.robot, indices, outputs=("tau2",))
+    start = grid[np.argmax(v)]
+    for held in (None, 0, 2):
+        x = polisher.maximise_velocity("tau2", direction, k, box, start, 0.01, held=held)
+        assert np.all((x >= box[:, 0]) & (x <= box[:, 1]))
+        if held is not None:
+            assert x[held] == start[held]
+        reached = direction * simulator.outputs(plants_of(scenario, x[None]))[0][0, k, 3]
+        assert reached >= v.max() - 1e-9 * np.ptp(v)
+
+
+def test_the_velocity_sensitivities_are_the_simulated_velocity_s_differences(scenario):
+    """d theta_a2' / d u at 0.17 s of the short preset, u each variable's position across the box, against
+    central differences of the simulator (step 1e-5 of the box) at the box's centre: to 1e-5 of the largest."""
+    simulator = Simulator.from_scenario(scenario)
+    indices = [INDEX[name] for name in scenario.uncertain]
+    box = alpha_cut_box(fuzzy_parameters(scenario), 0.0)
+    k, h = 170, 1e-5
+    centre, width = box.mean(axis=1), box[:, 1] - box[:, 0]
+    steps = np.diag(h * width)
+    velocities = simulator.outputs(plants_of(scenario, np.concatenate([centre + steps, centre - steps])))[0][:, k, 3]
+    differences = (velocities[:len(indices)] - velocities[len(indices):]) / (2 * h)
+    polisher = BoundPolisher(simulator, scenario.robot, indices, outputs=("tau2",))
+    sensitivities = polisher.velocity_sensitivities("tau2", k, box, centre)
+    assert np.abs(differences).max() > 0
+    np.testing.assert_allclose(sensitivities, differences, rtol=0, atol=1e-5 * np.abs(differences).max())
+
+
 def test_the_polish_on_one_side_of_a_reversal_is_for_a_torque_of_a_polisher_built_for_it(scenario):
     simulator = Simulator.from_scenario(from_dict({**SETTINGS, "trajectory": {"duration": 0.1}}))
     indices = [INDEX[name] for name in scenario.uncertain]
@@ -133,6 +173,11 @@ def test_the_polish_on_one_side_of_a_reversal_is_for_a_torque_of_a_polisher_buil
     with pytest.raises(ValueError, match="output 'e1': a polish on one side of a reversal needs a torque"):
         BoundPolisher(simulator, scenario.robot, indices, outputs=("tau1",)).polish_on_side("e1", 1, 50, box, centre,
                                                                                            1.0, 0.01)
+    with pytest.raises(ValueError, match="output 'e2': a polish on one side of a reversal needs a torque"):
+        BoundPolisher(simulator, scenario.robot, indices, outputs=("tau1",)).maximise_velocity("e2", 1, 50, box,
+                                                                                              centre, 0.01)
+    with pytest.raises(ValueError, match="output 'tau2': a polish on one side of a reversal needs a torque"):
+        BoundPolisher(simulator, scenario.robot, indices).velocity_sensitivities("tau2", 50, box, centre)
 
 
 def test_the_cli_writes_the_torque_figure_and_bounds(tmp_path):

@@ -263,7 +263,8 @@ def _certify_and_polish(analysis, boxes, levels, budget, progress, timer, known=
     reversals = {}
     if set(analysis.outputs) & set(TORQUE_ROWS):
         with timer("reversals"):
-            reversals = continue_across_reversals(analysis, polisher, boxes, levels, progress=progress)
+            reversals = continue_across_reversals(analysis, polisher, boxes, levels,
+                                                  certifier.gains > CERTIFY_TOLERANCE, progress=progress)
             certifier.refresh(reversals.pop("changed").transpose(0, 1, 3, 2))
     remaining = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
     at_switching_surfaces = int(np.sum(certifier.gains[:, levels] > MAX_POLISH_GAIN))

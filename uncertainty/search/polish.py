@@ -313,22 +313,84 @@ class BoundPolisher:
             The point (in the box) and SLSQP's message.  The point may violate the constraint where SLSQP found
             no plant on the side; it is still a plant of the box, simulated like any other.
         """
+        self._check_on_side(output)
+        weights = self._selection({0: [(OUTPUT_ROWS[output], float(direction))],
+                                   1: [(VELOCITY_ROWS[output], direction * scale / velocity_scale)]})
+        return self._slsqp(weights, box, start, scale, instant, constrained=True)
+
+    def maximise_velocity(self, output, direction, instant, box, start, velocity_scale, held=None):
+        """Maximise ``direction`` times the velocity of the torque's joint at ``instant``; return the point.
+
+        The plants furthest on the favourable side of a reversal (``polish_on_side``)
+        lie on the ridge of this velocity across the box: started next to the
+        ridge, SLSQP climbs onto it and along it to a local maximum.
+
+        Parameters
+        ----------
+        output : {"tau1", "tau2"}
+            The torque whose joint it is.
+        direction : {1, -1}
+        instant : int
+        box : ndarray (n_vars, 2)
+        start : ndarray (n_vars,)
+        velocity_scale : float
+            Typical size of the velocity near the reversal (rad/s): SLSQP sees the velocity divided by it.
+        held : int, optional
+            An uncertain variable held at its value in ``start``.
+
+        Returns
+        -------
+        numpy.ndarray
+            The point, in the box.
+        """
+        self._check_on_side(output)
+        weights = self._selection({0: [(VELOCITY_ROWS[output], float(direction))]})
+        point, _ = self._slsqp(weights, box, start, velocity_scale, instant, constrained=False, held=held)
+        return point
+
+    def velocity_sensitivities(self, output, instant, box, point):
+        """The derivatives (n_vars,) of the torque's joint velocity at ``instant`` along the box's unit coordinates.
+
+        Parameters
+        ----------
+        output : {"tau1", "tau2"}
+        instant : int
+        box : ndarray (n_vars, 2)
+        point : ndarray (n_vars,)
+
+        Returns
+        -------
+        numpy.ndarray
+            d v / d u (rad/s over the whole width of each interval); 0 along a degenerate interval.
+        """
+        self._check_on_side(output)
+        _, ubx, _, point_unit, scaling = self._unit_problem(box, point, 1.0, instant)
+        weights = self._selection({0: [(VELOCITY_ROWS[output], 1.0)]})
+        jacobian = np.asarray(self._on_side[1](point_unit, np.concatenate([weights, scaling])))[0]
+        return np.where(ubx > box[:, 0], jacobian, 0.0)
+
+    def _check_on_side(self, output):
         if self._on_side is None or output not in VELOCITY_ROWS:
             raise ValueError(f"output {output!r}: a polish on one side of a reversal needs a torque "
                              f"({', '.join(VELOCITY_ROWS)}) and a polisher built for the torques "
                              f"(BoundPolisher(..., outputs=...))")
+
+    def _slsqp(self, weights, box, start, scale, instant, constrained, held=None):
+        """SLSQP on the torques' library: maximise row 0 of ``weights`` (subject to row 1 >= 0 if ``constrained``).
+
+        Returns the point in the box (variable ``held`` at its start) and SLSQP's message.
+        """
         lbx, ubx, width, start_unit, scaling = self._unit_problem(box, start, scale, instant)
-        weights = self._selection({0: [(OUTPUT_ROWS[output], float(direction))],
-                                   1: [(VELOCITY_ROWS[output], direction * scale / velocity_scale)]})
         parameters = np.concatenate([weights, scaling])
         value_of, jacobian_of = self._on_side
         values = _LastPoint(lambda u: np.asarray(value_of(u, parameters)).ravel())
         jacobians = _LastPoint(lambda u: np.asarray(jacobian_of(u, parameters)))
-        bounds = [(0.0, 0.0) if fixed else (0.0, 1.0) for fixed in ubx <= lbx]
+        bounds = [(start_unit[i], start_unit[i]) if i == held else (0.0, 0.0) if fixed else (0.0, 1.0)
+                  for i, fixed in enumerate(ubx <= lbx)]
+        constraints = ([{"type": "ineq", "fun": lambda u: values(u)[1], "jac": lambda u: jacobians(u)[1]}]
+                       if constrained else [])
         solution = minimize(lambda u: -values(u)[0], start_unit, jac=lambda u: -jacobians(u)[0],
-                            method="SLSQP", bounds=bounds,
-                            constraints=[{"type": "ineq", "fun": lambda u: values(u)[1],
-                                          "jac": lambda u: jacobians(u)[1]}],
+                            method="SLSQP", bounds=bounds, constraints=constraints,
                             options={"maxiter": ON_SIDE_ITERATIONS, "ftol": ON_SIDE_TOLERANCE})
         return np.clip(lbx + np.clip(solution.x, 0.0, 1.0) * width, lbx, ubx), str(solution.message)
 
