@@ -78,6 +78,15 @@ def test_no_corner_or_random_point_lies_outside_the_torque_bounds(result, scenar
         assert np.all(values[:, o] >= bounds[:, 0] - 1e-12 * peak)
 
 
+def test_the_reversal_stage_runs_only_for_a_law_whose_torque_switches_with_the_measured_velocity(result):
+    assert result.counts["reversal_polishes"] >= 0 and "ridge_seeds" in result.counts
+    for controller in ({"kind": "feedforward"}, {"friction_compensation": False}):
+        short = from_dict({**SETTINGS, "trajectory": {"duration": 0.1}, "controller": controller,
+                           "fuzzy": {"alpha_levels": [0.0, 1.0]}})
+        counts = uncertainty.analyze(short, progress=False).counts
+        assert "reversals" not in counts["stage_seconds"] and "reversal_polishes" not in counts, controller
+
+
 def test_the_polish_of_a_torque_bound_needs_a_polisher_built_for_it(scenario):
     simulator = Simulator.from_scenario(from_dict({**SETTINGS, "trajectory": {"duration": 0.1},
                                                    "integration": {"substeps": 1}}))

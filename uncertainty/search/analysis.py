@@ -28,7 +28,9 @@ the alpha-cut box of the uncertain parameters:
 9. torques at velocity reversals: bounds of tau1, tau2 whose incumbent has
    not reversed its joint while a neighbouring instant's has are polished
    among the plants that have not reversed, and the polish is continued in
-   time along the reversal (``uncertainty.search.reversals``).
+   time along the reversal (``uncertainty.search.reversals``); only under a
+   law that compensates friction at the measured velocity, whose torque
+   switches there (``ControllerSettings.compensates_measured_friction``).
 
 Around them: with ``[integration] substeps = "auto"`` the RK4 steps of every
 output interval are chosen first (``uncertainty.search.integration_check.plan``),
@@ -261,7 +263,7 @@ def _certify_and_polish(analysis, boxes, levels, budget, progress, timer, known=
     with timer("polish"):
         n_polished, n_improved = _polish(analysis, certifier, boxes, budget, progress, polisher)
     reversals = {}
-    if set(analysis.outputs) & set(TORQUE_ROWS):
+    if set(analysis.outputs) & set(TORQUE_ROWS) and analysis.scenario.controller.compensates_measured_friction:
         with timer("reversals"):
             reversals = continue_across_reversals(analysis, polisher, boxes, levels,
                                                   certifier.gains > CERTIFY_TOLERANCE, progress=progress)
