@@ -8,7 +8,8 @@ gains: "computed_torque" (the example's own law, whose errors and positions
 "passivity" (Slotine-Li), "sliding_mode" (the passivity law with a saturated
 switching term), "pid" (joint PID with gravity and friction compensation) and
 "feedforward" (the model's inverse dynamics along the reference, integrated by
-the linearly implicit step), at the default ``[integration] substeps = "auto"``.
+the linearly implicit step), at the default ``[integration] substeps = "auto"``; and "pid" once more with
+``[analysis] polish_every_bound = true`` (``uncertainty.search.every_bound``).
 Every output is bounded, the joint torques ``tau1``, ``tau2`` (N m) included.
 
 At 20 instants, chosen as ``tests/test_exactness_pick_and_place.py`` chooses
@@ -50,11 +51,21 @@ CLEARLY_ABOVE_ZERO = 1e-2
 TOLERANCE = 1e-3
 
 
-def scenario_of(kind):
-    """The pick-and-place example under the controller ``kind`` (its default gains), every output bounded."""
+#: PID with ``[analysis] polish_every_bound = true`` (``uncertainty.search.every_bound``), a case beside the kinds.
+PID_EVERY_BOUND = "pid, polish_every_bound"
+CASES = KINDS + (PID_EVERY_BOUND,)
+
+
+def kind_of(case):
+    """The controller kind of a case of ``CASES``."""
+    return "pid" if case == PID_EVERY_BOUND else case
+
+
+def scenario_of(case):
+    """The pick-and-place example under the case's controller kind (its default gains), every output bounded."""
     scenario = load(EXAMPLE)
-    return dataclasses.replace(scenario, controller=ControllerSettings(kind=kind),
-                               analysis=dataclasses.replace(scenario.analysis, outputs=OUTPUTS))
+    analysis = dataclasses.replace(scenario.analysis, outputs=OUTPUTS, polish_every_bound=case == PID_EVERY_BOUND)
+    return dataclasses.replace(scenario, controller=ControllerSettings(kind=kind_of(case)), analysis=analysis)
 
 
 #: The joint PID's bounds are not exact (measured 2026-12-25): the torques are, since the reversal stage's ridge and
@@ -64,7 +75,9 @@ def scenario_of(kind):
 #: x_P's maximum at 0.065 s are in the hold after 1 s, whose outputs over the box have narrow crests (the limit
 #: cycle's velocity reversals, where the residual friction switches): about 10,000 of its 42,028 bounds stay
 #: uncertified, and the IPOPT polish stops at its first failure.  SLSQP from the analysis' incumbents reaches the
-#: search's values at every miss.  Kept visible: strict, so that the test reports when it is fixed.
+#: search's values at every miss, and with ``[analysis] polish_every_bound = true``, which runs that SLSQP from every
+#: uncertified bound's incumbent, the bounds are exact (the case ``PID_EVERY_BOUND``).  Kept visible: strict, so that
+#: the test reports when the default analysis is exact.
 PID_NOT_EXACT = pytest.mark.xfail(strict=True, reason="pid bounds of e1, e2, x_P, y_P in the hold miss worse "
                                   "points (up to 2.1e-3 of the peak; the grid 4.4e-3): its crests are not reached")
 
@@ -75,9 +88,9 @@ NOT_EXACT = {("pid", "bounds"): PID_NOT_EXACT, ("pid", "grid"): PID_NOT_EXACT}
 
 
 @functools.cache
-def analysed(kind):
-    """The example's analysis under ``kind`` (once per kind for the module's tests) and its wall seconds."""
-    scenario = scenario_of(kind)
+def analysed(case):
+    """The example's analysis in the case (once per case for the module's tests) and its wall seconds."""
+    scenario = scenario_of(case)
     assert scenario.simulation.substeps == "auto"
     start = time.perf_counter()
     result = uncertainty.analyze(scenario, progress=False)
@@ -85,7 +98,7 @@ def analysed(kind):
     return result, time.perf_counter() - start
 
 
-@pytest.fixture(scope="module", params=KINDS)
+@pytest.fixture(scope="module", params=CASES)
 def searched(request):
     scenario = scenario_of(request.param)
     result, analysis_s = analysed(request.param)
@@ -94,38 +107,39 @@ def searched(request):
     searched_s = time.perf_counter() - start
     print(f"\n{request.param}: the analysis took {analysis_s:.1f} s, the independent search {searched_s:.1f} s "
           f"(substeps {int(result.substeps.min())} to {int(result.substeps.max())})")
-    return {**found, "kind": request.param}
+    return {**found, "case": request.param}
 
 
 def test_the_search_box_is_the_analysis_alpha_0_box(searched):
     result, problem = searched["result"], searched["problem"]
     assert result.uncertain == problem.names == ("v1", "v2", "d1", "d2", "m_payload")
     assert result.outputs == OUTPUTS == problem.output_names
-    assert searched["scenario"].controller.kind == searched["kind"]
+    assert searched["scenario"].controller.kind == kind_of(searched["case"])
+    assert searched["scenario"].analysis.polish_every_bound == (searched["case"] == PID_EVERY_BOUND)
     assert len(searched["instants"]) == len(FIXED_S) + 1 + N_FROM_GAPS
     np.testing.assert_array_equal(result.boxes[0], problem.box)
 
 
 def test_every_bound_agrees_with_the_independent_search(searched, request):
-    if (searched["kind"], "bounds") in NOT_EXACT:
-        request.applymarker(NOT_EXACT[searched["kind"], "bounds"])
-    print(f"\n{searched['kind']}:", end="")
+    if (searched["case"], "bounds") in NOT_EXACT:
+        request.applymarker(NOT_EXACT[searched["case"], "bounds"])
+    print(f"\n{searched['case']}:", end="")
     misses = bound_misses(searched, TOLERANCE, CLEARLY_ABOVE_ZERO)
     assert {name for name, _ in misses} == set(OUTPUTS)
     failures = [f"{name} {key}: beyond the analysis by {miss.max():.2e} of the peak"
                 for (name, key), miss in misses.items() if miss.max() > TOLERANCE]
-    assert not failures, f"{searched['kind']}: " + "; ".join(failures)
+    assert not failures, f"{searched['case']}: " + "; ".join(failures)
 
 
 def test_the_grid_beats_no_bound_at_any_instant(searched, request):
     """The 16,807 grid points, at every one of the 1501 instants, lie within the bounds to TOLERANCE of the peak."""
-    if (searched["kind"], "grid") in NOT_EXACT:
-        request.applymarker(NOT_EXACT[searched["kind"], "grid"])
-    print(f"\n{searched['kind']}:")
+    if (searched["case"], "grid") in NOT_EXACT:
+        request.applymarker(NOT_EXACT[searched["case"], "grid"])
+    print(f"\n{searched['case']}:")
     worst = grid_misses(searched, OUTPUTS, TOLERANCE, CLEARLY_ABOVE_ZERO)
     failures = [f"{name}: a grid point beyond the analysis' bounds by {miss:.2e} of the peak"
                 for name, miss in worst.items() if miss > TOLERANCE]
-    assert not failures, f"{searched['kind']}: " + "; ".join(failures)
+    assert not failures, f"{searched['case']}: " + "; ".join(failures)
 
 
 #: Every instant (s) of joint 1's first velocity reversal under computed torque, where the plants that reverse last

@@ -173,7 +173,8 @@ class Scenario:
                          "population_per_variable": self.analysis.population_per_variable,
                          "generations": self.analysis.generations,
                          "stall_generations": self.analysis.stall_generations, "crossover": self.analysis.crossover,
-                         "mutation": self.analysis.mutation, "polish": self.analysis.polish},
+                         "mutation": self.analysis.mutation, "polish": self.analysis.polish,
+                         "polish_every_bound": self.analysis.polish_every_bound},
         }
 
 

@@ -35,7 +35,7 @@ FRICTION_KEYS = ("v", "d", "coulomb_smoothing")
 INTEGRATION_KEYS = ("substeps", "tolerance")
 FUZZY_KEYS = ("alpha_levels", "dispersion", "parameters")
 ANALYSIS_KEYS = ("outputs", "seed", "population_per_variable", "generations", "stall_generations", "crossover",
-                 "mutation", "polish")
+                 "mutation", "polish", "polish_every_bound")
 #: Parameters that must be positive, and those that must not be negative.
 POSITIVE = ("l1_1", "l1_2", "l2_1", "l2_2", "m1_1", "m1_2", "m2_1", "m2_2", "I1_1", "I1_2", "I2_1", "I2_2")
 
@@ -292,6 +292,8 @@ def _analysis(table, base):
         changes["mutation"] = value
     if "polish" in table:
         changes["polish"] = _boolean("analysis.polish", table["polish"])
+    if "polish_every_bound" in table:
+        changes["polish_every_bound"] = _boolean("analysis.polish_every_bound", table["polish_every_bound"])
     return replace(base.analysis, **changes)
 
 

@@ -221,3 +221,6 @@ class AnalysisSettings:
     crossover: float = 0.8
     mutation: float = 0.8
     polish: bool = True
+    #: SLSQP from the incumbent of every bound of e1, e2, x_P, y_P that the certification leaves uncertified
+    #: (``uncertainty.search.every_bound``): for a law whose hold is a limit cycle (the joint PID's).
+    polish_every_bound: bool = False

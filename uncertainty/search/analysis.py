@@ -30,7 +30,10 @@ the alpha-cut box of the uncertain parameters:
    among the plants that have not reversed, and the polish is continued in
    time along the reversal (``uncertainty.search.reversals``); only under a
    law that compensates friction at the measured velocity, whose torque
-   switches there (``ControllerSettings.compensates_measured_friction``).
+   switches there (``ControllerSettings.compensates_measured_friction``);
+10. with ``[analysis] polish_every_bound = true``: SLSQP from the incumbent of
+   every bound of e1, e2, x_P, y_P still uncertified, all in lockstep, continued
+   in time where it gains (``uncertainty.search.every_bound``).
 
 Around them: with ``[integration] substeps = "auto"`` the RK4 steps of every
 output interval are chosen first (``uncertainty.search.integration_check.plan``),
@@ -62,6 +65,7 @@ from uncertainty.search.certify import CERTIFY_TOLERANCE, BoundCertifier
 from uncertainty.search.contributions import first_order_contributions, incumbent_gradients
 from uncertainty.search.edge_ranking import edge_hops, search_corners_and_edges
 from uncertainty.search.envelope import Envelope, output_values
+from uncertainty.search.every_bound import polish_every_bound
 from uncertainty.search.faces import search_faces
 from uncertainty.search.kernel_warmup import warm, warm_kernels
 from uncertainty.search.lines import box_edges, refine_segments, segment_lattice
@@ -268,6 +272,12 @@ def _certify_and_polish(analysis, boxes, levels, budget, progress, timer, known=
             reversals = continue_across_reversals(analysis, polisher, boxes, levels,
                                                   certifier.gains > CERTIFY_TOLERANCE, progress=progress)
             certifier.refresh(reversals.pop("changed").transpose(0, 1, 3, 2))
+    every_bound = {}
+    if analysis.scenario.analysis.polish_every_bound:
+        with timer("every_bound"):
+            every_bound = polish_every_bound(analysis, boxes, levels, certifier.gains > CERTIFY_TOLERANCE,
+                                             progress=progress)
+            certifier.refresh(every_bound.pop("changed").transpose(0, 1, 3, 2))
     remaining = int(np.sum(certifier.gains[:, levels] > CERTIFY_TOLERANCE))
     at_switching_surfaces = int(np.sum(certifier.gains[:, levels] > MAX_POLISH_GAIN))
     return certifier, {"bounds": n_bounds, "certified": n_bounds - remaining,
@@ -276,7 +286,7 @@ def _certify_and_polish(analysis, boxes, levels, budget, progress, timer, known=
             "uncertified_after_refinement": uncertified_after_refinement,
             "polished": n_polished, "improved_by_polish": n_improved, "uncertified_left": remaining,
             "uncertified_at_switching_surfaces": at_switching_surfaces,
-            "certify_tolerance": CERTIFY_TOLERANCE, **reversals, **hops, **faces}
+            "certify_tolerance": CERTIFY_TOLERANCE, **reversals, **every_bound, **hops, **faces}
 
 
 def analyze(scenario, progress=None, polish_budget=POLISH_BUDGET, stages=STAGES):
