@@ -8,7 +8,7 @@ from bench import machine_header
 #: Benchmark modules, each with ``run() -> bench.Table``; add new ones here.
 MODULES = ("bench.simulation", "bench.fuzzy_methods", "bench.ablations", "bench.many_parameters", "bench.tasks",
            "bench.studies", "bench.compile", "bench.cli", "bench.integration", "bench.controllers",
-           "bench.design")
+           "bench.design", "bench.every_bound")
 
 
 def main(argv=None):

@@ -19,8 +19,10 @@ of the output's peak passes its point on to the same bound at the next instant
 (at both neighbouring instants from a first polish), round after round, as the
 reversal stage does: the crests drift with time.
 
-It costs about as much as the rest of the analysis on that example, so it runs
-only when ``[analysis] polish_every_bound = true``.  The minimum of e_sum
+On that example it takes 88.5 s of an analysis of 145.0 s (59.2 s without it;
+``python -m bench every_bound``), and on the paper preset, whose uncertified
+bounds are no needles, it betters 6 of 2,641: it runs only when
+``[analysis] polish_every_bound = true``.  The minimum of e_sum
 (the zero-error stage's) and the torques (the reversal stage's) are not part
 of it.
 """
