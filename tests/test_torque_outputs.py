@@ -106,18 +106,27 @@ def test_the_polish_of_a_torque_bound_needs_a_polisher_built_for_it(scenario):
     assert value >= values.max() - 1e-9 * np.ptp(values)
 
 
+#: The instant of the short preset at which joint 2 reverses in part of the box.
+REVERSAL_INSTANT = 170
+
+
+def _reversal_grid(scenario):
+    """(simulator, indices, alpha = 0 box, ``REVERSAL_INSTANT``, the box's 5^n grid (5^n, n)) of the short preset."""
+    simulator = Simulator.from_scenario(scenario)
+    indices = [INDEX[name] for name in scenario.uncertain]
+    box = alpha_cut_box(fuzzy_parameters(scenario), 0.0)
+    axes = [np.linspace(lower, upper, 5) for lower, upper in box]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(indices))
+    return simulator, indices, box, REVERSAL_INSTANT, grid
+
+
 @pytest.mark.parametrize("direction", [1, -1])
 def test_the_polish_on_one_side_of_a_reversal_stays_on_it(scenario, direction):
     """At an instant where joint 2 reverses in part of the box (0.17 s of the short preset: its velocity has both
     signs on a 5^n grid of the box), max (min) tau2 among the plants with theta_a2' >= 0 (<= 0): from the grid's
     best plant on that side the polish ends on it no lower (higher); from the grid's best plant on the other side,
     where tau2 is lower by the compensation's jump, it ends on that side too."""
-    simulator = Simulator.from_scenario(scenario)
-    indices = [INDEX[name] for name in scenario.uncertain]
-    box = alpha_cut_box(fuzzy_parameters(scenario), 0.0)
-    k = 170
-    axes = [np.linspace(lower, upper, 5) for lower, upper in box]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(indices))
+    simulator, indices, box, k, grid = _reversal_grid(scenario)
     states, raw = simulator.outputs(plants_of(scenario, grid))
     v, tau = direction * states[:, k, 3], direction * raw[:, k, 5]
     assert np.any(v > 0) and np.any(v < 0)  # the reversal is inside the box
@@ -137,12 +146,7 @@ def test_the_velocity_maximisation_climbs_from_the_grid_s_furthest_plant_and_kee
     """At the reversal of joint 2 at 0.17 s of the short preset: maximise_velocity from the 5^n grid's plant
     furthest on the side (largest direction * theta_a2') ends in the box no lower; with a variable held, that
     variable keeps the start's value exactly and the velocity is no lower than the start's."""
-    simulator = Simulator.from_scenario(scenario)
-    indices = [INDEX[name] for name in scenario.uncertain]
-    box = alpha_cut_box(fuzzy_parameters(scenario), 0.0)
-    k = 170
-    axes = [np.linspace(lower, upper, 5) for lower, upper in box]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(indices))
+    simulator, indices, box, k, grid = _reversal_grid(scenario)
     v = direction * simulator.outputs(plants_of(scenario, grid))[0][:, k, 3]
     polisher = BoundPolisher(simulator, scenario.robot, indices, outputs=("tau2",))
     start = grid[np.argmax(v)]

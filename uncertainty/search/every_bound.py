@@ -120,7 +120,7 @@ def _polish_batch(analysis, boxes, batch, scale):
 
     finals = maximise_in_lockstep(starts, bounds, evaluate, {"maxiter": ITERATIONS, "ftol": TOLERANCE})
     ends = lower + np.stack(finals) * width
-    for first in range(0, len(ends), CHUNK):
-        analysis.simulate(ends[first:first + CHUNK])
+    for _ in analysis.simulate_batches(ends[first:first + CHUNK] for first in range(0, len(ends), CHUNK)):
+        pass
     gains = np.where(side == 1, 1.0, -1.0) * (envelope.bounds[o, a, k, side] - before) / scale[o]
     return gains, [envelope.arguments[o_, a_, k_, s_].copy() for o_, a_, s_, k_ in zip(o, a, side, k)]

@@ -23,6 +23,19 @@ from scipy.optimize import minimize
 GROUP = 256
 
 
+class LastPoint:
+    """``function(u)``, evaluated once per point: SLSQP asks for the objective and its gradient (or a constraint) at
+    the same point in turn."""
+
+    def __init__(self, function):
+        self._function, self._point, self._value = function, None, None
+
+    def __call__(self, u):
+        if self._point is None or not np.array_equal(self._point, u):
+            self._point, self._value = np.array(u, dtype=float), self._function(u)
+        return self._value
+
+
 class _Abort(Exception):
     """Raised in the problems' threads once the coordinator's evaluation has failed."""
 
@@ -78,14 +91,7 @@ def _solve_group(group, starts, bounds, evaluate, options, finals):
         return results[i]
 
     def solve(i):
-        last = {"point": None, "result": None}
-
-        def value_and_gradient(u):  # SLSQP asks for the value and the gradient at the same point in turn
-            if last["point"] is None or not np.array_equal(last["point"], u):
-                last["point"] = np.array(u, dtype=float)
-                last["result"] = request(i, last["point"])
-            return last["result"]
-
+        value_and_gradient = LastPoint(lambda u: request(i, np.array(u, dtype=float)))
         try:
             solution = minimize(lambda u: -value_and_gradient(u)[0], starts[i], jac=lambda u: -value_and_gradient(u)[1],
                                 method="SLSQP", bounds=bounds[i], options=options)

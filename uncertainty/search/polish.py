@@ -16,6 +16,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from generated import fivebar
+from uncertainty.search.lockstep import LastPoint
 from uncertainty.simulation.compiled import compile_function
 from uncertainty.simulation.simulate import output_columns
 
@@ -383,8 +384,8 @@ class BoundPolisher:
         lbx, ubx, width, start_unit, scaling = self._unit_problem(box, start, scale, instant)
         parameters = np.concatenate([weights, scaling])
         value_of, jacobian_of = self._on_side
-        values = _LastPoint(lambda u: np.asarray(value_of(u, parameters)).ravel())
-        jacobians = _LastPoint(lambda u: np.asarray(jacobian_of(u, parameters)))
+        values = LastPoint(lambda u: np.asarray(value_of(u, parameters)).ravel())
+        jacobians = LastPoint(lambda u: np.asarray(jacobian_of(u, parameters)))
         bounds = [(start_unit[i], start_unit[i]) if i == held else (0.0, 0.0) if fixed else (0.0, 1.0)
                   for i, fixed in enumerate(ubx <= lbx)]
         constraints = ([{"type": "ineq", "fun": lambda u: values(u)[1], "jac": lambda u: jacobians(u)[1]}]
@@ -393,15 +394,3 @@ class BoundPolisher:
                             method="SLSQP", bounds=bounds, constraints=constraints,
                             options={"maxiter": ON_SIDE_ITERATIONS, "ftol": ON_SIDE_TOLERANCE})
         return np.clip(lbx + np.clip(solution.x, 0.0, 1.0) * width, lbx, ubx), str(solution.message)
-
-
-class _LastPoint:
-    """``function(u)``, evaluated once per point: SLSQP asks for the objective and the constraint at each point."""
-
-    def __init__(self, function):
-        self._function, self._point, self._value = function, None, None
-
-    def __call__(self, u):
-        if self._point is None or not np.array_equal(self._point, u):
-            self._point, self._value = np.array(u, dtype=float), self._function(u)
-        return self._value
