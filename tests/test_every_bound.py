@@ -17,7 +17,7 @@ import uncertainty
 from uncertainty.model.parameters import INDEX
 from uncertainty.model.scenario_file import from_dict
 from uncertainty.model.settings import ControllerSettings
-from uncertainty.search import lockstep
+from uncertainty.search import every_bound, lockstep
 from uncertainty.search.envelope import output_values
 from uncertainty.simulation.simulate import Simulator
 
@@ -114,19 +114,32 @@ def _scenario(polish_every_bound):
 
 @pytest.fixture(scope="module")
 def results():
-    return {on: uncertainty.analyze(_scenario(on), progress=False) for on in (False, True)}
+    return {setting: uncertainty.analyze(_scenario(setting), progress=False) for setting in (False, True, "auto")}
 
 
-def test_the_stage_is_off_unless_asked_for(results):
-    assert from_dict({"preset": "paper"}).analysis.polish_every_bound is False
-    assert from_dict({"preset": "paper", "analysis": {"polish_every_bound": True}}).analysis.polish_every_bound
-    assert from_dict(SETTINGS).to_dict()["analysis"]["polish_every_bound"] is False
+def test_the_stage_runs_when_asked_for_and_by_default_where_the_refinement_does_not_settle(results):
+    assert from_dict({"preset": "paper"}).analysis.polish_every_bound == "auto"
+    assert from_dict({"preset": "paper", "analysis": {"polish_every_bound": True}}).analysis.polish_every_bound is True
+    assert from_dict(SETTINGS).to_dict()["analysis"]["polish_every_bound"] == "auto"
     assert "every_bound_polishes" not in results[False].counts
     assert "every_bound" not in results[False].counts["stage_seconds"]
     counts = results[True].counts
     assert counts["every_bound_polishes"] > 0 and counts["every_bound_rounds"] >= 1
     assert counts["improved_by_every_bound_polish"] <= counts["every_bound_polishes"]
     assert "every_bound" in counts["stage_seconds"]
+    # Here the refinement settles, so "auto" skips the stage: the bounds are those without it, bit for bit.
+    assert results["auto"].counts["refinement_settled"] is True
+    assert "every_bound_polishes" not in results["auto"].counts
+    np.testing.assert_array_equal(results["auto"].bounds, results[False].bounds)
+    np.testing.assert_array_equal(results["auto"].arguments, results[False].arguments)
+
+
+def test_auto_runs_the_stage_exactly_when_the_refinement_ran_out_of_rounds():
+    assert every_bound.stage_runs("auto", {"settled": False})
+    assert not every_bound.stage_runs("auto", {"settled": True})
+    assert every_bound.stage_runs(True, {"settled": True}) and not every_bound.stage_runs(False, {"settled": False})
+    with pytest.raises(ValueError, match="polish_every_bound: expected True, False or 'auto', got 'yes'"):
+        every_bound.stage_runs("yes", {"settled": True})
 
 
 def test_its_bounds_contain_those_without_it_and_are_attained(results):

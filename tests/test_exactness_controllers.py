@@ -8,8 +8,10 @@ gains: "computed_torque" (the example's own law, whose errors and positions
 "passivity" (Slotine-Li), "sliding_mode" (the passivity law with a saturated
 switching term), "pid" (joint PID with gravity and friction compensation) and
 "feedforward" (the model's inverse dynamics along the reference, integrated by
-the linearly implicit step), at the default ``[integration] substeps = "auto"``; and "pid" once more with
-``[analysis] polish_every_bound = true`` (``uncertainty.search.every_bound``).
+the linearly implicit step), at the default ``[integration] substeps = "auto"`` and the default
+``[analysis] polish_every_bound = "auto"`` (``uncertainty.search.every_bound``: on this example the
+refinement runs out of rounds under every law but feedforward, so the stage runs); and "pid" once more
+with ``polish_every_bound = false``, whose bounds are not exact (a strict expected failure).
 Every output is bounded, the joint torques ``tau1``, ``tau2`` (N m) included.
 
 At 20 instants, chosen as ``tests/test_exactness_pick_and_place.py`` chooses
@@ -51,40 +53,43 @@ CLEARLY_ABOVE_ZERO = 1e-2
 TOLERANCE = 1e-3
 
 
-#: PID with ``[analysis] polish_every_bound = true`` (``uncertainty.search.every_bound``), a case beside the kinds.
-PID_EVERY_BOUND = "pid, polish_every_bound"
-CASES = KINDS + (PID_EVERY_BOUND,)
+#: PID with ``[analysis] polish_every_bound = false`` (no ``uncertainty.search.every_bound``), a case beside the kinds.
+PID_WITHOUT_EVERY_BOUND = "pid, polish_every_bound = false"
+CASES = KINDS + (PID_WITHOUT_EVERY_BOUND,)
 
 
 def kind_of(case):
     """The controller kind of a case of ``CASES``."""
-    return "pid" if case == PID_EVERY_BOUND else case
+    return "pid" if case == PID_WITHOUT_EVERY_BOUND else case
+
+
+def setting_of(case):
+    """``[analysis] polish_every_bound`` of a case of ``CASES``."""
+    return False if case == PID_WITHOUT_EVERY_BOUND else "auto"
 
 
 def scenario_of(case):
     """The pick-and-place example under the case's controller kind (its default gains), every output bounded."""
     scenario = load(EXAMPLE)
-    analysis = dataclasses.replace(scenario.analysis, outputs=OUTPUTS, polish_every_bound=case == PID_EVERY_BOUND)
+    analysis = dataclasses.replace(scenario.analysis, outputs=OUTPUTS, polish_every_bound=setting_of(case))
     return dataclasses.replace(scenario, controller=ControllerSettings(kind=kind_of(case)), analysis=analysis)
 
 
-#: The joint PID's bounds are not exact (measured 2026-12-25): the torques are, since the reversal stage's ridge and
-#: slope seeds (tau1 within 2.6e-4 of the peak, tau2 within 9.5e-4; before them the search beat tau1 by 4.6e-2 at
-#: the velocity reversal of 0.065 s and the grid by 1.3e-2 at 1.009 s), but the search beats e1, e2, x_P and y_P by
-#: up to 2.1e-3 (e1's minimum at 1.1 s, e2's maximum at 1.5 s) and the 7^5 grid x_P at 1.479 s by 4.4e-3.  All but
-#: x_P's maximum at 0.065 s are in the hold after 1 s, whose outputs over the box have narrow crests (the limit
-#: cycle's velocity reversals, where the residual friction switches): about 10,000 of its 42,028 bounds stay
-#: uncertified, and the IPOPT polish stops at its first failure.  SLSQP from the analysis' incumbents reaches the
-#: search's values at every miss, and with ``[analysis] polish_every_bound = true``, which runs that SLSQP from every
-#: uncertified bound's incumbent, the bounds are exact (the case ``PID_EVERY_BOUND``).  Kept visible: strict, so that
-#: the test reports when the default analysis is exact.
-PID_NOT_EXACT = pytest.mark.xfail(strict=True, reason="pid bounds of e1, e2, x_P, y_P in the hold miss worse "
-                                  "points (up to 2.1e-3 of the peak; the grid 4.4e-3): its crests are not reached")
+#: Without the every-bound stage the joint PID's bounds are not exact (measured 2026-12-25): the torques are, since
+#: the reversal stage's ridge and slope seeds (tau1 within 2.6e-4 of the peak, tau2 within 9.5e-4), but the search
+#: beats e1, e2, x_P and y_P by up to 2.1e-3 (e1's minimum at 1.1 s, e2's maximum at 1.5 s) and the 7^5 grid x_P at
+#: 1.479 s by 4.4e-3.  All but x_P's maximum at 0.065 s are in the hold after 1 s, whose outputs over the box have
+#: narrow crests (the limit cycle's velocity reversals, where the residual friction switches): about 10,000 of its
+#: 42,028 bounds stay uncertified, and the IPOPT polish stops at its first failure.  The stage, SLSQP from every
+#: uncertified bound's incumbent, reaches the search's values at every miss.  Kept visible: strict, so that the test
+#: reports when the analysis without the stage is exact.
+PID_NOT_EXACT = pytest.mark.xfail(strict=True, reason="pid bounds of e1, e2, x_P, y_P in the hold, without the "
+                                  "every-bound stage, miss worse points (up to 2.1e-3 of the peak; the grid 4.4e-3)")
 
 #: The expected failures, per kind and test.  Computed torque's tau1 missed at velocity reversals (measured
 #: 2026-12-24: by 0.267 of the peak at 0.065 s, 1.03e-2 at 1.000 s) until the reversal stage
 #: (``uncertainty.search.reversals``); now its every bound is within 7.5e-4 (2026-12-25).
-NOT_EXACT = {("pid", "bounds"): PID_NOT_EXACT, ("pid", "grid"): PID_NOT_EXACT}
+NOT_EXACT = {(PID_WITHOUT_EVERY_BOUND, "bounds"): PID_NOT_EXACT, (PID_WITHOUT_EVERY_BOUND, "grid"): PID_NOT_EXACT}
 
 
 @functools.cache
@@ -105,8 +110,11 @@ def searched(request):
     start = time.perf_counter()
     found = search(scenario, result, FIXED_S, N_FROM_GAPS, outputs=OUTPUTS)
     searched_s = time.perf_counter() - start
+    counts = result.counts
     print(f"\n{request.param}: the analysis took {analysis_s:.1f} s, the independent search {searched_s:.1f} s "
-          f"(substeps {int(result.substeps.min())} to {int(result.substeps.max())})")
+          f"(substeps {int(result.substeps.min())} to {int(result.substeps.max())}; refinement settled: "
+          f"{counts['refinement_settled']}; every-bound polishes: {counts.get('every_bound_polishes', 0)}, "
+          f"stage {counts['stage_seconds'].get('every_bound', 0.0):.1f} s)")
     return {**found, "case": request.param}
 
 
@@ -115,7 +123,11 @@ def test_the_search_box_is_the_analysis_alpha_0_box(searched):
     assert result.uncertain == problem.names == ("v1", "v2", "d1", "d2", "m_payload")
     assert result.outputs == OUTPUTS == problem.output_names
     assert searched["scenario"].controller.kind == kind_of(searched["case"])
-    assert searched["scenario"].analysis.polish_every_bound == (searched["case"] == PID_EVERY_BOUND)
+    assert searched["scenario"].analysis.polish_every_bound == setting_of(searched["case"])
+    # "auto" runs the stage exactly where the refinement ran out of rounds.
+    counts = result.counts
+    assert ("every_bound_polishes" in counts) == (setting_of(searched["case"]) == "auto"
+                                                  and not counts["refinement_settled"])
     assert len(searched["instants"]) == len(FIXED_S) + 1 + N_FROM_GAPS
     np.testing.assert_array_equal(result.boxes[0], problem.box)
 

@@ -417,3 +417,19 @@ def test_two_lean_rounds_in_a_row_end_the_refinement(monkeypatch):
     assert rounds_run() == 2
     monkeypatch.setattr(refine_module, "LEAN_ROUNDS", 3)
     assert rounds_run() == 3
+
+
+def test_the_refinement_says_whether_it_settled_or_ran_out_of_rounds():
+    box = np.array([[0.0, 1.0], [0.0, 1.0]])
+
+    def refined(max_rounds):
+        study = _ValleyStudy(box)
+        study.simulate(np.array([[0.2, 0.5], [0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]]))
+        certifier = _RidgeCertifier(study, box)
+        certifier.refresh()
+        return refine(study, certifier, box[None], tolerance=1e-12, max_rounds=max_rounds)
+
+    settled = refined(12)  # stopped by SETTLED in its sixth round
+    assert settled["rounds"] == 6 and settled["settled"] is True
+    ran_out = refined(3)  # its third round still moved the bound by more than SETTLED
+    assert ran_out["rounds"] == 3 and ran_out["settled"] is False

@@ -28,7 +28,8 @@ CASES = [
     ("[analysis]\noutputs = [\"e3\"]\n", "analysis.outputs: unknown output 'e3'"),
     ("[analysis]\nseed = 1.5\n", "analysis.seed: expected an integer"),
     ("[analysis]\nstall_generations = -1\n", "analysis.stall_generations: must be at least 0"),
-    ("[analysis]\npolish_every_bound = 1\n", "analysis.polish_every_bound: expected true or false"),
+    ("[analysis]\npolish_every_bound = 1\n", "analysis.polish_every_bound: expected true, false or \"auto\", got int"),
+    ("[analysis]\npolish_every_bound = \"yes\"\n", "polish_every_bound: expected true, false or \"auto\", got str"),
     ("preset = \"mine\"\n", "preset: unknown preset 'mine'"),
     ("[fuzzy.dispersion]\nwidth = 5\n", "fuzzy.dispersion.width: unknown key"),
 ]

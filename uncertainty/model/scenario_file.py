@@ -293,7 +293,11 @@ def _analysis(table, base):
     if "polish" in table:
         changes["polish"] = _boolean("analysis.polish", table["polish"])
     if "polish_every_bound" in table:
-        changes["polish_every_bound"] = _boolean("analysis.polish_every_bound", table["polish_every_bound"])
+        value = table["polish_every_bound"]
+        if value != "auto" and not isinstance(value, bool):
+            raise ScenarioError(f"analysis.polish_every_bound: expected true, false or \"auto\", got "
+                                f"{type(value).__name__} {value!r}")
+        changes["polish_every_bound"] = value
     return replace(base.analysis, **changes)
 
 

@@ -222,5 +222,6 @@ class AnalysisSettings:
     mutation: float = 0.8
     polish: bool = True
     #: SLSQP from the incumbent of every bound of e1, e2, x_P, y_P that the certification leaves uncertified
-    #: (``uncertainty.search.every_bound``): for a law whose hold is a limit cycle (the joint PID's).
-    polish_every_bound: bool = False
+    #: (``uncertainty.search.every_bound``): True, False, or "auto" (the default): only where the local
+    #: refinement used all its rounds without settling (``uncertainty.search.every_bound.stage_runs``).
+    polish_every_bound: bool | str = "auto"

@@ -31,9 +31,11 @@ the alpha-cut box of the uncertain parameters:
    time along the reversal (``uncertainty.search.reversals``); only under a
    law that compensates friction at the measured velocity, whose torque
    switches there (``ControllerSettings.compensates_measured_friction``);
-10. with ``[analysis] polish_every_bound = true``: SLSQP from the incumbent of
-   every bound of e1, e2, x_P, y_P still uncertified, all in lockstep, continued
-   in time where it gains (``uncertainty.search.every_bound``).
+10. every bound polished: SLSQP from the incumbent of every bound of e1, e2,
+   x_P, y_P still uncertified, all in lockstep, continued in time where it
+   gains (``uncertainty.search.every_bound``); by default (``[analysis]
+   polish_every_bound = "auto"``) only where the refinement used all its
+   rounds without settling.
 
 Around them: with ``[integration] substeps = "auto"`` the RK4 steps of every
 output interval are chosen first (``uncertainty.search.integration_check.plan``),
@@ -66,6 +68,7 @@ from uncertainty.search.contributions import first_order_contributions, incumben
 from uncertainty.search.edge_ranking import edge_hops, search_corners_and_edges
 from uncertainty.search.envelope import Envelope, output_values
 from uncertainty.search.every_bound import polish_every_bound
+from uncertainty.search.every_bound import stage_runs as every_bound_stage_runs
 from uncertainty.search.faces import search_faces
 from uncertainty.search.kernel_warmup import warm, warm_kernels
 from uncertainty.search.lines import box_edges, refine_segments, segment_lattice
@@ -273,7 +276,7 @@ def _certify_and_polish(analysis, boxes, levels, budget, progress, timer, known=
                                                   certifier.gains > CERTIFY_TOLERANCE, progress=progress)
             certifier.refresh(reversals.pop("changed").transpose(0, 1, 3, 2))
     every_bound = {}
-    if analysis.scenario.analysis.polish_every_bound:
+    if every_bound_stage_runs(analysis.scenario.analysis.polish_every_bound, refinement):
         with timer("every_bound"):
             every_bound = polish_every_bound(analysis, boxes, levels, certifier.gains > CERTIFY_TOLERANCE,
                                              progress=progress)
@@ -283,6 +286,7 @@ def _certify_and_polish(analysis, boxes, levels, budget, progress, timer, known=
     return certifier, {"bounds": n_bounds, "certified": n_bounds - remaining,
                        "uncertified_after_search": uncertified_at_start,
             "refinement_rounds": refinement["rounds"], "refinement_simulations": refinement["simulations"],
+            "refinement_settled": refinement["settled"],
             "uncertified_after_refinement": uncertified_after_refinement,
             "polished": n_polished, "improved_by_polish": n_improved, "uncertified_left": remaining,
             "uncertified_at_switching_surfaces": at_switching_surfaces,

@@ -21,10 +21,14 @@ reversal stage does: the crests drift with time.
 
 On that example it takes 88.5 s of an analysis of 145.0 s (59.2 s without it;
 ``python -m bench every_bound``), and on the paper preset, whose uncertified
-bounds are no needles, it betters 6 of 2,641: it runs only when
-``[analysis] polish_every_bound = true``.  The minimum of e_sum
-(the zero-error stage's) and the torques (the reversal stage's) are not part
-of it.
+bounds are no needles, it betters 6 of 2,641 in 42 s.  So by default
+(``[analysis] polish_every_bound = "auto"``, `stage_runs`) it runs only where
+the local refinement (``uncertainty.search.refine``) used all its rounds
+without settling: its steps kept bettering bounds, round after round, which
+they do where they cross crests instead of climbing them (every law on the
+pick-and-place example; no law on the paper preset, where the refinement
+settles within two rounds).  The minimum of e_sum (the zero-error stage's) and
+the torques (the reversal stage's) are not part of it.
 """
 
 import numpy as np
@@ -41,6 +45,27 @@ CONTINUATION_GAIN = 1e-4
 #: SLSQP's iterations at most and its tolerance on the objective (the output over its peak width).
 ITERATIONS = 50
 TOLERANCE = 1e-10
+
+
+def stage_runs(setting, refinement):
+    """Whether the stage runs: ``[analysis] polish_every_bound`` and the refinement's outcome.
+
+    Parameters
+    ----------
+    setting : bool or str
+        True, False or "auto" (``AnalysisSettings.polish_every_bound``).
+    refinement : dict
+        ``uncertainty.search.refine.refine``'s counts; "auto" runs the stage when its ``settled`` is False.
+
+    Returns
+    -------
+    bool
+    """
+    if setting == "auto":
+        return not refinement["settled"]
+    if isinstance(setting, bool):
+        return setting
+    raise ValueError(f"polish_every_bound: expected True, False or 'auto', got {setting!r}")
 
 
 def polish_every_bound(analysis, boxes, levels, uncertified, progress=None):

@@ -120,7 +120,9 @@ def refine(analysis, certifier, boxes, tolerance, max_rounds=10, progress=None, 
     Returns
     -------
     dict
-        ``rounds``, ``simulations`` (proposals simulated) and ``improved`` (bound updates).
+        ``rounds``, ``simulations`` (proposals simulated), ``improved`` (bound updates) and ``settled``:
+        False when the last of ``max_rounds`` rounds still moved bounds by more than ``SETTLED`` with its
+        yield above ``MIN_YIELD`` (the rounds ran out before the rule that stops them held).
     """
     envelope = analysis.envelope
     radius = np.full(certifier.gains.shape, INITIAL_RADIUS)
@@ -134,6 +136,7 @@ def refine(analysis, certifier, boxes, tolerance, max_rounds=10, progress=None, 
     names = analysis.outputs
     n_simulated = n_improved = 0
     rounds = lean = 0
+    settled = True
     for rounds in range(1, max_rounds + 1):
         active = _select(envelope, certifier, boxes, tolerance, radius, smooth_gain)
         # Bounds bettered in passing by other bounds' proposals were not refreshed then: refresh the
@@ -209,8 +212,10 @@ def refine(analysis, certifier, boxes, tolerance, max_rounds=10, progress=None, 
             progress("local refinement", rounds, max_rounds)
         if not changed.any() or largest_move < SETTLED or lean >= LEAN_ROUNDS:
             break
+    else:
+        settled = max_rounds == 0
     certifier.refresh(stale)
-    return {"rounds": rounds, "simulations": n_simulated, "improved": n_improved}
+    return {"rounds": rounds, "simulations": n_simulated, "improved": n_improved, "settled": settled}
 
 
 def _update_models(hessians, moved, certifier, incumbents, gradients_before, envelope, boxes):
