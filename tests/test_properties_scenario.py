@@ -57,7 +57,8 @@ def valid_scenarios(draw):
                             unique=True))
     settings["analysis"] = {"outputs": outputs, "seed": draw(st.integers(0, 2**31)),
                             "population_per_variable": draw(st.integers(2, 4)), "generations": 1,
-                            "polish": draw(st.booleans())}
+                            "polish": draw(st.booleans()),
+                            "polish_every_bound": draw(st.sampled_from([True, False, "auto"]))}
     return settings
 
 
