@@ -2,8 +2,9 @@
 
 The lockstep driver (``uncertainty.search.lockstep``) against SciPy's SLSQP run
 alone on each problem, and the stage on a short paper preset under the joint
-PID: off by default, and where it runs its bounds contain the bounds without
-it, each attained by its argument.
+PID: by default ("auto") off there, where the refinement settles, and where
+it runs its bounds contain the bounds without it, each attained by its
+argument.
 """
 
 import dataclasses
