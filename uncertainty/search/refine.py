@@ -121,8 +121,8 @@ def refine(analysis, certifier, boxes, tolerance, max_rounds=10, progress=None, 
     -------
     dict
         ``rounds``, ``simulations`` (proposals simulated), ``improved`` (bound updates) and ``settled``:
-        False when the last of ``max_rounds`` rounds still moved bounds by more than ``SETTLED`` with its
-        yield above ``MIN_YIELD`` (the rounds ran out before the rule that stops them held).
+        False when all ``max_rounds`` rounds ran without the rule that stops them holding (the last
+        still moved bounds by more than ``SETTLED`` with its yield above ``MIN_YIELD``).
     """
     envelope = analysis.envelope
     radius = np.full(certifier.gains.shape, INITIAL_RADIUS)
@@ -213,7 +213,7 @@ def refine(analysis, certifier, boxes, tolerance, max_rounds=10, progress=None, 
         if not changed.any() or largest_move < SETTLED or lean >= LEAN_ROUNDS:
             break
     else:
-        settled = max_rounds == 0
+        settled = False
     certifier.refresh(stale)
     return {"rounds": rounds, "simulations": n_simulated, "improved": n_improved, "settled": settled}
 
