@@ -102,8 +102,10 @@ def build_library(function, name=None, with_jacobian=False, flags=CFLAGS):
     name : str, optional
         Name of the compiled function (default: the function's own name).
     with_jacobian : bool
-        Also compile its Jacobian as ``jac_<name>``, which ``casadi.external``
-        then uses for derivatives.
+        Also compile its derivatives, which ``casadi.external`` then uses: the
+        Jacobian of every output with respect to every input (``jac_<name>``),
+        and one reverse sweep (``adj1_<name>``), which CasADi takes for the
+        gradient of a scalar (IPOPT's ``grad_f``) instead of the whole Jacobian.
     flags : tuple of str
         The compiler's options (default `CFLAGS`).
 
@@ -143,7 +145,8 @@ def library_build(function, name=None, with_jacobian=False, flags=CFLAGS):
         function = ca.Function(name, inputs, function(inputs), function.name_in(), function.name_out())
     # The key is a hash of the function's serialisation (deterministic, and several times
     # cheaper than printing the C of a long roll-out, which is only done to build).
-    fingerprint = function.serialize() + ("+jacobian" if with_jacobian else "") + repr(sorted(CODEGEN_OPTIONS.items()))
+    fingerprint = (function.serialize() + ("+jacobian+adj1" if with_jacobian else "")
+                   + repr(sorted(CODEGEN_OPTIONS.items())))
     key = hashlib.sha256((fingerprint + " ".join((cc, *flags)) + ca.__version__).encode()).hexdigest()[:20]
     directory = cache_directory()
     library = directory / f"{name}_{key}.so"
@@ -154,7 +157,12 @@ def library_build(function, name=None, with_jacobian=False, flags=CFLAGS):
     generator = ca.CodeGenerator(source.name, CODEGEN_OPTIONS)
     generator.add(function)
     if with_jacobian:
-        generator.add(function.jacobian())  # named jac_<name>: casadi.external finds it
+        # Named jac_<name> and adj1_<name>: casadi.external finds them.  The polish's jac_ differentiates two
+        # outputs with respect to every input (19 numbers: the selection and the reference too), two reverse
+        # sweeps; the gradient of its objective needs one (the paper preset under passivity: IPOPT's gradients
+        # 30 % faster, 0.55 s more to compile once).
+        generator.add(function.jacobian())
+        generator.add(function.reverse(1))
     generator.generate(tmp + os.sep)
 
     def build():
