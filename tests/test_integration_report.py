@@ -10,15 +10,20 @@ substeps everywhere than those of one substep.
 
 import dataclasses
 import json
+import types
+import warnings
 
 import numpy as np
 import pytest
 
 import uncertainty
 from uncertainty.cli import parser as cli
+from uncertainty.model.parameters import INDEX
 from uncertainty.report import xarray_io
 from uncertainty.search import integration_check
+from uncertainty.search.envelope import output_values
 from uncertainty.simulation import step_control
+from uncertainty.simulation.simulate import Simulator
 
 SHORT = """\
 [trajectory]
@@ -83,6 +88,43 @@ def test_auto_gives_the_same_numbers_again(results):
     np.testing.assert_array_equal(again.bounds, results["auto"].bounds)
     np.testing.assert_array_equal(again.substeps, results["auto"].substeps)
     assert again.integration == results["auto"].integration
+
+
+def test_the_witness_estimate_is_that_of_every_witness_run_whole_at_once(results, monkeypatch):
+    """The estimate folds batches of witnesses run to their horizons; here every witness runs to the end in one
+    batch, its values past its horizon dropped, and the extremes over each box are taken at once."""
+    result = results["auto"]
+    simulator = Simulator.from_scenario(scenario("auto")).with_substeps(result.substeps)
+    indices = [INDEX[name] for name in result.uncertain]
+
+    def plants_of(points):
+        plants = np.tile(result.robot, (len(points), 1))
+        plants[:, indices] = points
+        return plants
+
+    flat = result.arguments.reshape(-1, len(indices))
+    points, inverse = np.unique(flat, axis=0, return_inverse=True)
+    assert len(points) > 3 * 7  # several batches below
+    instants = np.broadcast_to(np.arange(len(result.t))[None, None, :, None], result.bounds.shape).reshape(-1)
+    horizons = np.zeros(len(points), dtype=np.int64)
+    np.maximum.at(horizons, inverse.ravel(), instants)
+    finer = simulator.with_substeps(step_control.doubled(simulator.substeps))
+    fine = output_values(finer.outputs(plants_of(points))[1], result.outputs)  # (n, n_out, n_t), whole runs
+    past = np.arange(len(result.t))[None, :] > horizons[:, None]  # (n, n_t)
+    fine[np.broadcast_to(past[:, None, :], fine.shape)] = np.nan
+    extremes = result.bounds.copy()
+    for a, box in enumerate(result.boxes):
+        inside = np.all((points >= box[:, 0]) & (points <= box[:, 1]), axis=1)
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN instants
+            extremes[:, a] = np.stack([np.nanmin(fine[inside], axis=0), np.nanmax(fine[inside], axis=0)], axis=-1)
+    widths = np.max(result.bounds[:, 0, :, 1] - result.bounds[:, 0, :, 0], axis=1)
+    expected = np.nanmax(np.abs(extremes - result.bounds), axis=(1, 2, 3)) / widths
+    assert result.integration["error_estimate"] == dict(zip(result.outputs, expected.tolist()))
+    monkeypatch.setattr(integration_check, "WITNESS_BATCH", 7)
+    envelope = types.SimpleNamespace(bounds=result.bounds, arguments=result.arguments)
+    estimate, _ = integration_check.witness_estimate(simulator, envelope, plants_of, result.outputs, result.boxes)
+    assert estimate == result.integration["error_estimate"]
 
 
 def test_the_representative_points_are_the_nominal_the_corners_and_drawn_points():

@@ -29,6 +29,7 @@ come from the analysis' seed.
 import numpy as np
 
 from uncertainty.search.envelope import output_values
+from uncertainty.search.pipeline import ahead
 from uncertainty.simulation import step_control
 
 #: The corners of the widest box that choose the schedule: all of them up to this many, else this many drawn.
@@ -41,6 +42,8 @@ INTERIOR_POINTS = 24
 #: 2.8e3 to 3.0e3 1/s, so 4 substeps are lambda h = 0.75, and this rule gave 1 to 4 substeps (mean 1.57) with
 #: every bound within 6.5e-5 of the 32-substep analysis'.
 STIFF_LAMBDA_H = 0.75
+#: Witnesses run again at once by ``witness_estimate`` (memory: about 0.2 MB each per 1000 instants).
+WITNESS_BATCH = 256
 #: What the report says when the estimate exceeds the tolerance.
 NOT_MET = ("the estimate is above the tolerance; it is an upper figure where witnesses lie where the Coulomb "
            "compensation makes runs stick or slip at the smallest change (docs/performance.md, Integration error)")
@@ -163,16 +166,31 @@ def witness_estimate(simulator, envelope, plants_of, outputs, boxes):
     horizons = np.zeros(len(points), dtype=np.int64)
     np.maximum.at(horizons, inverse.ravel(), instants)
     finer = simulator.with_substeps(step_control.doubled(simulator.substeps))
-    fine = output_values(finer.outputs(plants_of(points), horizons=horizons)[1], outputs)  # (n_points, n_out, n_t)
     # With the analysis' schedule the extreme over the witnesses in a box is the bound itself (each was simulated
-    # and every simulated point updates every box that holds it): only the finer runs are needed.
+    # and every simulated point updates every box that holds it): only the finer runs are needed.  They run in
+    # batches of similar horizons, each folded into the extremes while the next one runs, so that memory does
+    # not grow with the witnesses (thousands of whole runs would take gigabytes, whose first touch alone cost
+    # more than the runs).  fmin and fmax skip the NaN after a run's horizon, and their folds do not depend on
+    # the order: the numbers are those of all runs at once.
+    inside = np.all((points[:, None, :] >= boxes[None, :, :, 0]) & (points[:, None, :] <= boxes[None, :, :, 1]),
+                    axis=2)  # (n_points, n_alpha)
+    lowest = np.full(bounds.shape[:3], np.nan)
+    highest = np.full(bounds.shape[:3], np.nan)
+    order = np.argsort(horizons, kind="stable")
+    batches = [order[start:start + WITNESS_BATCH] for start in range(0, len(order), WITNESS_BATCH)]
+
+    def run(batch):
+        return output_values(finer.outputs(plants_of(points[batch]), horizons=horizons[batch])[1], outputs)
+
+    for batch, fine in ahead(run, batches):  # fine: (n_batch, n_out, n_t)
+        for a in range(len(boxes)):
+            held = fine[inside[batch, a]]
+            if len(held):
+                lowest[:, a] = np.fmin(lowest[:, a], np.fmin.reduce(held, axis=0))
+                highest[:, a] = np.fmax(highest[:, a], np.fmax.reduce(held, axis=0))
     extremes = bounds.copy()
-    for a, box in enumerate(boxes):
-        inside = np.all((points >= box[:, 0]) & (points <= box[:, 1]), axis=1)
-        if np.any(inside):
-            with np.errstate(invalid="ignore"):
-                extremes[:, a] = np.stack([np.nanmin(fine[inside], axis=0), np.nanmax(fine[inside], axis=0)],
-                                          axis=-1)
+    held = np.any(inside, axis=0)
+    extremes[:, held] = np.stack([lowest[:, held], highest[:, held]], axis=-1)
     widths = np.max(bounds[:, 0, :, 1] - bounds[:, 0, :, 0], axis=1)
     change = np.nanmax(np.abs(extremes - bounds), axis=(1, 2, 3))
     return ({name: float(c / w) if w > 0 else 0.0 for name, c, w in zip(outputs, change, widths)},
