@@ -36,6 +36,12 @@ def _objective(centre, curvature):
     return value_and_gradient
 
 
+def _evaluated(objectives, indices, points):
+    """Values (n,) and gradients (n, 3) of the problems ``indices`` at ``points``, as lockstep asks for them."""
+    values, gradients = zip(*(objectives[i](point) for i, point in zip(indices, points)))
+    return np.array(values), np.array(gradients)
+
+
 @pytest.fixture(scope="module")
 def problems():
     rng = np.random.default_rng(11)
@@ -52,8 +58,7 @@ def test_lockstep_ends_where_each_problem_s_slsqp_ends_alone(problems):
 
     def evaluate(indices, points):
         batches.append(indices.copy())
-        values, gradients = zip(*(objectives[i](point) for i, point in zip(indices, points)))
-        return np.array(values), np.array(gradients)
+        return _evaluated(objectives, indices, points)
 
     finals = lockstep.maximise_in_lockstep(starts, bounds, evaluate, OPTIONS)
     for i, (objective, start) in enumerate(zip(objectives, starts)):
@@ -73,8 +78,7 @@ def test_lockstep_s_batches_are_the_same_in_every_run(problems):
 
         def evaluate(indices, points):
             batches.append((indices.copy(), points.copy()))
-            values, gradients = zip(*(objectives[i](point) for i, point in zip(indices, points)))
-            return np.array(values), np.array(gradients)
+            return _evaluated(objectives, indices, points)
         lockstep.maximise_in_lockstep(starts, bounds, evaluate, OPTIONS)
         return batches
 
@@ -93,8 +97,7 @@ def test_an_evaluation_that_fails_is_raised_and_leaves_no_thread_behind(problems
         calls.append(len(indices))
         if len(calls) == 3:
             raise FloatingPointError("the roll-out of plant 7 is not finite")
-        values, gradients = zip(*(objectives[i](point) for i, point in zip(indices, points)))
-        return np.array(values), np.array(gradients)
+        return _evaluated(objectives, indices, points)
 
     before = threading.active_count()
     with pytest.raises(FloatingPointError, match="plant 7"):
