@@ -1,5 +1,7 @@
 """IPOPT polish of single bounds on the paper preset, against the box's corners."""
 
+import ctypes
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -20,7 +22,7 @@ from uncertainty.search.polish import (
     selected_outputs,
 )
 from uncertainty.search.seeds import corners
-from uncertainty.simulation.compiled import CFLAGS, compile_function
+from uncertainty.simulation.compiled import CFLAGS, build_library, compile_function
 from uncertainty.simulation.simulate import Simulator
 
 #: An instant far from the velocity reversals, where the response is close to
@@ -89,6 +91,33 @@ def test_the_polish_library_computes_the_bits_of_the_default_build(tmp_path, mon
         assert np.isfinite(values[0]).all() and np.abs(jacobians[0]).max() > 0
         np.testing.assert_array_equal(values[0].view(np.uint64), values[1].view(np.uint64))
         np.testing.assert_array_equal(jacobians[0].view(np.uint64), jacobians[1].view(np.uint64))
+
+
+def test_the_polish_library_s_reverse_sweep_is_its_jacobian_s_transpose(tmp_path, monkeypatch):
+    """IPOPT's gradients come from the library's one reverse sweep (adj1_), not its whole Jacobian (jac_): the
+    sweep's product with a seed must be the Jacobian's, to rounding (the two take different orders)."""
+    monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(tmp_path))
+    scenario = from_dict({"preset": "paper", "trajectory": {"duration": 0.3}})
+    simulator = Simulator.from_scenario(scenario)
+    indices = [INDEX[name] for name in scenario.uncertain]
+    function = selected_outputs(simulator, scenario.robot, indices)
+    build = compile_function(function, with_jacobian=True, flags=POLISH_FLAGS)
+    library = ctypes.CDLL(str(build_library(function, with_jacobian=True, flags=POLISH_FLAGS)))
+    assert build.is_a("External") and hasattr(library, f"adj1_{function.name()}")
+    box = alpha_cut_box(fuzzy_parameters(scenario), 0.0)
+    rng = np.random.default_rng(9)
+    for _ in range(4):
+        x = box[:, 0] + rng.random(len(indices)) * (box[:, 1] - box[:, 0])
+        selection = rng.normal(size=function.size_in(1))
+        k = int(rng.integers(1, scenario.simulation.n_steps + 1))
+        arguments = (x, selection, simulator.reference[:, 2 * k], float(k))
+        value = np.asarray(build(*arguments))
+        seed = rng.normal(size=value.shape)
+        jacobian = np.asarray(build.jacobian()(*arguments, value)[0])[:, :len(indices)]  # d value / d x
+        swept = np.asarray(build.reverse(1)(*arguments, value, seed)[0]).ravel()
+        expected = seed.ravel(order="F") @ jacobian
+        assert np.abs(expected).max() > 0
+        np.testing.assert_allclose(swept, expected, rtol=1e-10, atol=1e-12 * np.abs(expected).max())
 
 
 def test_a_polish_that_cannot_beat_its_start_stops_after_the_stall_iterations(setting):
