@@ -158,9 +158,9 @@ def library_build(function, name=None, with_jacobian=False, flags=CFLAGS):
     generator.add(function)
     if with_jacobian:
         # Named jac_<name> and adj1_<name>: casadi.external finds them.  The polish's jac_ differentiates two
-        # outputs with respect to every input (19 numbers: the selection and the reference too), two reverse
-        # sweeps; the gradient of its objective needs one (the paper preset under passivity: IPOPT's gradients
-        # 30 % faster, 0.55 s more to compile once).
+        # outputs with respect to every input (the selection and the reference too: 19 numbers on the paper
+        # preset), two reverse sweeps; the gradient of its objective needs one (the preset under passivity:
+        # IPOPT's gradients 27 to 45 % faster, 0.55 s more to compile once).
         generator.add(function.jacobian())
         generator.add(function.reverse(1))
     generator.generate(tmp + os.sep)
