@@ -68,24 +68,36 @@ def test_polish_of_an_e_sum_minimum_finds_zero_error(setting):
     assert np.abs(e).sum() < 1e-3 * np.abs(e_centre).sum()
 
 
-def test_the_polish_library_computes_the_bits_of_the_default_build(tmp_path, monkeypatch):
-    """Its cheaper compiler options (POLISH_FLAGS) change the machine code, not one bit of the objective or the
-    gradient that IPOPT follows (no fast math, no contraction: the same operations in the same order)."""
-    monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(tmp_path))
+def _short_preset_polish_outputs():
+    """The polish's roll-out of 0.3 s of the paper preset (``selected_outputs``), and ``draws(rng, n)``: n argument
+    tuples (x in the alpha = 0 box, a random selection, a random instant's reference and horizon, one step per
+    interval), drawn lazily from ``rng`` in that order."""
     scenario = from_dict({"preset": "paper", "trajectory": {"duration": 0.3}})
     simulator = Simulator.from_scenario(scenario)
     indices = [INDEX[name] for name in scenario.uncertain]
     function = selected_outputs(simulator, scenario.robot, indices)
+    box = alpha_cut_box(fuzzy_parameters(scenario), 0.0)
+
+    def draws(rng, n):
+        for _ in range(n):
+            x = box[:, 0] + rng.random(len(indices)) * (box[:, 1] - box[:, 0])
+            selection = rng.normal(size=function.size_in(1))
+            k = int(rng.integers(1, scenario.simulation.n_steps + 1))
+            yield x, selection, simulator.reference[:, 2 * k], float(k)
+
+    return function, draws
+
+
+def test_the_polish_library_computes_the_bits_of_the_default_build(tmp_path, monkeypatch):
+    """Its cheaper compiler options (POLISH_FLAGS) change the machine code, not one bit of the objective or the
+    gradient that IPOPT follows (no fast math, no contraction: the same operations in the same order)."""
+    monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(tmp_path))
+    function, draws = _short_preset_polish_outputs()
     assert POLISH_FLAGS != CFLAGS
     builds = [compile_function(function, with_jacobian=True, flags=flags) for flags in (POLISH_FLAGS, CFLAGS)]
     assert all(isinstance(build, ca.Function) and build.is_a("External") for build in builds)  # compiled, not the VM
-    box = alpha_cut_box(fuzzy_parameters(scenario), 0.0)
     rng = np.random.default_rng(5)
-    for _ in range(4):
-        x = box[:, 0] + rng.random(len(indices)) * (box[:, 1] - box[:, 0])
-        selection = rng.normal(size=function.size_in(1))
-        k = int(rng.integers(1, scenario.simulation.n_steps + 1))
-        arguments = (x, selection, simulator.reference[:, 2 * k], float(k))  # one step per interval
+    for arguments in draws(rng, 4):
         values = [np.asarray(build(*arguments)) for build in builds]
         jacobians = [np.asarray(build.jacobian()(*arguments, value)[0]) for build, value in zip(builds, values)]
         assert np.isfinite(values[0]).all() and np.abs(jacobians[0]).max() > 0
@@ -97,23 +109,15 @@ def test_the_polish_library_s_reverse_sweep_is_its_jacobian_s_transpose(tmp_path
     """IPOPT's gradients come from the library's one reverse sweep (adj1_), not its whole Jacobian (jac_): the
     sweep's product with a seed must be the Jacobian's, to rounding (the two take different orders)."""
     monkeypatch.setenv("FIVEBAR_CACHE_DIR", str(tmp_path))
-    scenario = from_dict({"preset": "paper", "trajectory": {"duration": 0.3}})
-    simulator = Simulator.from_scenario(scenario)
-    indices = [INDEX[name] for name in scenario.uncertain]
-    function = selected_outputs(simulator, scenario.robot, indices)
+    function, draws = _short_preset_polish_outputs()
     build = compile_function(function, with_jacobian=True, flags=POLISH_FLAGS)
     library = ctypes.CDLL(str(build_library(function, with_jacobian=True, flags=POLISH_FLAGS)))
     assert build.is_a("External") and hasattr(library, f"adj1_{function.name()}")
-    box = alpha_cut_box(fuzzy_parameters(scenario), 0.0)
     rng = np.random.default_rng(9)
-    for _ in range(4):
-        x = box[:, 0] + rng.random(len(indices)) * (box[:, 1] - box[:, 0])
-        selection = rng.normal(size=function.size_in(1))
-        k = int(rng.integers(1, scenario.simulation.n_steps + 1))
-        arguments = (x, selection, simulator.reference[:, 2 * k], float(k))
+    for arguments in draws(rng, 4):
         value = np.asarray(build(*arguments))
         seed = rng.normal(size=value.shape)
-        jacobian = np.asarray(build.jacobian()(*arguments, value)[0])[:, :len(indices)]  # d value / d x
+        jacobian = np.asarray(build.jacobian()(*arguments, value)[0])[:, :function.numel_in(0)]  # d value / d x
         swept = np.asarray(build.reverse(1)(*arguments, value, seed)[0]).ravel()
         expected = seed.ravel(order="F") @ jacobian
         assert np.abs(expected).max() > 0

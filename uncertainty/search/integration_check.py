@@ -189,8 +189,8 @@ def witness_estimate(simulator, envelope, plants_of, outputs, boxes):
                 lowest[:, a] = np.fmin(lowest[:, a], np.fmin.reduce(held, axis=0))
                 highest[:, a] = np.fmax(highest[:, a], np.fmax.reduce(held, axis=0))
     extremes = bounds.copy()
-    held = np.any(inside, axis=0)
-    extremes[:, held] = np.stack([lowest[:, held], highest[:, held]], axis=-1)
+    occupied = np.any(inside, axis=0)  # the levels whose box holds a witness
+    extremes[:, occupied] = np.stack([lowest[:, occupied], highest[:, occupied]], axis=-1)
     widths = np.max(bounds[:, 0, :, 1] - bounds[:, 0, :, 0], axis=1)
     change = np.nanmax(np.abs(extremes - bounds), axis=(1, 2, 3))
     return ({name: float(c / w) if w > 0 else 0.0 for name, c, w in zip(outputs, change, widths)},
